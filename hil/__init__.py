@@ -1,0 +1,1 @@
+"""The HIL bridge: configuration, the fixed-rate loop, safety, logging and the ``hil`` CLI."""
