@@ -57,7 +57,7 @@ class NominalModel:
     Only x1 and x2 enter (34): the cart position and velocity do not appear.
     """
 
-    __slots__ = ("_L", "_g", "_m_p", "_m_t", "_mpL", "_mtg", "_mpg", "_k43mt", "params")
+    __slots__ = ("_L", "_g", "_k43mt", "_m_p", "_m_t", "_mpL", "_mpg", "_mtg", "params")
 
     def __init__(self, params: CartPoleParams) -> None:
         self.params = params

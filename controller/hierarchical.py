@@ -1,0 +1,321 @@
+"""Hierarchical sliding-mode controllers: DOSHFTSM (9)-(19) and the baselines HSM (35)
+and HFTSM (36), as one law with three parameter sets.
+
+All three are ``u = (a1·N1 + a2·N2 - K)/(a1·b1 + a2·b2)`` (19) over the first-level
+surfaces of ``controller.sliding``; they differ only in
+
+* the surface of each subsystem (HSM: linear, λ = β = 0; HFTSM: fast terminal, λ = 0;
+  DOSHFTSM: integral fast terminal (9), (10));
+* the reaching law (HSM, HFTSM: exponential; DOSHFTSM: double power (15));
+* the disturbance estimate (DOSHFTSM: the TANH DOB (5); the others: none).
+
+Typo fixed (36): the paper prints HFTSM's ``u_eq2 = (f2 + x4(...))/b2`` without the minus
+sign that (35) and the derivation of (19) need; we use ``u_eq2 = -(f2 + x4(...))/b2``.
+
+The baselines use the nominal drift f' of (34) where (35), (36) write f: a controller
+cannot know the unknown part Δf.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from controller.base import ControllerBase
+from controller.contract import Command, VelocitySource
+from controller.model import CartPoleParams
+from controller.observer import TanhDOB, TanhGains
+from controller.power import DEFAULT_POW_EPS
+from controller.sliding import (
+    DoublePowerReaching,
+    ExponentialReaching,
+    ReachingLaw,
+    Surface,
+    hierarchical_control,
+    surface_terms,
+)
+
+#: Default floor of |a1·b1 + a2·b2| (1/kg). |D| is 0.49 upright for the paper's plant and
+#: Table 1; the floor acts within about ±1° of the singular angle acos(2/3) ≈ 48.2°.
+DEFAULT_DENOM_MIN = 0.02
+
+
+class HierarchicalSMC(ControllerBase):
+    """The hierarchical sliding-mode law shared by HSM, HFTSM and DOSHFTSM.
+
+    Args:
+        name: controller name (for logs).
+        surface1, surface2: first-level surfaces of the pendulum (x1) and cart (x3).
+        a1, a2: second-level weights of (14).
+        reaching: the reaching law.
+        observer: TANH DOB gains of (5), or None for no disturbance estimate.
+        denom_min: guard floor of |a1·b1 + a2·b2|.
+        plant, dt, velocity, td_gains: see :class:`controller.base.ControllerBase`.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        surface1: Surface,
+        surface2: Surface,
+        a1: float,
+        a2: float,
+        reaching: ReachingLaw,
+        observer: TanhGains | None,
+        denom_min: float,
+        plant: CartPoleParams,
+        dt: float,
+        velocity: VelocitySource = VelocitySource.MEASURED,
+        td_gains: TanhGains | None = None,
+    ) -> None:
+        self.name = name
+        super().__init__(plant, dt, velocity, td_gains)
+        if not (denom_min > 0):
+            raise ValueError(f"{name}: denom_min = {denom_min!r} must be > 0")
+        self.surface1 = surface1
+        self.surface2 = surface2
+        self.a1 = float(a1)
+        self.a2 = float(a2)
+        self.reaching = reaching
+        self.denom_min = float(denom_min)
+        self._dob1 = TanhDOB(observer, self.dt) if observer is not None else None
+        self._dob2 = TanhDOB(observer, self.dt) if observer is not None else None
+        self._I1 = 0.0
+        self._I3 = 0.0
+        self._n1 = 0.0
+        self._n2 = 0.0
+        self._fb = (0.0, 0.0, 0.0, 0.0)
+
+    def _law(
+        self,
+        x1: float,
+        x2: float,
+        x3: float,
+        x4: float,
+        I1: float,
+        I3: float,
+        n1: float,
+        n2: float,
+    ) -> Command:
+        f1, b1, f2, b2 = fb = self.model.terms(x1, x2)
+        self._fb = fb
+        s1, S1, N1 = surface_terms(self.surface1, x1, x2, I1, f1, n1)  # (9)-(11)
+        s2, S2, N2 = surface_terms(self.surface2, x3, x4, I3, f2, n2)  # (9), (10), (12)
+        S = self.a1 * S1 + self.a2 * S2  # (14)
+        M_inf = abs(S1) if abs(S1) > abs(S2) else abs(S2)
+        K = self.reaching.term(S, M_inf)  # (15) or (35)/(36)
+        u, ueq1, ueq2, usw, D, sing = hierarchical_control(
+            N1, N2, b1, b2, self.a1, self.a2, K, self.denom_min
+        )  # (18), (19)
+        return Command(u, s1, s2, S1, S2, S, ueq1, ueq2, usw, n1, n2, x2, x4, D, sing)
+
+    # -- discrete ------------------------------------------------------------------------
+    def _reset_law(self, x1: float, x2: float, x3: float, x4: float) -> None:
+        self._I1 = 0.0
+        self._I3 = 0.0
+        self._n1 = 0.0
+        self._n2 = 0.0
+        if self._dob1 is not None and self._dob2 is not None:
+            self._dob1.reset(x2)
+            self._dob2.reset(x4)
+
+    def _step(self, x1: float, x2: float, x3: float, x4: float, propagate: bool) -> Command:
+        dob1 = self._dob1
+        dob2 = self._dob2
+        if propagate:
+            dt = self.dt
+            self._I1 += dt * x1  # ∫x1 dt, backward rectangle
+            self._I3 += dt * x3
+            if dob1 is not None and dob2 is not None:
+                self._n1 = dob1.update(x2)
+                self._n2 = dob2.update(x4)
+        cmd = self._law(x1, x2, x3, x4, self._I1, self._I3, self._n1, self._n2)
+        if dob1 is not None and dob2 is not None:
+            f1, b1, f2, b2 = self._fb
+            u = cmd.u
+            dob1.set_model(f1 + b1 * u)
+            dob2.set_model(f2 + b2 * u)
+        return cmd
+
+    def report_applied(self, u: float) -> None:
+        """Predict the DOB with the force actually applied (N), not the commanded one."""
+        if self._dob1 is not None and self._dob2 is not None:
+            f1, b1, f2, b2 = self._fb
+            self._dob1.set_model(f1 + b1 * u)
+            self._dob2.set_model(f2 + b2 * u)
+
+    @property
+    def integrals(self) -> tuple[float, float]:
+        """(∫x1 dt, ∫x3 dt) of the integral surfaces (9)."""
+        return self._I1, self._I3
+
+    # -- continuous ----------------------------------------------------------------------
+    def _ct_law_init(self, x: Sequence[float]) -> list[float]:
+        z = [0.0, 0.0]  # ∫x1, ∫x3
+        if self._dob1 is not None:
+            z += [x[1], 0.0, x[3], 0.0]  # x̂2, n̂1, x̂4, n̂2
+        return z
+
+    def _ct_law_eval(
+        self, x1: float, x2: float, x3: float, x4: float, z: Sequence[float]
+    ) -> tuple[Command, list[float]]:
+        dob1 = self._dob1
+        if dob1 is None:
+            cmd = self._law(x1, x2, x3, x4, z[0], z[1], 0.0, 0.0)
+            return cmd, [x1, x3]
+        xh2, n1, xh4, n2 = z[2], z[3], z[4], z[5]
+        cmd = self._law(x1, x2, x3, x4, z[0], z[1], n1, n2)
+        f1, b1, f2, b2 = self._fb
+        u = cmd.u
+        dxh2, dn1 = dob1.rhs(xh2, n1, x2, f1 + b1 * u)  # (5), channel 1
+        dxh4, dn2 = dob1.rhs(xh4, n2, x4, f2 + b2 * u)  # (5), channel 2 (same gains)
+        return cmd, [x1, x3, dxh2, dn1, dxh4, dn2]
+
+
+# -- parameter sets and Table 1 presets ----------------------------------------------------
+
+_Parts = tuple[Surface, Surface, ReachingLaw, TanhGains | None]
+
+
+class _HierarchicalParams:
+    """What the three parameter sets share: ``build`` and the second-level weights."""
+
+    __slots__ = ()
+    name: ClassVar[str]
+    a1: float
+    a2: float
+    denom_min: float
+
+    def __post_init__(self) -> None:
+        # Validate at construction, so a bad preset fails where it is written.
+        self._parts()
+        if not (isinstance(self.denom_min, int | float) and self.denom_min > 0):
+            raise ValueError(f"{self.name}: denom_min = {self.denom_min!r} must be > 0")
+
+    def _parts(self) -> _Parts:
+        raise NotImplementedError
+
+    def build(
+        self,
+        plant: CartPoleParams,
+        dt: float,
+        velocity: VelocitySource = VelocitySource.MEASURED,
+        td_gains: TanhGains | None = None,
+    ) -> HierarchicalSMC:
+        """The controller for this parameter set (see :class:`HierarchicalSMC`)."""
+        surface1, surface2, reaching, observer = self._parts()
+        return HierarchicalSMC(
+            self.name, surface1, surface2, self.a1, self.a2, reaching, observer,
+            self.denom_min, plant, dt, velocity, td_gains,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class HSMParams(_HierarchicalParams):
+    """HSM (35): linear surfaces ``s_i = α_i·e + ė`` and an exponential reaching law."""
+
+    name: ClassVar[str] = "HSM"
+
+    alpha1: float = 3.5
+    alpha2: float = 1.5
+    rho: float = 1.0
+    w: float = 0.8
+    a1: float = -1.0
+    a2: float = 1.0
+    denom_min: float = DEFAULT_DENOM_MIN
+
+    @classmethod
+    def table1(cls) -> HSMParams:
+        """Table 1, HSM column."""
+        return cls(alpha1=3.5, alpha2=1.5, rho=1.0, w=0.8, a1=-1.0, a2=1.0)
+
+
+    def _parts(self) -> _Parts:
+        return (
+            Surface(alpha=self.alpha1),
+            Surface(alpha=self.alpha2),
+            ExponentialReaching(self.rho, self.w),
+            None,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class HFTSMParams(_HierarchicalParams):
+    """HFTSM (36): fast terminal surfaces ``s_i = α_i·e + β_i·e^(q/p) + ė``, exponential
+    reaching law."""
+
+    name: ClassVar[str] = "HFTSM"
+    alpha1: float = 2.7
+    alpha2: float = 0.01
+    beta1: float = 0.01
+    beta2: float = 1.0
+    q1: int = 19
+    p1: int = 21
+    q2: int = 19
+    p2: int = 21
+    rho: float = 1.0
+    w: float = 0.8
+    a1: float = -1.0
+    a2: float = 1.0
+    pow_eps: float = DEFAULT_POW_EPS
+    denom_min: float = DEFAULT_DENOM_MIN
+
+    @classmethod
+    def table1(cls) -> HFTSMParams:
+        """Table 1, HFTSM column."""
+        return cls(alpha1=2.7, alpha2=0.01, beta1=0.01, beta2=1.0, q1=19, p1=21, q2=19, p2=21,
+                   rho=1.0, w=0.8, a1=-1.0, a2=1.0)
+
+
+    def _parts(self) -> _Parts:
+        return (
+            Surface(self.alpha1, self.beta1, self.q1, self.p1, 0.0, self.pow_eps),
+            Surface(self.alpha2, self.beta2, self.q2, self.p2, 0.0, self.pow_eps),
+            ExponentialReaching(self.rho, self.w),
+            None,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class DOSHFTSMParams(_HierarchicalParams):
+    """DOSHFTSM (9)-(19): integral fast terminal surfaces, double-power reaching law (15)
+    and the TANH disturbance observer (5)."""
+
+    name: ClassVar[str] = "DOSHFTSM"
+
+    alpha1: float = 3.5
+    alpha2: float = 0.01
+    beta1: float = 0.01
+    beta2: float = 1.0
+    q1: int = 19
+    p1: int = 21
+    q2: int = 19
+    p2: int = 21
+    lam1: float = 0.001
+    lam2: float = 0.001
+    a1: float = -1.0
+    a2: float = 1.0
+    k1: float = 0.8
+    k2: float = 1.0
+    c1: float = 0.5
+    c2: float = 1.5
+    observer: TanhGains = field(default_factory=TanhGains.table1)
+    pow_eps: float = DEFAULT_POW_EPS
+    denom_min: float = DEFAULT_DENOM_MIN
+
+    @classmethod
+    def table1(cls) -> DOSHFTSMParams:
+        """Table 1, DOSHFTSM column (observer: m1 = m2 = 1, h1 = h2 = 5, R = 25)."""
+        return cls(alpha1=3.5, alpha2=0.01, beta1=0.01, beta2=1.0, q1=19, p1=21, q2=19, p2=21,
+                   lam1=0.001, lam2=0.001, a1=-1.0, a2=1.0, k1=0.8, k2=1.0, c1=0.5, c2=1.5,
+                   observer=TanhGains.table1())
+
+
+    def _parts(self) -> _Parts:
+        return (
+            Surface(self.alpha1, self.beta1, self.q1, self.p1, self.lam1, self.pow_eps),
+            Surface(self.alpha2, self.beta2, self.q2, self.p2, self.lam2, self.pow_eps),
+            DoublePowerReaching(self.k1, self.k2, self.c1, self.c2),
+            self.observer,
+        )

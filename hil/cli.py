@@ -1,0 +1,90 @@
+"""The ``hil`` command line: one entry point, one sub-command per job."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return v
+
+
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from hil.paper import StudySettings, main
+
+    settings = StudySettings(
+        mode=args.mode,
+        dt=args.dt,
+        duration=args.duration,
+        control_period=args.control_period,
+        velocity=args.velocity,
+    )
+    main(settings, None if args.no_figures else Path(args.out), args.json, args.workers,
+         not args.no_figures)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from hil.bench import main
+
+    return main(as_json=bool(args.json), quick=bool(args.quick))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hil``."""
+    p = argparse.ArgumentParser(
+        prog="hil",
+        description="pendulum-hil: the paper's controller on a (virtual) CAN inverted pendulum",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    pp = sub.add_parser("paper", help="reproduce the paper's simulation study (Table 2, Figs 2-10)")
+    pp.add_argument("--mode", choices=("continuous", "sampled"), default="continuous",
+                    help="control inside every RK4 stage, or a ZOH at --control-period"
+                         " (default: continuous)")
+    pp.add_argument("--dt", type=_positive_float, default=1e-3,
+                    help="RK4 step in s (default: 0.001)")
+    pp.add_argument("--duration", type=_positive_float, default=10.0,
+                    help="simulated time in s (default: 10)")
+    pp.add_argument("--control-period", type=_positive_float, default=1e-3,
+                    help="ZOH period in s for --mode sampled (default: 0.001, i.e. 1 kHz)")
+    pp.add_argument("--velocity", choices=("measured", "td"), default="measured",
+                    help="rates from the true state, or from TANH tracking differentiators"
+                         " on the positions (default: measured)")
+    pp.add_argument("--out", default="paper-out", help="folder for the PNG figures"
+                    " (default: ./paper-out)")
+    pp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    pp.add_argument("--json", action="store_true", help="print machine-readable results")
+    pp.add_argument("--workers", type=int, default=2, help="processes to use (default: 2)")
+    pp.set_defaults(func=_cmd_paper)
+
+    pb = sub.add_parser("bench", help="benchmarks: per-update timings of each component")
+    pb.add_argument("--json", action="store_true", help="print machine-readable results")
+    pb.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
+    pb.set_defaults(func=_cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``hil``; returns the process exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        status: int = args.func(args)
+        return status
+    except ValueError as exc:  # user errors: one clear line, no traceback
+        print(f"hil {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
