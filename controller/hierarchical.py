@@ -87,7 +87,7 @@ class HierarchicalSMC(ControllerBase):
         self._n2 = 0.0
         self._fb = (0.0, 0.0, 0.0, 0.0)
 
-    def _law(
+    def law(
         self,
         x1: float,
         x2: float,
@@ -98,6 +98,17 @@ class HierarchicalSMC(ControllerBase):
         n1: float,
         n2: float,
     ) -> Command:
+        """Evaluate the law at a state; no state advances.
+
+        Args:
+            x1, x2, x3, x4: state (rad, rad/s, m, m/s), rates as the law should use them.
+            I1, I3: ∫x1 dt (rad·s) and ∫x3 dt (m·s) of the integral surfaces (9).
+            n1, n2: disturbance estimates n̂1 (rad/s²), n̂2 (m/s²).
+
+        Returns:
+            The command with all diagnostics. f', b of (34) are cached for the DOB's next
+            prediction (``set_model``).
+        """
         f1, b1, f2, b2 = fb = self.model.terms(x1, x2)
         self._fb = fb
         s1, S1, N1 = surface_terms(self.surface1, x1, x2, I1, f1, n1)  # (9)-(11)
@@ -130,7 +141,7 @@ class HierarchicalSMC(ControllerBase):
             if dob1 is not None and dob2 is not None:
                 self._n1 = dob1.update(x2)
                 self._n2 = dob2.update(x4)
-        cmd = self._law(x1, x2, x3, x4, self._I1, self._I3, self._n1, self._n2)
+        cmd = self.law(x1, x2, x3, x4, self._I1, self._I3, self._n1, self._n2)
         if dob1 is not None and dob2 is not None:
             f1, b1, f2, b2 = self._fb
             u = cmd.u
@@ -162,10 +173,10 @@ class HierarchicalSMC(ControllerBase):
     ) -> tuple[Command, list[float]]:
         dob1 = self._dob1
         if dob1 is None:
-            cmd = self._law(x1, x2, x3, x4, z[0], z[1], 0.0, 0.0)
+            cmd = self.law(x1, x2, x3, x4, z[0], z[1], 0.0, 0.0)
             return cmd, [x1, x3]
         xh2, n1, xh4, n2 = z[2], z[3], z[4], z[5]
-        cmd = self._law(x1, x2, x3, x4, z[0], z[1], n1, n2)
+        cmd = self.law(x1, x2, x3, x4, z[0], z[1], n1, n2)
         f1, b1, f2, b2 = self._fb
         u = cmd.u
         dxh2, dn1 = dob1.rhs(xh2, n1, x2, f1 + b1 * u)  # (5), channel 1

@@ -32,9 +32,13 @@ def sig_pow(s: float, r: float) -> float:
         r: the exponent, r > 0.
 
     Returns:
-        ``sign(s)·|s|^r``; 0.0 at s = 0.
+        ``sign(s)·|s|^r``; 0.0 at s = 0; ±inf (never an exception) when the result
+        overflows a float, so that a diverging loop trips on a non-finite output.
     """
-    return math.copysign(math.pow(abs(s), r), s)
+    try:
+        return math.copysign(math.pow(abs(s), r), s)
+    except OverflowError:
+        return math.copysign(math.inf, s)
 
 
 def dpow_factor(s: float, r: float, eps: float = DEFAULT_POW_EPS) -> float:
@@ -46,7 +50,10 @@ def dpow_factor(s: float, r: float, eps: float = DEFAULT_POW_EPS) -> float:
     a = abs(s)
     if a < eps:
         a = eps
-    return r * math.pow(a, r - 1.0)
+    try:
+        return r * math.pow(a, r - 1.0)
+    except OverflowError:  # only possible for r > 1 and huge |s|
+        return math.inf
 
 
 def odd_ratio(q: int, p: int, name: str) -> float:

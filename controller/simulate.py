@@ -11,8 +11,14 @@ modes:
   behind a zero-order hold, which is what the real loop does. ``control_period`` must be
   an integer multiple of ``dt``.
 
+In ``sampled`` mode an optional ``force_limit`` saturates the force the plant receives,
+and the controller is told the applied force through ``report_applied`` (unless
+``report_applied=False``, which exists to show what happens without it).
+
 Records are taken on the ``dt`` grid: the state at the start of each step and the command
-in force there (continuous: the command of the step's first stage).
+in force there (continuous: the command of the step's first stage). A run whose state or
+force stops being finite (or leaves ``DIVERGENCE_BOUND``) ends there, with ``diverged_at``
+set and the records cut at the last finite sample.
 """
 
 from __future__ import annotations
@@ -31,6 +37,9 @@ from controller.scenarios import Scenario
 Mode = Literal["continuous", "sampled"]
 MODES: tuple[Mode, ...] = ("continuous", "sampled")
 
+#: |state component| beyond which a run counts as diverged (no real cart-pole gets there).
+DIVERGENCE_BOUND = 1e6
+
 #: Command fields recorded as arrays (``singular`` is recorded as a bool array).
 DIAG_FIELDS = Command._fields
 
@@ -47,7 +56,9 @@ class SimResult:
         t: times, s, shape (N,).
         x: states [x1, x2, x3, x4], shape (N, 4).
         n_true: the true lumped disturbance (n1 + b1·w, n2 + b2·w), shape (N, 2).
+        u_applied: the force the plant received (after ``force_limit``), N, shape (N,).
         diag: every :class:`Command` field as an array of shape (N,).
+        diverged_at: time (s) at which the run diverged and stopped, or None.
     """
 
     controller: str
@@ -58,7 +69,9 @@ class SimResult:
     t: np.ndarray
     x: np.ndarray
     n_true: np.ndarray
+    u_applied: np.ndarray
     diag: dict[str, np.ndarray] = field(default_factory=dict)
+    diverged_at: float | None = None
 
     @property
     def u(self) -> np.ndarray:
@@ -94,6 +107,8 @@ def simulate(
     duration: float = 10.0,
     control_period: float = 1e-3,
     plant: CartPoleParams | None = None,
+    force_limit: float | None = None,
+    report_applied: bool = True,
 ) -> SimResult:
     """Run one closed-loop simulation.
 
@@ -106,6 +121,8 @@ def simulate(
         duration: simulated time, s.
         control_period: ZOH period in ``sampled`` mode, s.
         plant: the simulated plant's nominal parameters (default: the controller's).
+        force_limit: saturation of the applied force, N (``sampled`` mode only).
+        report_applied: tell the controller the applied force (``sampled`` mode).
 
     Returns:
         The recorded :class:`SimResult`.
@@ -119,13 +136,19 @@ def simulate(
             f"controller dt = {controller.dt} s differs from control_period ="
             f" {control_period} s; build the controller with dt = control_period"
         )
+    if force_limit is not None and (mode != "sampled" or not force_limit > 0):
+        raise ValueError(
+            f"force_limit = {force_limit!r}: needs mode 'sampled' and a value > 0 N"
+        )
     model = NominalModel(plant if plant is not None else controller.plant)
     n_steps = round(duration / dt)
     x = [float(v) for v in scenario.x0]
     t_rec = np.empty(n_steps + 1)
     x_rec = np.empty((n_steps + 1, 4))
     n_rec = np.empty((n_steps + 1, 2))
+    ua_rec = np.empty(n_steps + 1)
     cmds: list[Command] = []
+    diverged_at: float | None = None
     terms = model.terms
     dist_n = scenario.n
     dist_w = scenario.w
@@ -136,8 +159,14 @@ def simulate(
         uw = u + dist_w(t)
         return s[1], f1 + b1 * uw + n1, s[3], f2 + b2 * uw + n2
 
-    def record(k: int, t: float, s: list[float], cmd: Command) -> None:
+    def diverged(s: list[float], u: float) -> bool:
+        bound = DIVERGENCE_BOUND
+        return not (abs(s[0]) < bound and abs(s[1]) < bound and abs(s[2]) < bound
+                    and abs(s[3]) < bound and abs(u) < math.inf)
+
+    def record(k: int, t: float, s: list[float], cmd: Command, u_applied: float) -> None:
         t_rec[k] = t
+        ua_rec[k] = u_applied
         x_rec[k] = s
         _, b1, _, b2 = terms(s[0], s[1])
         n1, n2 = dist_n(t, s[0], s[2])
@@ -160,7 +189,10 @@ def simulate(
         for k in range(n_steps + 1):
             t = k * dt
             cmd, k1 = rhs(t, X)
-            record(k, t, X[:nx], cmd)
+            if diverged(X, cmd.u):
+                diverged_at = t
+                break
+            record(k, t, X[:nx], cmd, cmd.u)
             if k == n_steps:
                 break
             h2 = 0.5 * dt
@@ -181,16 +213,29 @@ def simulate(
                 s[0], s[2], s[1], s[3]
             )
 
+        lim = force_limit if force_limit is not None else math.inf
+
+        def control(s: list[float]) -> tuple[Command, float]:
+            c = controller.update(measure(s))
+            applied = min(lim, max(-lim, c.u))
+            if report_applied:
+                controller.report_applied(applied)
+            return c, applied
+
         controller.reset(measure(x))
-        cmd = controller.update(measure(x))
         for k in range(n_steps + 1):
             t = k * dt
-            if k and k % ratio == 0:
-                cmd = controller.update(measure(x))
-            record(k, t, x, cmd)
+            if k % ratio == 0:
+                if diverged(x, 0.0):
+                    diverged_at = t
+                    break
+                cmd, u = control(x)
+            if diverged(x, cmd.u):
+                diverged_at = t
+                break
+            record(k, t, x, cmd, u)
             if k == n_steps:
                 break
-            u = cmd.u
             h2 = 0.5 * dt
             a1 = plant_rhs(t, x, u)
             a2 = plant_rhs(t + h2, [p + h2 * q for p, q in zip(x, a1, strict=True)], u)
@@ -203,14 +248,17 @@ def simulate(
             ]
 
     diag = {name: np.array([getattr(c, name) for c in cmds]) for name in DIAG_FIELDS}
+    n = len(cmds)
     return SimResult(
         controller=controller.name,
         scenario=scenario.name,
         mode=mode,
         dt=dt,
         control_period=control_period,
-        t=t_rec,
-        x=x_rec,
-        n_true=n_rec,
+        t=t_rec[:n],
+        x=x_rec[:n],
+        n_true=n_rec[:n],
+        u_applied=ua_rec[:n],
         diag=diag,
+        diverged_at=diverged_at,
     )

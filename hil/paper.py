@@ -69,6 +69,7 @@ def summarise(r: SimResult) -> dict[str, Any]:
         "final_x1": float(x1[-1]),
         "final_x3": float(x3[-1]),
         "singular_samples": r.singular_samples,
+        "diverged_at": r.diverged_at,
     }
 
 
@@ -130,7 +131,9 @@ def format_table(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
                 return f"{v:9.2f}" if v is not None else f"{'>end':>9}"
             lines.append(f"  {name:<10} {m['peak_u']:9.2f} {m['rms_u']:9.2f} {m['tv_u']:9.1f}"
                          f" {ts(m['settle_x1'])} {ts(m['settle_x3'])} {m['final_x1']:10.2e}"
-                         f" {m['final_x3']:10.2e} {m['singular_samples']:7d}")
+                         f" {m['final_x3']:10.2e} {m['singular_samples']:7d}"
+                         + (f"  DIVERGED at t = {m['diverged_at']:.3f} s (indices up to there)"
+                            if m["diverged_at"] is not None else ""))
         lines.append("")
     return "\n".join(lines)
 
