@@ -33,7 +33,7 @@ def test_reset_then_update_is_deterministic_and_repeatable(name: str) -> None:
 def test_measured_velocity_source_needs_rates() -> None:
     c = make_controller("doshftsm", P, 1e-3, "measured")
     c.reset(Measurement(0.1, 0.0))
-    with pytest.raises(ValueError, match="x2 and .x4"):
+    with pytest.raises(ValueError, match=r"x2 and \.x4"):
         c.update(Measurement(0.1, 0.0))
 
 

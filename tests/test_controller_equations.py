@@ -141,7 +141,8 @@ def _surface_trajectory(name: str, with_disturbance: bool) -> tuple[np.ndarray, 
     def n_true(t: float, x: list[float]) -> tuple[float, float]:
         if not with_disturbance:
             return 0.0, 0.0
-        return 0.1 * math.sin(x[0]) + 0.0873 * math.sin(t), 0.1 * math.sin(x[2]) + 0.0873 * math.sin(t)
+        d = 0.0873 * math.sin(t)
+        return 0.1 * math.sin(x[0]) + d, 0.1 * math.sin(x[2]) + d
 
     def rhs(t: float, X: list[float]) -> tuple[list[float], tuple[float, float, float]]:
         x1, x2, x3, x4, I1, I3 = X

@@ -50,7 +50,7 @@ def test_td_rate_of_a_ramp_converges_to_the_slope() -> None:
     td.reset(0.0)
     slope = 0.3
     for k in range(1, 3001):
-        x1, x2 = td.update(slope * k * DT)
+        _, x2 = td.update(slope * k * DT)
     assert x2 == pytest.approx(slope, abs=1e-6)
 
 

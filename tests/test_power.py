@@ -57,7 +57,8 @@ def test_dpow_factor_guard_acts_only_below_eps() -> None:
     r = 19 / 21
     assert dpow_factor(0.0, r) == dpow_factor(DEFAULT_POW_EPS / 10, r)
     assert dpow_factor(0.0, r) == pytest.approx(r * DEFAULT_POW_EPS ** (r - 1))
-    assert dpow_factor(10 * DEFAULT_POW_EPS, r) == pytest.approx(r * (10 * DEFAULT_POW_EPS) ** (r - 1))
+    ten_eps = 10 * DEFAULT_POW_EPS
+    assert dpow_factor(ten_eps, r) == pytest.approx(r * ten_eps ** (r - 1))
 
 
 @pytest.mark.parametrize(("q", "p", "match"), [(2, 21, "odd"), (19, 20, "odd"), (21, 19, "q < p"),
