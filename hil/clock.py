@@ -1,0 +1,167 @@
+"""The loop's two clocks behind one small interface (DESIGN.md, "Time").
+
+* :class:`RealTimeClock`: absolute deadlines ``t0 + k·period`` on a monotonic clock.
+  It sleeps until shortly before the deadline, then spins the last stretch with
+  ``time.sleep(0)``, which releases the GIL on every turn, so an in-process rig or
+  logger thread is not starved while the loop waits. A late cycle counts the periods it
+  missed and skips ahead; it never bursts to catch up.
+* :class:`LockstepClock`: nothing sleeps; tick k is at virtual time ``k·period``. The
+  virtual rig advances its physics by exactly one period per SYNC, so runs are
+  bit-for-bit repeatable and as fast as the CPU allows.
+
+Chosen by configuration name (``CLOCKS``), never by code path.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import NamedTuple
+
+
+class Tick(NamedTuple):
+    """One cycle's timing.
+
+    Attributes:
+        k: cycle index (0 at start; jumps by ``missed + 1`` after a late cycle).
+        deadline: the cycle's scheduled start, s on the clock's time base.
+        woke: when the wait returned, s on the same base.
+        missed: whole periods skipped before this cycle because the previous one overran.
+    """
+
+    k: int
+    deadline: float
+    woke: float
+    missed: int
+
+    @property
+    def jitter(self) -> float:
+        """Wake lateness ``woke - deadline``, s (>= 0 for a real-time clock)."""
+        return self.woke - self.deadline
+
+
+class Clock(ABC):
+    """A source of cycle deadlines at a fixed period (s)."""
+
+    name: str = "clock"
+    #: True when time passes by itself (real time), False in lockstep.
+    realtime: bool = False
+
+    def __init__(self, period: float) -> None:
+        if not (isinstance(period, int | float) and math.isfinite(period) and period > 0):
+            raise ValueError(f"clock period = {period!r} s must be a finite number > 0")
+        self.period = float(period)
+        self._k = -1
+        self._t0 = 0.0
+
+    @abstractmethod
+    def now(self) -> float:
+        """The current time on this clock's base, s."""
+
+    def start(self) -> None:
+        """Begin at tick 0 (the first ``wait`` returns at once)."""
+        self._k = -1
+        self._t0 = self.now()
+
+    @abstractmethod
+    def wait(self) -> Tick:
+        """Block until the next deadline (real time) or return it at once (lockstep)."""
+
+    def time_of(self, k: int) -> float:
+        """Scheduled start of cycle k, s."""
+        return self._t0 + k * self.period
+
+
+class LockstepClock(Clock):
+    """Virtual time: tick k is at ``k·period`` and ``wait`` never blocks."""
+
+    name = "lockstep"
+    realtime = False
+
+    def now(self) -> float:
+        """Virtual time of the current tick, s."""
+        return max(self._k, 0) * self.period
+
+    def start(self) -> None:
+        """Begin at tick 0 at virtual time 0."""
+        self._k = -1
+        self._t0 = 0.0
+
+    def wait(self) -> Tick:
+        """The next tick, at once."""
+        self._k += 1
+        t = self._k * self.period
+        return Tick(self._k, t, t, 0)
+
+
+class RealTimeClock(Clock):
+    """Absolute deadlines on ``time.perf_counter`` (monotonic).
+
+    Args:
+        period: cycle period, s.
+        spin: how long before each deadline to stop sleeping and spin, s. The OS sleep
+            overshoots by tens of µs; the spin absorbs that.
+        now: the monotonic time source (injectable for tests), s.
+        sleep: the sleep function (injectable for tests).
+    """
+
+    name = "realtime"
+    realtime = True
+
+    def __init__(
+        self,
+        period: float,
+        spin: float = 200e-6,
+        now: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        super().__init__(period)
+        if not (0 <= spin < period):
+            raise ValueError(f"spin = {spin!r} s must be in [0, period = {period} s)")
+        self.spin = spin
+        self._now = now
+        self._sleep = sleep
+
+    def now(self) -> float:
+        """Monotonic time, s."""
+        return self._now()
+
+    def wait(self) -> Tick:
+        """Sleep, then spin, until the next deadline; skip periods that are already past."""
+        now = self._now
+        k = self._k + 1
+        deadline = self._t0 + k * self.period
+        t = now()
+        missed = 0
+        if t >= deadline + self.period:
+            # Overran by one period or more: skip the deadlines that passed, never burst.
+            missed = int((t - deadline) / self.period)
+            k += missed
+            deadline = self._t0 + k * self.period
+        remaining = deadline - t
+        if remaining > self.spin:
+            self._sleep(remaining - self.spin)
+        t = now()
+        while t < deadline:
+            self._sleep(0)  # releases the GIL: other threads may run during the spin
+            t = now()
+        self._k = k
+        return Tick(k, deadline, t, missed)
+
+
+CLOCKS: dict[str, type[Clock]] = {"lockstep": LockstepClock, "realtime": RealTimeClock}
+
+
+def make_clock(name: str, period: float) -> Clock:
+    """The clock called ``name`` (``lockstep`` or ``realtime``) at ``period`` s.
+
+    Raises:
+        ValueError: for an unknown name, listing the known ones.
+    """
+    try:
+        cls = CLOCKS[name]
+    except KeyError:
+        raise ValueError(f"clock {name!r}: choose one of {', '.join(CLOCKS)}") from None
+    return cls(period)

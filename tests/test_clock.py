@@ -1,0 +1,88 @@
+"""The loop clocks, with an injected time source (no wall-clock assertions)."""
+
+from __future__ import annotations
+
+import pytest
+
+from hil.clock import LockstepClock, RealTimeClock, make_clock
+
+
+class FakeTime:
+    """A monotonic clock that advances only when slept on (or by hand)."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+        self.sleeps: list[float] = []
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.sleeps.append(dt)
+        self.t += dt if dt > 0 else 1e-6  # a spin turn takes a microsecond
+
+
+def test_lockstep_ticks_are_exact_and_never_block() -> None:
+    c = LockstepClock(1e-3)
+    c.start()
+    ticks = [c.wait() for _ in range(5)]
+    assert [t.k for t in ticks] == [0, 1, 2, 3, 4]
+    assert [t.deadline for t in ticks] == [k * 1e-3 for k in range(5)]
+    assert all(t.missed == 0 and t.jitter == 0 for t in ticks)
+
+
+def test_realtime_sleeps_then_spins_to_the_absolute_deadline() -> None:
+    ft = FakeTime()
+    c = RealTimeClock(1e-3, spin=2e-4, now=ft.now, sleep=ft.sleep)
+    c.start()
+    t0 = ft.t
+    first = c.wait()
+    assert first.k == 0 and first.deadline == t0
+    ft.t += 3e-4  # the cycle's work
+    tick = c.wait()
+    assert tick.k == 1
+    assert tick.deadline == pytest.approx(t0 + 1e-3)
+    assert tick.woke >= tick.deadline
+    assert tick.jitter < 2e-6
+    # one long sleep of (remaining - spin), then short spin turns with sleep(0)
+    long_sleeps = [s for s in ft.sleeps if s > 0]
+    assert long_sleeps == [pytest.approx(1e-3 - 3e-4 - 2e-4)]
+    assert ft.sleeps.count(0) > 0
+
+
+def test_realtime_deadlines_do_not_drift() -> None:
+    ft = FakeTime()
+    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep)
+    c.start()
+    t0 = ft.t
+    for _ in range(1000):
+        tick = c.wait()
+        ft.t += 4e-4
+    assert tick.deadline == pytest.approx(t0 + 999e-3, abs=1e-9)
+
+
+def test_a_late_cycle_counts_missed_periods_and_skips_ahead() -> None:
+    ft = FakeTime()
+    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep)
+    c.start()
+    t0 = ft.t
+    c.wait()
+    ft.t += 3.5e-3  # overran by 2.5 periods
+    tick = c.wait()
+    assert tick.missed == 2
+    # cycles 1 and 2 are skipped, not burst through; cycle 3 (whose period we are in)
+    # runs at once
+    assert tick.k == 3
+    assert tick.deadline == pytest.approx(t0 + 3e-3)
+    assert 0 < tick.jitter < 1e-3
+    nxt = c.wait()
+    assert nxt.k == tick.k + 1 and nxt.missed == 0
+
+
+def test_bad_configuration_is_named() -> None:
+    with pytest.raises(ValueError, match="choose one of lockstep, realtime"):
+        make_clock("wallclock", 1e-3)
+    with pytest.raises(ValueError, match="period"):
+        make_clock("lockstep", 0.0)
+    with pytest.raises(ValueError, match="spin"):
+        RealTimeClock(1e-3, spin=2e-3)
