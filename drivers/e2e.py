@@ -1,0 +1,314 @@
+"""End-to-end protection: CRC-8 SAE J1850 with a data ID, a 4-bit alive counter, health counts.
+
+Layout (every rig frame except SYNC), the convention ``pendulum_rig.dbc`` also declares
+as signals so cantools decodes it:
+
+* byte 0: ``CRC`` = CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF; AUTOSAR
+  ``Crc_CalculateCRC8``) over ``[data_id & 0xFF, data_id >> 8, byte 1, ..., byte DLC-1]``.
+  The 16-bit data ID is per message and never sent, so a frame that lands on the right
+  identifier but was built for another message (or another system) fails the check.
+* low nibble of byte 1: ``ALIVE_COUNTER``, 0..15, +1 per frame, 15 wraps to 0, one counter
+  per transmitter and identifier (AUTOSAR E2E profile 2 counts the same way).
+
+A receiver judges the counter by ``delta = (counter - last) mod 16``: 0 is a repeated
+frame (stale or replayed), 1 is the expected successor, and ``d > 1`` means ``d - 1``
+frames were lost. With the default ``max_delta = 1`` a jump is rejected (and the
+receiver resynchronises on it, so the next frame is accepted); a larger ``max_delta``
+accepts small gaps while still counting them. Sixteen frames lost in a row look like a
+repeat: only a timeout on the receiving side can see that, which is the supervisor's job.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from drivers.protocol import ALIVE_COUNTER_MODULO, MESSAGES
+
+CRC8_POLY = 0x1D
+CRC8_INIT = 0xFF
+CRC8_XOR_OUT = 0xFF
+
+
+def _make_crc8_table(poly: int) -> tuple[int, ...]:
+    """Build the 256-entry table of an MSB-first (non-reflected) CRC-8 with ``poly``."""
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+#: CRC-8 SAE J1850 lookup table: ``crc = CRC8_TABLE[crc ^ byte]`` per input byte.
+CRC8_TABLE: tuple[int, ...] = _make_crc8_table(CRC8_POLY)
+
+
+def crc8(data: bytes | bytearray | memoryview, state: int = CRC8_INIT) -> int:
+    """Compute the CRC-8 SAE J1850 of ``data``.
+
+    Args:
+        data: the bytes to protect.
+        state: running CRC register to start from (``CRC8_INIT`` for a fresh CRC, or the
+            value of :func:`data_id_seed` to prepend a data ID).
+
+    Returns:
+        The final CRC, 0..255, after the xor-out.
+    """
+    table = CRC8_TABLE
+    crc = state
+    for byte in data:
+        crc = table[crc ^ byte]
+    return crc ^ CRC8_XOR_OUT
+
+
+def data_id_seed(data_id: int) -> int:
+    """Return the CRC register after feeding a 16-bit data ID (low byte, then high byte).
+
+    Precomputing it once per message saves two table steps per frame on the hot path.
+
+    Args:
+        data_id: the message's E2E data ID, 0..65535.
+
+    Returns:
+        The CRC register value (before xor-out) to pass as ``state`` to :func:`crc8`.
+
+    Raises:
+        ValueError: if ``data_id`` is outside 0..65535.
+    """
+    if not 0 <= data_id <= 0xFFFF:
+        raise ValueError(f"E2E data_id must be in 0..65535, got {data_id!r}")
+    crc = CRC8_TABLE[CRC8_INIT ^ (data_id & 0xFF)]
+    return CRC8_TABLE[crc ^ (data_id >> 8)]
+
+
+def e2e_crc(seed: int, data: bytes | bytearray | memoryview) -> int:
+    """CRC of a whole protected payload: data ID seed, then bytes 1.. (byte 0 is the CRC).
+
+    Args:
+        seed: :func:`data_id_seed` of the message.
+        data: the full payload, CRC byte included (it is skipped).
+
+    Returns:
+        The CRC that byte 0 must hold, 0..255.
+    """
+    table = CRC8_TABLE
+    crc = seed
+    for byte in data[1:]:
+        crc = table[crc ^ byte]
+    return crc ^ CRC8_XOR_OUT
+
+
+class AliveCounter:
+    """Transmit-side alive counter of one identifier: 0, 1, ..., 15, 0, ..."""
+
+    __slots__ = ("_value",)
+
+    def __init__(self, start: int = 0) -> None:
+        """Start the counter at ``start`` (taken modulo 16)."""
+        self._value = start % ALIVE_COUNTER_MODULO
+
+    def next(self) -> int:
+        """Return the counter for the frame about to be sent and advance it.
+
+        Returns:
+            0..15.
+        """
+        value = self._value
+        self._value = (value + 1) % ALIVE_COUNTER_MODULO
+        return value
+
+    @property
+    def value(self) -> int:
+        """The counter the next frame will carry, 0..15."""
+        return self._value
+
+
+_STREAM_FIELDS = (
+    "good",
+    "rejected",
+    "wrong_dlc",
+    "bad_crc",
+    "repeated_counter",
+    "counter_jumps",
+    "lost_frames",
+    "invalid_value",
+)
+_LINK_FIELDS = ("unknown_id", "bad_frame_type", "ignored", "tx_failed")
+
+
+class StreamHealth:
+    """Receive counts for one message identifier.
+
+    Attributes:
+        good: frames accepted.
+        rejected: frames refused for any of the reasons below (except an accepted jump).
+        wrong_dlc: payload length differs from the DBC's DLC.
+        bad_crc: E2E CRC mismatch (also what garbage bytes of the right length produce).
+        repeated_counter: alive counter equal to the last accepted one (stale or replayed).
+        counter_jumps: alive counter advanced by more than one (a gap; rejected unless
+            the gap is within the receiver's ``max_delta``).
+        lost_frames: sum of the gaps, i.e. how many frames never arrived.
+        invalid_value: CRC and counter good but a field holds a value the DBC forbids.
+    """
+
+    __slots__ = _STREAM_FIELDS
+
+    def __init__(self) -> None:
+        """Start every count at zero."""
+        self.good = 0
+        self.rejected = 0
+        self.wrong_dlc = 0
+        self.bad_crc = 0
+        self.repeated_counter = 0
+        self.counter_jumps = 0
+        self.lost_frames = 0
+        self.invalid_value = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """Return the counts by name."""
+        return {name: getattr(self, name) for name in _STREAM_FIELDS}
+
+
+class LinkHealth:
+    """Receive (and transmit-failure) counts of one bus participant, per message name.
+
+    ``streams`` is keyed by the DBC message name (``"ENCODER"``, ``"DRIVE_STATUS"``, ...);
+    the counts that belong to no known message are on the record itself.
+
+    Attributes:
+        unknown_id: frames whose identifier is not in the DBC.
+        bad_frame_type: extended-identifier, remote, error or CAN FD frames (the rig
+            protocol is classic base frames only).
+        ignored: frames of a known message this receiver does not listen to (not an error).
+        tx_failed: frames the bus refused to send.
+        streams: one :class:`StreamHealth` per message name.
+    """
+
+    __slots__ = (*_LINK_FIELDS, "streams")
+
+    def __init__(self, names: Iterable[str] | None = None) -> None:
+        """Create zero counts for ``names`` (default: every message of the DBC)."""
+        self.unknown_id = 0
+        self.bad_frame_type = 0
+        self.ignored = 0
+        self.tx_failed = 0
+        chosen = [m.name for m in MESSAGES] if names is None else list(names)
+        self.streams: dict[str, StreamHealth] = {name: StreamHealth() for name in chosen}
+
+    def stream(self, name: str) -> StreamHealth:
+        """Return the counts of message ``name``, creating them on first use."""
+        health = self.streams.get(name)
+        if health is None:
+            health = self.streams[name] = StreamHealth()
+        return health
+
+    def total(self, counter: str) -> int:
+        """Sum one :class:`StreamHealth` counter over all messages.
+
+        Raises:
+            ValueError: if ``counter`` is not a StreamHealth field.
+        """
+        if counter not in _STREAM_FIELDS:
+            raise ValueError(f"unknown counter {counter!r}; expected one of {_STREAM_FIELDS}")
+        return sum(getattr(s, counter) for s in self.streams.values())
+
+    @property
+    def good(self) -> int:
+        """Frames accepted, all messages."""
+        return self.total("good")
+
+    @property
+    def rejected(self) -> int:
+        """Frames refused, all messages plus unknown identifiers and bad frame types."""
+        return self.total("rejected") + self.unknown_id + self.bad_frame_type
+
+    def as_dict(self) -> dict[str, int]:
+        """Return a flat snapshot for logs and reports.
+
+        Returns:
+            ``{"unknown_id": .., "bad_frame_type": .., "ignored": .., "tx_failed": ..,
+            "good": total, "rejected": total, "<field>": total per StreamHealth field,
+            "<MESSAGE>.<field>": per message}``.
+        """
+        out = {name: getattr(self, name) for name in _LINK_FIELDS}
+        for field in _STREAM_FIELDS:
+            out[field] = self.total(field)
+        out["rejected"] = self.rejected
+        for name, stream in self.streams.items():
+            for field, value in stream.as_dict().items():
+                out[f"{name}.{field}"] = value
+        return out
+
+    def __repr__(self) -> str:
+        return f"LinkHealth(good={self.good}, rejected={self.rejected})"
+
+
+class E2EReceiverState:
+    """Receive-side E2E check of one protected identifier (CRC, then alive counter).
+
+    It counts into a :class:`StreamHealth` and never raises.
+    """
+
+    __slots__ = ("_last", "health", "max_delta", "seed")
+
+    def __init__(self, data_id: int, health: StreamHealth, max_delta: int = 1) -> None:
+        """Prepare the check.
+
+        Args:
+            data_id: the message's E2E data ID.
+            health: where to count.
+            max_delta: largest counter step still accepted (1..15); steps 2..max_delta are
+                accepted but counted as jumps with their lost frames.
+
+        Raises:
+            ValueError: if ``max_delta`` is outside 1..15 or ``data_id`` outside 0..65535.
+        """
+        if not 1 <= max_delta < ALIVE_COUNTER_MODULO:
+            raise ValueError(f"max_delta must be in 1..15, got {max_delta!r}")
+        self.seed = data_id_seed(data_id)
+        self.health = health
+        self.max_delta = max_delta
+        self._last = -1
+
+    def reset(self) -> None:
+        """Forget the last counter: the next frame with a good CRC is accepted as is.
+
+        Call after a deliberate pause (e.g. a node restart) so it is not counted as loss.
+        """
+        self._last = -1
+
+    def check(self, data: bytes | bytearray) -> bool:
+        """Check CRC and alive counter of a payload of the right length.
+
+        Args:
+            data: the full payload (length already checked by the caller).
+
+        Returns:
+            True if the frame is accepted. Rejections are counted, never raised.
+        """
+        health = self.health
+        if e2e_crc(self.seed, data) != data[0]:
+            health.bad_crc += 1
+            health.rejected += 1
+            return False
+        counter = data[1] & 0x0F
+        last = self._last
+        if last >= 0:
+            delta = (counter - last) % ALIVE_COUNTER_MODULO
+            if delta == 0:
+                # Keep _last: the replayed frame says nothing new about the sequence.
+                health.repeated_counter += 1
+                health.rejected += 1
+                return False
+            if delta > 1:
+                health.counter_jumps += 1
+                health.lost_frames += delta - 1
+                # Resynchronise on the jump so one lost frame costs one rejection, not all.
+                self._last = counter
+                if delta > self.max_delta:
+                    health.rejected += 1
+                    return False
+                return True
+        self._last = counter
+        return True
