@@ -1,0 +1,231 @@
+"""The DBC is loadable by external tools and the Python constants mirror it exactly."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import cantools
+import pytest
+
+from drivers import protocol
+from drivers.frames import FrameTransmitter
+from drivers.protocol import (
+    MESSAGES,
+    DriveFault,
+    DriveState,
+    EncoderStatus,
+    EstopReason,
+    EstopSource,
+    dbc_path,
+)
+
+DB = cantools.database.load_file(str(dbc_path()), strict=True)
+E2E_MESSAGES = [m for m in DB.messages if m.name != "SYNC"]
+ESTOPS = [m for m in DB.messages if m.name.startswith("ESTOP_")]
+
+
+def signal(message_name: str, signal_name: str) -> Any:
+    return DB.get_message_by_name(message_name).get_signal_by_name(signal_name)
+
+
+def test_dbc_is_installed_package_data() -> None:
+    path = dbc_path()
+    assert path.name == "pendulum_rig.dbc" and path.is_file()
+
+
+def test_nodes_and_one_sender_per_message() -> None:
+    assert {n.name for n in DB.nodes} == {"HOST", "SENSOR", "DRIVE", "ESTOP_BUTTON"}
+    node_names = {n.name for n in DB.nodes}
+    for message in DB.messages:
+        assert len(message.senders) == 1, message.name
+        assert message.senders[0] in node_names
+        for sig in message.signals:
+            assert sig.receivers and set(sig.receivers) <= node_names, (message.name, sig.name)
+    # Two nodes must never transmit the same identifier.
+    assert len({m.frame_id for m in DB.messages}) == len(DB.messages)
+
+
+@pytest.mark.parametrize("message", DB.messages, ids=lambda m: m.name)
+def test_classic_base_frames_at_most_8_bytes(message: Any) -> None:
+    assert not message.is_extended_frame
+    assert not message.is_fd
+    assert 0 <= message.frame_id <= 0x7FF
+    assert 1 <= message.length <= 8
+    last_bit = max(s.start + s.length for s in message.signals)
+    assert last_bit <= 8 * message.length
+
+
+@pytest.mark.parametrize("message", E2E_MESSAGES, ids=lambda m: m.name)
+def test_e2e_signals_follow_the_layout_convention(message: Any) -> None:
+    crc = message.get_signal_by_name("CRC")
+    counter = message.get_signal_by_name("ALIVE_COUNTER")
+    assert (crc.start, crc.length, crc.byte_order, crc.is_signed) == (0, 8, "little_endian", False)
+    assert (counter.start, counter.length, counter.byte_order, counter.is_signed) == (
+        8,
+        4,
+        "little_endian",
+        False,
+    )
+    data_id = message.dbc.attributes["E2EDataID"].value
+    assert 0 < data_id <= 0xFFFF
+
+
+def test_e2e_data_ids_are_unique_and_sync_has_none() -> None:
+    ids = [m.dbc.attributes["E2EDataID"].value for m in E2E_MESSAGES]
+    assert len(set(ids)) == len(ids)
+    sync = DB.get_message_by_name("SYNC")
+    assert "E2EDataID" not in sync.dbc.attributes
+    assert [s.name for s in sync.signals] == ["CYCLE"]
+
+
+def test_every_message_and_signal_is_documented_with_range() -> None:
+    assert DB.buses[0].comment and DB.buses[0].baudrate == protocol.BITRATE
+    for message in DB.messages:
+        assert message.comment, message.name
+        for sig in message.signals:
+            assert sig.comment, (message.name, sig.name)
+            assert sig.minimum is not None and sig.maximum is not None
+    units = {
+        ("ENCODER", "ANGLE"): "count",
+        ("ENCODER", "CART_POSITION"): "count",
+        ("CURRENT_CMD", "CURRENT"): "mA",
+        ("DRIVE_STATUS", "CURRENT_MEASURED"): "mA",
+    }
+    for (message_name, signal_name), unit in units.items():
+        assert signal(message_name, signal_name).unit == unit
+
+
+def test_estops_share_one_layout_and_win_arbitration() -> None:
+    def choices(sig: Any) -> tuple[tuple[int, str], ...]:
+        return tuple((int(k), str(v)) for k, v in (sig.choices or {}).items())
+
+    layouts = {
+        tuple((s.name, s.start, s.length, s.is_signed, choices(s)) for s in m.signals)
+        for m in ESTOPS
+    }
+    assert len(layouts) == 1
+    assert {m.name for m in ESTOPS} == {"ESTOP_HOST", "ESTOP_BUTTON", "ESTOP_DRIVE"}
+    others = [m.frame_id for m in DB.messages if m not in ESTOPS]
+    assert max(m.frame_id for m in ESTOPS) < min(others)
+    assert all(m.send_type == "Event" and m.cycle_time is None for m in ESTOPS)
+
+
+def test_protocol_constants_mirror_the_dbc() -> None:
+    assert {m.name for m in MESSAGES} == {m.name for m in DB.messages}
+    for spec in MESSAGES:
+        message = DB.get_message_by_name(spec.name)
+        assert spec.frame_id == message.frame_id
+        assert spec.dlc == message.length
+        assert spec.sender == message.senders[0]
+        attribute = message.dbc.attributes.get("E2EDataID")
+        assert spec.data_id == (None if attribute is None else attribute.value)
+        expected_cycle = None if message.cycle_time is None else message.cycle_time / 1000
+        assert spec.cycle_time_s == expected_cycle
+
+
+def test_field_ranges_mirror_the_dbc() -> None:
+    angle, cart = signal("ENCODER", "ANGLE"), signal("ENCODER", "CART_POSITION")
+    assert (angle.minimum, angle.maximum) == (
+        protocol.ANGLE_COUNTS_MIN,
+        protocol.ANGLE_COUNTS_MAX,
+    )
+    assert (cart.minimum, cart.maximum) == (protocol.CART_COUNTS_MIN, protocol.CART_COUNTS_MAX)
+    for name, sig_name in (("CURRENT_CMD", "CURRENT"), ("DRIVE_STATUS", "CURRENT_MEASURED")):
+        current = signal(name, sig_name)
+        assert (current.minimum, current.maximum) == (
+            protocol.CURRENT_MA_MIN,
+            protocol.CURRENT_MA_MAX,
+        )
+    # The ranges the issue asks for: a 10000 counts/rev encoder, ±0.5 m at 1 µm/count.
+    assert angle.maximum - angle.minimum + 1 >= 10000
+    assert cart.minimum <= -500_000 and cart.maximum >= 500_000
+
+
+def test_enums_mirror_the_value_tables() -> None:
+    def table(message_name: str, signal_name: str) -> dict[int, str]:
+        return {int(k): str(v) for k, v in signal(message_name, signal_name).choices.items()}
+
+    assert table("DRIVE_STATUS", "STATE") == {s.value: s.name for s in DriveState}
+    for message in ESTOPS:
+        assert table(message.name, "SOURCE") == {s.value: s.name for s in EstopSource}
+        assert table(message.name, "REASON") == {r.value: r.name for r in EstopReason}
+    required = {
+        "OPERATOR",
+        "THETA_LIMIT",
+        "CART_LIMIT",
+        "CART_SPEED",
+        "STALE_ENCODER",
+        "E2E_ERRORS",
+        "OVERRUN",
+        "NON_FINITE_OUTPUT",
+        "DRIVE_FAULT",
+        "BUTTON",
+        "WATCHDOG",
+        "OTHER",
+    }
+    assert required <= {r.name for r in EstopReason}
+    required_states = {
+        "SWITCH_ON_DISABLED",
+        "READY_TO_SWITCH_ON",
+        "OPERATION_ENABLED",
+        "QUICK_STOP_ACTIVE",
+        "FAULT",
+    }
+    assert required_states <= {s.name for s in DriveState}
+
+
+def test_bit_flags_mirror_the_one_bit_signals() -> None:
+    for flag in EncoderStatus:
+        sig = signal("ENCODER", flag.name or "")
+        assert (sig.start, sig.length) == (12 + flag.value.bit_length() - 1, 1)
+    for fault in DriveFault:
+        sig = signal("DRIVE_STATUS", f"FAULT_{fault.name}")
+        assert (sig.start, sig.length) == (16 + fault.value.bit_length() - 1, 1)
+    required = {"WATCHDOG", "ESTOP", "OVERCURRENT", "E2E", "INTERNAL"}
+    assert required <= {f.name for f in DriveFault}
+
+
+def test_cantools_decode_command_reads_our_frames() -> None:
+    tx = FrameTransmitter()
+    frames = [
+        tx.encoder(0, 7, -2500, 123_456)[0],
+        tx.drive_status(DriveState.OPERATION_ENABLED, DriveFault.WATCHDOG, -1500)[0],
+        tx.current_cmd(True, False, False, 2000)[0],
+    ]
+    # candump's format, the one `cantools decode` (and most CAN tooling) reads.
+    lines = [
+        f"  vcan0  {m.arbitration_id:03X}   [{m.dlc}]  " + " ".join(f"{b:02X}" for b in m.data)
+        for m in frames
+    ]
+    result = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc_path())],
+        input="\n".join(lines) + "\n",
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    out = result.stdout
+    assert "ENCODER(" in out and "ANGLE: -2500 count" in out and "SYNC_CYCLE: 7" in out
+    assert "STATE: OPERATION_ENABLED" in out and "FAULT_WATCHDOG: 1" in out
+    assert "CURRENT: 2000 mA" in out and "ENABLE: 1" in out
+
+
+def test_drivers_do_not_import_controller_physics_or_bridge() -> None:
+    forbidden = {"controller", "virtual_rig", "hil"}
+    package = Path(protocol.__file__).parent
+    for source in sorted(package.glob("*.py")):
+        tree = ast.parse(source.read_text(), filename=str(source))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                assert name.split(".")[0] not in forbidden, f"{source.name} imports {name}"
