@@ -48,9 +48,11 @@ def _time_receive(batch: int, repeats: int) -> float:
     rx = FrameReceiver(["ENCODER"])
     receive = rx.receive
     samples = []
-    for _ in range(repeats):
+    for repeat in range(repeats):
+        # Continue the counter sequence across batches so no frame looks like a jump.
+        offset = repeat * batch
         start = time.perf_counter_ns()
-        for k in range(batch):
+        for k in range(offset, offset + batch):
             receive(frames[k & 15])
         samples.append((time.perf_counter_ns() - start) / batch / 1000.0)
     if rx.health.rejected:

@@ -11,7 +11,10 @@ from __future__ import annotations
 from enum import IntEnum, IntFlag
 from importlib import resources
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database
 
 #: Control period of the protocol in seconds (SYNC rate 1 kHz).
 CONTROL_PERIOD_S = 0.001
@@ -169,3 +172,18 @@ def dbc_path() -> Path:
         The file system path, for cantools, SavvyCAN or attaching to a log.
     """
     return Path(str(resources.files("drivers").joinpath("pendulum_rig.dbc")))
+
+
+def load_dbc() -> Database:
+    """Load ``pendulum_rig.dbc`` with cantools (strict), for tools, logs and tests.
+
+    cantools is imported here, not at module level, so the hot path never pays for it.
+
+    Returns:
+        The cantools CAN database.
+    """
+    import cantools
+
+    database = cantools.database.load_file(str(dbc_path()), strict=True)
+    assert isinstance(database, cantools.database.can.Database)
+    return database

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import re
 
-import cantools
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers import busload
 from drivers.busload import BUS_LOAD_BUDGET, DEFAULT_SCHEDULE, bus_load, frame_bits
-from drivers.protocol import BITRATE, CONTROL_PERIOD_S, dbc_path
+from drivers.protocol import BITRATE, CONTROL_PERIOD_S, load_dbc
 
-DB = cantools.database.load_file(str(dbc_path()))
+DB = load_dbc()
 RATE_HZ = 1.0 / CONTROL_PERIOD_S
 
 

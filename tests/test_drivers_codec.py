@@ -49,7 +49,10 @@ from drivers.protocol import (
     dbc_path,
 )
 
-DB = cantools.database.load_file(str(dbc_path()))
+# Loaded straight from the file with cantools, independent of drivers' own loader.
+_LOADED = cantools.database.load_file(str(dbc_path()))
+assert isinstance(_LOADED, cantools.database.can.Database)
+DB = _LOADED
 NAMES = [m.name for m in DB.messages]
 ESTOP_NAMES = {"ESTOP_HOST": ESTOP_HOST_ID, "ESTOP_BUTTON": ESTOP_BUTTON_ID}
 ESTOP_NAMES["ESTOP_DRIVE"] = ESTOP_DRIVE_ID

@@ -21,20 +21,29 @@ from drivers.protocol import (
     EstopReason,
     EstopSource,
     dbc_path,
+    load_dbc,
 )
 
-DB = cantools.database.load_file(str(dbc_path()), strict=True)
+DB = load_dbc()
 E2E_MESSAGES = [m for m in DB.messages if m.name != "SYNC"]
 ESTOPS = [m for m in DB.messages if m.name.startswith("ESTOP_")]
+
+
+def attributes(message: Any) -> dict[str, Any]:
+    assert message.dbc is not None, message.name
+    return dict(message.dbc.attributes)
 
 
 def signal(message_name: str, signal_name: str) -> Any:
     return DB.get_message_by_name(message_name).get_signal_by_name(signal_name)
 
 
-def test_dbc_is_installed_package_data() -> None:
+def test_dbc_is_installed_package_data_and_loads_strictly() -> None:
     path = dbc_path()
     assert path.name == "pendulum_rig.dbc" and path.is_file()
+    plain = cantools.database.load_file(str(path), strict=True)
+    assert isinstance(plain, cantools.database.can.Database)
+    assert [m.name for m in plain.messages] == [m.name for m in DB.messages]
 
 
 def test_nodes_and_one_sender_per_message() -> None:
@@ -70,15 +79,15 @@ def test_e2e_signals_follow_the_layout_convention(message: Any) -> None:
         "little_endian",
         False,
     )
-    data_id = message.dbc.attributes["E2EDataID"].value
+    data_id = attributes(message)["E2EDataID"].value
     assert 0 < data_id <= 0xFFFF
 
 
 def test_e2e_data_ids_are_unique_and_sync_has_none() -> None:
-    ids = [m.dbc.attributes["E2EDataID"].value for m in E2E_MESSAGES]
+    ids = [attributes(m)["E2EDataID"].value for m in E2E_MESSAGES]
     assert len(set(ids)) == len(ids)
     sync = DB.get_message_by_name("SYNC")
-    assert "E2EDataID" not in sync.dbc.attributes
+    assert "E2EDataID" not in attributes(sync)
     assert [s.name for s in sync.signals] == ["CYCLE"]
 
 
@@ -121,7 +130,7 @@ def test_protocol_constants_mirror_the_dbc() -> None:
         assert spec.frame_id == message.frame_id
         assert spec.dlc == message.length
         assert spec.sender == message.senders[0]
-        attribute = message.dbc.attributes.get("E2EDataID")
+        attribute = attributes(message).get("E2EDataID")
         assert spec.data_id == (None if attribute is None else attribute.value)
         expected_cycle = None if message.cycle_time is None else message.cycle_time / 1000
         assert spec.cycle_time_s == expected_cycle

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.codec import DriveStatusFrame, EncoderFrame, encode_drive_status
+from drivers.codec import DriveStatusFrame, EncoderFrame, EstopFrame, encode_drive_status
 from drivers.e2e import (
     CRC8_TABLE,
     AliveCounter,
@@ -111,7 +111,9 @@ def test_good_stream_is_accepted_and_counted() -> None:
     frames = encoder_frames(40)  # more than 16: crosses the counter wrap twice
     decoded = [rx.receive(m) for m in frames]
     assert all(isinstance(f, EncoderFrame) for f in decoded)
-    assert [f.angle_counts for f in decoded if f is not None] == [100 + k for k in range(40)]
+    assert [f.angle_counts for f in decoded if isinstance(f, EncoderFrame)] == [
+        100 + k for k in range(40)
+    ]
     health = rx.health.stream("ENCODER")
     assert health.good == 40
     assert health.rejected == 0
@@ -265,7 +267,7 @@ def test_estop_with_unknown_reason_is_still_accepted() -> None:
     msg, clamped = tx.estop(ESTOP_BUTTON_ID, 200)
     assert not clamped
     frame = FrameReceiver().receive(msg)
-    assert frame is not None and frame[3] == 200
+    assert isinstance(frame, EstopFrame) and frame.reason == 200
 
 
 def test_sync_has_no_e2e_but_a_dlc_check() -> None:

@@ -1,0 +1,24 @@
+"""The codec benchmark runs and reports every operation (no timing assertions)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from drivers.bench import codec_timings
+
+MESSAGES = ["sync", "encoder", "current_cmd", "drive_status", "estop"]
+
+
+def test_codec_timings_reports_every_encode_and_decode() -> None:
+    timings = codec_timings(batch=20, repeats=3)
+    expected = {f"{op}_{m}" for op in ("encode", "decode") for m in MESSAGES}
+    expected.add("receive_encoder")
+    assert set(timings) == expected
+    assert all(math.isfinite(v) and v > 0 for v in timings.values())
+
+
+def test_codec_timings_refuses_empty_batches() -> None:
+    with pytest.raises(ValueError, match="batch and repeats"):
+        codec_timings(batch=0)

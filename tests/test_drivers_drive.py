@@ -1,0 +1,302 @@
+"""The rig DriveAdapter over a python-can virtual bus, with a rig-side peer that decodes."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from drivers.adapters import DRIVE_ADAPTERS, create_drive
+from drivers.codec import CurrentCmdFrame
+from drivers.drive import SAFE_COMMAND, DriveAdapter, DriveCommand
+from drivers.e2e import data_id_seed, e2e_crc
+from drivers.frames import FrameReceiver, FrameTransmitter, make_message
+from drivers.protocol import (
+    CURRENT_CMD_ID,
+    DRIVE_STATUS_DATA_ID,
+    DRIVE_STATUS_ID,
+    ENCODER_ID,
+    DriveFault,
+    DriveState,
+)
+from drivers.rig_drive import PROTOCOL_CURRENT_LIMIT_A, RigDriveAdapter
+
+_channels = itertools.count()
+
+
+class FakeClock:
+    """A clock the test moves by hand (lockstep style): nothing here reads wall time."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class Rig:
+    """Both ends of one virtual bus: the host's adapter and a rig-side drive peer."""
+
+    def __init__(self, request: pytest.FixtureRequest, **options: object) -> None:
+        channel = f"drivers-drive-{request.node.name}-{next(_channels)}"
+        self.host_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.rig_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.clock = FakeClock()
+        self.drive = RigDriveAdapter(self.host_bus, clock=self.clock, **options)  # type: ignore[arg-type]
+        self.rig_rx = FrameReceiver(["CURRENT_CMD"])
+        self.rig_tx = FrameTransmitter()
+
+    def command_seen_by_drive(self) -> CurrentCmdFrame:
+        msg = self.rig_bus.recv(timeout=1.0)
+        assert msg is not None, "the adapter sent nothing"
+        assert msg.arbitration_id == CURRENT_CMD_ID and not msg.is_extended_id
+        frame = self.rig_rx.receive(msg)
+        assert isinstance(frame, CurrentCmdFrame), self.rig_rx.health.as_dict()
+        return frame
+
+    def report(self, state: int, faults: int = 0, current_mA: int = 0) -> bool:
+        msg, clamped = self.rig_tx.drive_status(state, faults, current_mA)
+        assert not clamped
+        self.rig_bus.send(msg)
+        return self.deliver()
+
+    def deliver(self) -> bool:
+        received = self.host_bus.recv(timeout=1.0)
+        assert received is not None
+        return self.drive.on_frame(received)
+
+    def shutdown(self) -> None:
+        self.host_bus.shutdown()
+        self.rig_bus.shutdown()
+
+
+@pytest.fixture
+def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    setup = Rig(request)
+    yield setup
+    setup.shutdown()
+
+
+def bits(frame: CurrentCmdFrame) -> tuple[bool, bool, bool, int]:
+    return (frame.enable, frame.quick_stop, frame.fault_reset, frame.current_mA)
+
+
+def test_enable_command_quick_stop_disable_sequence(rig: Rig) -> None:
+    drive = rig.drive
+    assert drive.disable()
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert drive.enable()
+    assert bits(rig.command_seen_by_drive()) == (True, False, False, 0)
+    result = drive.command_current(1.5)
+    assert result.sent and not result.clamped and result.current_mA == 1500
+    assert bits(rig.command_seen_by_drive()) == (True, False, False, 1500)
+    assert drive.command_current(-0.25).current_mA == -250
+    assert bits(rig.command_seen_by_drive()) == (True, False, False, -250)
+    assert drive.quick_stop()
+    assert bits(rig.command_seen_by_drive()) == (False, True, False, 0)
+    # Quick stop persists: later commands keep it and carry no current.
+    assert drive.command_current(2.0).current_mA == 0
+    assert bits(rig.command_seen_by_drive()) == (False, True, False, 0)
+    assert drive.disable()
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert drive.last_command == SAFE_COMMAND
+    # Every frame was accepted by the drive side: consecutive alive counters, good CRCs.
+    health = rig.rig_rx.health.stream("CURRENT_CMD")
+    assert (health.good, health.rejected) == (7, 0)
+
+
+def test_fault_reset_is_a_single_edge(rig: Rig) -> None:
+    assert rig.drive.fault_reset()
+    assert bits(rig.command_seen_by_drive()) == (False, False, True, 0)
+    rig.drive.command_current(0.0)
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+
+
+def test_no_current_while_disabled(rig: Rig) -> None:
+    result = rig.drive.command_current(3.0)
+    assert result.sent and not result.clamped and result.current_mA == 0
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+
+
+@pytest.mark.parametrize(
+    ("amps", "expected_mA"),
+    [
+        (math.nan, 0),
+        (math.inf, 5000),
+        (-math.inf, -5000),
+        (5.0004, 5000),
+        (7.5, 5000),
+        (-1e9, -5000),
+    ],
+)
+def test_current_is_limited_and_flagged_never_raised(
+    request: pytest.FixtureRequest, amps: float, expected_mA: int
+) -> None:
+    setup = Rig(request, current_limit_A=5.0)
+    try:
+        setup.drive.enable()
+        setup.command_seen_by_drive()
+        result = setup.drive.command_current(amps)
+        assert result.current_mA == expected_mA
+        assert result.clamped == (not (math.isfinite(amps) and abs(amps) <= 5.0005))
+        assert setup.command_seen_by_drive().current_mA == expected_mA
+    finally:
+        setup.shutdown()
+
+
+def test_status_follows_reports_with_age_and_freshness(rig: Rig) -> None:
+    before = rig.drive.status()
+    assert before.reports == 0 and not before.fresh and before.age_s == math.inf
+    assert rig.report(DriveState.OPERATION_ENABLED, 0, 1480)
+    status = rig.drive.status()
+    assert status.state == DriveState.OPERATION_ENABLED
+    assert status.faults == DriveFault(0)
+    assert status.current_A == pytest.approx(1.48)
+    assert status.fresh and status.age_s == 0.0 and status.operation_enabled
+    assert not status.faulted
+    rig.clock.now += 0.030
+    assert rig.drive.status().fresh
+    rig.clock.now += 0.010  # 40 ms since the report: more than 3.5 periods
+    stale = rig.drive.status()
+    assert not stale.fresh and stale.age_s == pytest.approx(0.040)
+    assert not stale.operation_enabled
+    assert rig.report(DriveState.FAULT, DriveFault.WATCHDOG | DriveFault.ESTOP, 0)
+    faulted = rig.drive.status()
+    assert faulted.faulted and faulted.faults == DriveFault.WATCHDOG | DriveFault.ESTOP
+    assert faulted.reports == 2 and faulted.fresh
+
+
+def test_bad_status_frames_are_counted_not_raised(rig: Rig) -> None:
+    assert rig.report(DriveState.READY_TO_SWITCH_ON, 0, 10)
+    good = rig.drive.status()
+    health = rig.drive.health.stream("DRIVE_STATUS")
+
+    # Bad CRC.
+    msg, _ = rig.rig_tx.drive_status(DriveState.FAULT, 0xFF, 999)
+    corrupted = bytearray(msg.data)
+    corrupted[3] ^= 0x80
+    rig.rig_bus.send(make_message(DRIVE_STATUS_ID, bytes(corrupted)))
+    assert not rig.deliver()
+    assert health.bad_crc == 1
+    # Wrong DLC.
+    rig.rig_bus.send(make_message(DRIVE_STATUS_ID, bytes(msg.data[:4])))
+    assert not rig.deliver()
+    assert health.wrong_dlc == 1
+    # Repeated counter: replay the last good frame's counter with a valid CRC.
+    replay = bytearray(5)
+    replay[1] = (0 & 0x0F) | (DriveState.FAULT << 4)  # counter 0 was the accepted one
+    replay[0] = e2e_crc(data_id_seed(DRIVE_STATUS_DATA_ID), replay)
+    rig.rig_bus.send(make_message(DRIVE_STATUS_ID, bytes(replay)))
+    assert not rig.deliver()
+    assert health.repeated_counter == 1
+    # Invalid state value with a valid CRC and the next counter.
+    invalid = bytearray(5)
+    invalid[1] = 1 | (12 << 4)
+    invalid[0] = e2e_crc(data_id_seed(DRIVE_STATUS_DATA_ID), invalid)
+    rig.rig_bus.send(make_message(DRIVE_STATUS_ID, bytes(invalid)))
+    assert not rig.deliver()
+    assert health.invalid_value == 1
+    # Garbage on an unknown identifier and an extended frame.
+    rig.rig_bus.send(make_message(0x6A5, b"\xde\xad\xbe\xef"))
+    assert not rig.deliver()
+    rig.rig_bus.send(can.Message(arbitration_id=DRIVE_STATUS_ID, data=msg.data))
+    assert not rig.deliver()
+    assert rig.drive.health.unknown_id == 1
+    assert rig.drive.health.bad_frame_type == 1
+
+    after = rig.drive.status()
+    assert (after.state, after.current_A, after.reports) == (
+        good.state,
+        good.current_A,
+        good.reports,
+    )
+    assert health.good == 1 and health.rejected == 4
+
+
+def test_other_rig_frames_are_ignored(rig: Rig) -> None:
+    msg, _ = rig.rig_tx.encoder(0, 1, 2, 3)
+    assert msg.arbitration_id == ENCODER_ID
+    assert not rig.drive.on_frame(msg)
+    assert rig.drive.health.ignored == 1 and rig.drive.health.rejected == 0
+
+
+def test_safe_command_survives_a_dead_bus(rig: Rig) -> None:
+    rig.host_bus.shutdown()  # sending now raises CanOperationError inside python-can
+    assert rig.drive.disable() is False
+    result = rig.drive.command_current(1.0)
+    assert result.sent is False
+    assert rig.drive.health.tx_failed == 2
+
+
+def test_counter_advances_even_when_a_send_fails(request: pytest.FixtureRequest) -> None:
+    setup = Rig(request)
+    try:
+        setup.drive.disable()
+        assert setup.command_seen_by_drive().counter == 0
+        real_send = setup.host_bus.send
+
+        def failing_send(msg: can.Message, timeout: float | None = None) -> None:
+            raise can.CanOperationError("tx queue full")
+
+        setup.host_bus.send = failing_send  # type: ignore[method-assign]
+        assert not setup.drive.disable()
+        setup.host_bus.send = real_send  # type: ignore[method-assign]
+        assert setup.drive.disable()
+        msg = setup.rig_bus.recv(timeout=1.0)
+        assert msg is not None and msg.data[1] & 0x0F == 2  # counter 1 was never sent
+        # The drive side sees the gap: one frame lost, the jump rejected by default.
+        assert setup.rig_rx.receive(msg) is None
+        health = setup.rig_rx.health.stream("CURRENT_CMD")
+        assert (health.counter_jumps, health.lost_frames) == (1, 1)
+    finally:
+        setup.shutdown()
+
+
+def test_bad_adapter_options_raise_value_error(rig: Rig) -> None:
+    for options in (
+        {"current_limit_A": 0.0},
+        {"current_limit_A": math.nan},
+        {"current_limit_A": PROTOCOL_CURRENT_LIMIT_A + 1},
+        {"stale_after_s": -1.0},
+        {"max_delta": 0},
+    ):
+        with pytest.raises(ValueError):
+            RigDriveAdapter(rig.host_bus, **options)
+
+
+def test_create_drive_by_config_name(rig: Rig) -> None:
+    assert "rig" in DRIVE_ADAPTERS
+    drive = create_drive("rig", rig.host_bus, current_limit_A=2.0)
+    assert isinstance(drive, RigDriveAdapter) and drive.current_limit_A == 2.0
+    with pytest.raises(ValueError, match="unknown drive protocol 'canopen'"):
+        create_drive("canopen", rig.host_bus)
+
+
+def test_the_contract_is_small_enough_for_a_second_protocol() -> None:
+    """A minimal in-memory implementation: two hooks are all a protocol has to write."""
+
+    class Recording(DriveAdapter):
+        def __init__(self) -> None:
+            super().__init__(current_limit_A=1.0, stale_after_s=1.0, clock=lambda: 0.0)
+            self.sent: list[DriveCommand] = []
+
+        def _write(self, command: DriveCommand) -> bool:
+            self.sent.append(command)
+            return True
+
+        def _parse(self, msg: can.Message) -> None:
+            return None
+
+    drive = Recording()
+    drive.enable()
+    drive.command_current(3.0)
+    drive.quick_stop()
+    assert drive.sent == [
+        DriveCommand(True, False, False, 0),
+        DriveCommand(True, False, False, 1000),
+        DriveCommand(False, True, False, 0),
+    ]
+    assert sorted(DriveAdapter.__abstractmethods__) == ["_parse", "_write"]
