@@ -14,7 +14,9 @@ A receiver judges the counter by ``delta = (counter - last) mod 16``: 0 is a rep
 frame (stale or replayed), 1 is the expected successor, and ``d > 1`` means ``d - 1``
 frames were lost. With the default ``max_delta = 1`` a jump is rejected (and the
 receiver resynchronises on it, so the next frame is accepted); a larger ``max_delta``
-accepts small gaps while still counting them. Sixteen frames lost in a row look like a
+accepts small gaps while still counting them. The e-stop frames are events, so their
+receivers accept any step but a repeat (``max_delta = 15``): a stop is never ignored
+because an earlier stop was lost or the sender restarted. Sixteen frames lost in a row look like a
 repeat: only a timeout on the receiving side can see that, which is the supervisor's job.
 """
 

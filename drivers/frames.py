@@ -6,7 +6,8 @@ checks, in this order, and counts the first failure in its :class:`LinkHealth`:
 1. frame type (classic base data frame; extended, remote, error and FD frames are refused),
 2. identifier (in the DBC, and one this receiver listens to),
 3. payload length (the DBC's DLC),
-4. E2E CRC, then the alive counter (not for SYNC),
+4. E2E CRC, then the alive counter (not for SYNC; on the ESTOP_* event frames a gap is
+   counted but does not refuse the stop),
 5. field values the DBC forbids (DRIVE_STATUS.STATE above 7).
 
 A refused frame gives None; nothing on this path raises, whatever the bytes.
@@ -34,6 +35,7 @@ from drivers.codec import (
 )
 from drivers.e2e import AliveCounter, E2EReceiverState, LinkHealth, StreamHealth
 from drivers.protocol import (
+    ALIVE_COUNTER_MODULO,
     CURRENT_CMD_ID,
     DRIVE_STATUS_ID,
     ENCODER_ID,
@@ -124,6 +126,7 @@ class FrameReceiver:
         *,
         health: LinkHealth | None = None,
         max_delta: int = 1,
+        event_max_delta: int = ALIVE_COUNTER_MODULO - 1,
     ) -> None:
         """Listen to some or all messages.
 
@@ -131,12 +134,15 @@ class FrameReceiver:
             names: DBC message names to accept (default: all). Frames of other known
                 messages are counted as ``ignored``, not as errors.
             health: where to count (default: a new :class:`LinkHealth` for ``names``).
-            max_delta: largest alive-counter step accepted; see
+            max_delta: largest alive-counter step accepted on cyclic messages; see
                 :class:`drivers.e2e.E2EReceiverState`.
+            event_max_delta: the same for event messages (ESTOP_*). The default, 15,
+                accepts any step but a repeat (gaps are still counted): a stop must not
+                be ignored because an earlier one was lost or its sender restarted.
 
         Raises:
-            ValueError: if a name is not a message of the DBC, or ``max_delta`` is
-                outside 1..15.
+            ValueError: if a name is not a message of the DBC, or ``max_delta`` or
+                ``event_max_delta`` is outside 1..15.
         """
         chosen = [m.name for m in MESSAGES] if names is None else list(names)
         unknown = [n for n in chosen if n not in MESSAGES_BY_NAME]
@@ -149,10 +155,11 @@ class FrameReceiver:
         for name in chosen:
             spec = MESSAGES_BY_NAME[name]
             stream_health = self.health.stream(name)
+            delta = max_delta if spec.cycle_time_s is not None else event_max_delta
             e2e = (
                 None
                 if spec.data_id is None
-                else E2EReceiverState(spec.data_id, stream_health, max_delta)
+                else E2EReceiverState(spec.data_id, stream_health, delta)
             )
             self._streams[spec.frame_id] = _Stream(
                 name,

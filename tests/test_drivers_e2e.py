@@ -25,6 +25,7 @@ from drivers.protocol import (
     ENCODER_DATA_ID,
     ENCODER_ID,
     ESTOP_BUTTON_ID,
+    ESTOP_HOST_ID,
     MESSAGES,
     MESSAGES_BY_ID,
     SYNC_ID,
@@ -375,3 +376,34 @@ def test_drive_status_decode_keeps_raw_fields() -> None:
     frame = FrameReceiver().receive(msg)
     assert isinstance(frame, DriveStatusFrame)
     assert (frame.state, frame.faults, frame.current_mA) == (7, 0b1010_0001, -1234)
+
+
+def test_estop_after_a_gap_or_sender_restart_is_accepted_but_counted() -> None:
+    rx = FrameReceiver()
+    button = FrameTransmitter()
+    first = button.estop(ESTOP_BUTTON_ID, 10)[0]
+    for _ in range(4):  # four presses the host never saw
+        button.estop(ESTOP_BUTTON_ID, 10)
+    after_gap = button.estop(ESTOP_BUTTON_ID, 10)[0]
+    assert rx.receive(first) is not None
+    assert rx.receive(after_gap) is not None
+    restarted = FrameTransmitter().estop(ESTOP_BUTTON_ID, 10)[0]  # counter back to 0
+    assert rx.receive(restarted) is not None
+    health = rx.health.stream("ESTOP_BUTTON")
+    assert (health.good, health.rejected, health.counter_jumps) == (3, 0, 2)
+    assert health.lost_frames == 4 + 10  # 0 → 5 lost 4; 5 → 0 looks like 10 lost
+    # An exact replay is still refused, and so is a bad CRC.
+    assert rx.receive(restarted) is None
+    corrupted = bytearray(restarted.data)
+    corrupted[2] ^= 0x01
+    assert rx.receive(make_message(ESTOP_BUTTON_ID, bytes(corrupted))) is None
+    assert (health.repeated_counter, health.bad_crc) == (1, 1)
+
+
+def test_event_streams_can_be_made_strict() -> None:
+    rx = FrameReceiver(["ESTOP_HOST"], event_max_delta=1)
+    tx = FrameTransmitter()
+    frames = [tx.estop(ESTOP_HOST_ID, 1)[0] for _ in range(3)]
+    assert rx.receive(frames[0]) is not None
+    assert rx.receive(frames[2]) is None
+    assert rx.health.stream("ESTOP_HOST").counter_jumps == 1
