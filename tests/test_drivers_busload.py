@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 from hypothesis import given
@@ -137,3 +138,9 @@ def test_documented_figures_match_bus_load(where: str) -> None:
     every_period = bus_load(RATE_HZ, BITRATE, [(dlc, 1.0) for dlc, _ in schedule])
     assert f"{100 * every_period:.1f} %" in text
     assert "100 Hz" in text
+
+
+def test_readme_states_the_same_figure() -> None:
+    readme = (Path(__file__).parents[1] / "drivers" / "README.md").read_text()
+    load = bus_load(RATE_HZ, BITRATE, schedule_from_dbc())
+    assert f"**{percent(load)} %**" in readme

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -238,3 +239,23 @@ def test_drivers_do_not_import_controller_physics_or_bridge() -> None:
                 continue
             for name in names:
                 assert name.split(".")[0] not in forbidden, f"{source.name} imports {name}"
+
+
+def test_readme_message_table_matches_the_dbc() -> None:
+    readme = (Path(__file__).parents[1] / "drivers" / "README.md").read_text()
+    rows = re.findall(
+        r"^\| ([A-Z_]+) \| 0x([0-9A-F]{3}) \| (\d) \| ([A-Z_]+) \| ([^|]+) \|", readme, re.M
+    )
+    assert {row[0] for row in rows} == {m.name for m in DB.messages}
+    for name, frame_id, dlc, sender, rate in rows:
+        message = DB.get_message_by_name(name)
+        assert (int(frame_id, 16), int(dlc), sender) == (
+            message.frame_id,
+            message.length,
+            message.senders[0],
+        )
+        if message.cycle_time is None:
+            assert rate.strip() == "event"
+        else:
+            hz = 1000 // message.cycle_time
+            assert rate.strip().startswith("1 kHz" if hz == 1000 else f"{hz} Hz")
