@@ -146,9 +146,13 @@ class DriveAdapter(ABC):
         self._enable = False
         self._quick_stop = False
         self._last_command = SAFE_COMMAND
-        self._feedback = DriveFeedback(DriveState.NOT_READY_TO_SWITCH_ON, DriveFault(0), 0)
-        self._feedback_time = -math.inf
-        self._reports = 0
+        # (feedback, receive time, reports) in one tuple: replacing it is a single atomic
+        # store, so status() read from another thread never mixes two reports.
+        self._latest: tuple[DriveFeedback, float, int] = (
+            DriveFeedback(DriveState.NOT_READY_TO_SWITCH_ON, DriveFault(0), 0),
+            -math.inf,
+            0,
+        )
 
     # -- protocol hooks -------------------------------------------------------------
 
@@ -272,20 +276,18 @@ class DriveAdapter(ABC):
         feedback = self._parse(msg)
         if feedback is None:
             return False
-        self._feedback = feedback
-        self._feedback_time = self._clock()
-        self._reports += 1
+        self._latest = (feedback, self._clock(), self._latest[2] + 1)
         return True
 
     def status(self) -> DriveStatus:
         """Return the latest report with its age by the adapter's clock."""
-        age = self._clock() - self._feedback_time
-        feedback = self._feedback
+        feedback, received_at, reports = self._latest
+        age = self._clock() - received_at
         return DriveStatus(
             state=feedback.state,
             faults=feedback.faults,
             current_A=mA_to_amps(feedback.current_mA),
             age_s=age,
             fresh=age <= self.stale_after_s,
-            reports=self._reports,
+            reports=reports,
         )
