@@ -1,0 +1,223 @@
+"""The rig profile as frozen dataclasses (SI units throughout).
+
+A profile says what the virtual rig *is*: its masses, friction, drive, track and
+sensors. ``loader.py`` builds one from a TOML file and validates every field; code
+that needs a variant (a test that switches friction off, say) uses
+``dataclasses.replace`` on a loaded profile, and ``__post_init__`` re-checks the
+invariants that tie fields together.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+ActuatorModel = Literal["ideal", "current_loop"]
+
+
+def _require(ok: bool, message: str) -> None:
+    """Reject an inconsistent profile built in code (files get richer errors in loader.py)."""
+    if not ok:
+        raise ValueError(message)
+
+
+@dataclass(frozen=True, slots=True)
+class MechanicsParams:
+    """Rigid-body parameters of the cart-pole.
+
+    Attributes:
+        m_c: cart mass (including the motor's moving part), kg.
+        m_p: pole mass, kg; the pole is a uniform rod.
+        L: pole half length, pivot to centre of mass, m. Inertia about the pivot is
+            (4/3) m_p L².
+        g: gravitational acceleration, m/s².
+    """
+
+    m_c: float
+    m_p: float
+    L: float
+    g: float
+
+    def __post_init__(self) -> None:
+        for name in ("m_c", "m_p", "L", "g"):
+            _require(0.0 < getattr(self, name) < math.inf, f"MechanicsParams.{name} must be > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class FrictionParams:
+    """Friction on the cart and at the pivot.
+
+    Attributes:
+        cart_viscous: cart viscous coefficient, N·s/m.
+        cart_coulomb: cart Coulomb (dry) friction level F_c, N.
+        coulomb_v_eps: velocity scale of the smoothed Coulomb law
+            F_c·tanh(v / v_eps), m/s. Below |v| ≈ v_eps the dry friction acts like a
+            stiff viscous term, so a force below F_c lets the cart creep at
+            v_eps·atanh(F / F_c) instead of sticking exactly.
+        pivot_viscous: pivot viscous coefficient, N·m·s/rad.
+    """
+
+    cart_viscous: float
+    cart_coulomb: float
+    coulomb_v_eps: float
+    pivot_viscous: float
+
+    def __post_init__(self) -> None:
+        for name in ("cart_viscous", "cart_coulomb", "pivot_viscous"):
+            _require(0.0 <= getattr(self, name) < math.inf, f"FrictionParams.{name} must be >= 0")
+        _require(self.coulomb_v_eps > 0.0, "FrictionParams.coulomb_v_eps must be > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorParams:
+    """The linear motor and its drive's current loop.
+
+    ``model = "ideal"``: force = K_f · i_cmd exactly, no lag, no limits (``tau`` is 0
+    and the limits are infinite). ``model = "current_loop"``: first-order current
+    loop with a peak clamp and an I²t thermal fold-back (see
+    ``virtual_rig.actuator.CurrentLoopDrive``).
+
+    Attributes:
+        model: ``"ideal"`` or ``"current_loop"``.
+        K_f: force constant, N/A.
+        tau: current-loop time constant, s (0 for the ideal actuator).
+        i_peak: peak current, A; the command is clamped to ±i_peak.
+        i_cont: continuous (RMS) current, A; the fold-back level.
+        i2t_peak_time: how long i_peak can be held from cold before fold-back, s.
+            Fixes the I²t budget (i_peak² − i_cont²)·i2t_peak_time, A²·s.
+        i2t_release_fraction: once folded back, the peak limit returns when the
+            accumulated I²t has fallen to this fraction of the budget (0 ≤ f < 1).
+    """
+
+    model: ActuatorModel
+    K_f: float
+    tau: float = 0.0
+    i_peak: float = math.inf
+    i_cont: float = math.inf
+    i2t_peak_time: float = math.inf
+    i2t_release_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        _require(0.0 < self.K_f < math.inf, "ActuatorParams.K_f must be > 0")
+        if self.model == "ideal":
+            _require(
+                self.tau == 0.0 and math.isinf(self.i_peak) and math.isinf(self.i_cont),
+                "an ideal actuator has tau = 0 and no current limits",
+            )
+        else:
+            _require(self.model == "current_loop", f"unknown actuator model {self.model!r}")
+            _require(self.tau >= 0.0, "ActuatorParams.tau must be >= 0")
+            _require(0.0 < self.i_cont <= self.i_peak < math.inf, "need 0 < i_cont <= i_peak")
+            _require(0.0 < self.i2t_peak_time < math.inf, "need 0 < i2t_peak_time < inf")
+            _require(0.0 <= self.i2t_release_fraction < 1.0, "need 0 <= release fraction < 1")
+
+    @property
+    def i2t_budget(self) -> float:
+        """I²t budget above the continuous level, A²·s (infinite for the ideal model)."""
+        if self.model == "ideal":
+            return math.inf
+        return (self.i_peak**2 - self.i_cont**2) * self.i2t_peak_time
+
+
+@dataclass(frozen=True, slots=True)
+class TrackParams:
+    """The track and its end stops.
+
+    Attributes:
+        end_stops: whether the track has end stops at all.
+        x_max: end-stop position from track centre, m (inf without end stops). The
+            stops touch the cart when |x_c| = x_max.
+        k_stop: end-stop contact stiffness, N/m.
+        c_stop: end-stop contact damping, N·s/m. The contact force is the
+            spring-damper force, clipped so that a stop only ever pushes.
+    """
+
+    end_stops: bool
+    x_max: float = math.inf
+    k_stop: float = 0.0
+    c_stop: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.end_stops:
+            _require(
+                0.0 < self.x_max < math.inf and self.k_stop > 0.0 and self.c_stop >= 0.0,
+                "end stops need 0 < x_max < inf, k_stop > 0, c_stop >= 0",
+            )
+        else:
+            _require(math.isinf(self.x_max), "a track without end stops has x_max = inf")
+
+
+@dataclass(frozen=True, slots=True)
+class SensorParams:
+    """Encoders, as the encoder node will emulate them (only loaded and checked here).
+
+    Counts are what the encoders would put on the bus: ``count = sign · value ·
+    resolution + offset`` (before quantisation and noise), so ``drivers/`` calibration
+    has a sign and an offset to undo, as on the real rig.
+
+    Attributes:
+        quantise: round to whole counts (False: report the exact value).
+        counts_per_rev: pendulum encoder counts per revolution (after quadrature).
+        counts_per_m: cart encoder counts per metre.
+        angle_sign: +1 if counts grow with the paper's θ, −1 if they fall.
+        position_sign: +1 if counts grow with x_c, −1 if they fall.
+        angle_offset_counts: pendulum count at θ = 0 (upright).
+        position_offset_counts: cart count at x_c = 0 (track centre).
+        angle_noise_std_counts: white noise on the pendulum reading, counts (1σ).
+        position_noise_std_counts: white noise on the cart reading, counts (1σ).
+        reply_latency: time from SYNC to the encoder frame, s; the sample is taken
+            at the SYNC.
+    """
+
+    quantise: bool
+    counts_per_rev: int
+    counts_per_m: float
+    angle_sign: int
+    position_sign: int
+    angle_offset_counts: int
+    position_offset_counts: int
+    angle_noise_std_counts: float
+    position_noise_std_counts: float
+    reply_latency: float
+
+
+@dataclass(frozen=True, slots=True)
+class IntegratorParams:
+    """How the plant integrates.
+
+    Attributes:
+        max_substep: longest fixed RK4 sub-step, s. ``step(period, ...)`` uses
+            ceil(period / max_substep) equal sub-steps.
+        contact_steps_per_period: during end-stop contact each sub-step is cut so
+            that the contact oscillation (2π/ω_stop) spans at least this many steps.
+    """
+
+    max_substep: float
+    contact_steps_per_period: int = 60
+
+    def __post_init__(self) -> None:
+        _require(0.0 < self.max_substep < math.inf, "IntegratorParams.max_substep must be > 0")
+        _require(self.contact_steps_per_period >= 8, "contact_steps_per_period must be >= 8")
+
+
+@dataclass(frozen=True, slots=True)
+class RigProfile:
+    """A complete description of one virtual rig.
+
+    Attributes:
+        name: short name (``paper``, ``rig``, ...).
+        description: one line for humans and logs.
+        source: where it was loaded from (file path), or ``"<code>"``.
+        mechanics, friction, actuator, track, sensors, integrator: the sections.
+    """
+
+    name: str
+    description: str
+    mechanics: MechanicsParams
+    friction: FrictionParams
+    actuator: ActuatorParams
+    track: TrackParams
+    sensors: SensorParams
+    integrator: IntegratorParams
+    source: str = field(default="<code>")
