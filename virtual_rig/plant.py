@@ -34,12 +34,16 @@ The paper's scenario disturbances are generalised accelerations and are added to
 
 End stops
 ---------
-With penetration p = |x_c| − x_max > 0 a stop pushes back with the spring-damper force
-k p + c ṗ, clipped at zero so that a stop never pulls (the damper would otherwise
-hold a separating cart). The contact oscillates at ω ≈ sqrt(k / m_eff), where the
-effective mass the stop feels is m_t − (3/4) m_p cos²θ >= m_c + m_p/4, so it is stiff:
-only sub-steps that start within |ẋ_c|·2h + 1 mm of a stop are cut into pieces of
-h_c = 2π / (N·max(ω, c/m_eff)) (N = ``contact_steps_per_period``). Free-flight
+With penetration p = |x_c| − x_max > 0 a stop pushes back with the Hunt–Crossley force
+k p (1 + λ ṗ), clipped at zero so that a stop never pulls. Unlike a linear
+spring-damper k p + c ṗ, whose damper force jumps to c·ṗ at touch-down, this force is
+continuous at p = 0, so RK4 keeps its order through the impact (a linear damper cost
+~1 % in rebound speed at any practical step). The contact oscillates at
+ω0 = sqrt(k / m_eff), where the effective mass the stop feels is
+m_t − (3/4) m_p cos²θ >= m_c + m_p/4, and damps at a rate λ k p / m_eff that grows with
+penetration; both are stiff. Only sub-steps that start within |ẋ_c|·2h + 1 mm of a
+stop are cut into pieces of h_c = 2π / (N·max(ω0, λ k p̂ / m_eff)), with p̂ the
+penetration the sub-step can reach and N = ``contact_steps_per_period``. Free-flight
 sub-steps pay one comparison for this. The 1 mm margin covers accelerations up to
 8000 m/s² at h = 0.5 ms; the drive can produce ~110 m/s².
 
@@ -127,7 +131,7 @@ def make_accelerations(
     has_coulomb = F_c > 0.0
     inv_veps = 1.0 / fr.coulomb_v_eps
     has_stops = tr.end_stops
-    x_max, k_stop, c_stop = tr.x_max, tr.k_stop, tr.c_stop
+    x_max, k_stop, lam = tr.x_max, tr.k_stop, tr.stop_damping
     F_ext_fn, F_ext = _split_input(cart_force)
     tq_fn, tq = _split_input(pole_torque)
     has_scn = scenario is not None
@@ -150,11 +154,11 @@ def make_accelerations(
             r_x -= F_c * tanh(v * inv_veps)
         if has_stops:
             if x > x_max:
-                push = k_stop * (x - x_max) + c_stop * v
+                push = k_stop * (x - x_max) * (1.0 + lam * v)
                 if push > 0.0:
                     r_x -= push
             elif x < -x_max:
-                push = k_stop * (-x_max - x) - c_stop * v
+                push = k_stop * (-x_max - x) * (1.0 - lam * v)
                 if push > 0.0:
                     r_x += push
         if F_ext_fn is not None:
@@ -204,13 +208,10 @@ class CartPolePlant:
         mech, tr = profile.mechanics, profile.track
         self._x_max = tr.x_max
         self._k_stop = tr.k_stop
-        if tr.end_stops:
-            m_eff = mech.m_c + 0.25 * mech.m_p
-            rate = max(math.sqrt(tr.k_stop / m_eff), tr.c_stop / m_eff)
-            steps = profile.integrator.contact_steps_per_period
-            self.contact_substep = 2.0 * math.pi / (steps * rate)
-        else:
-            self.contact_substep = math.inf
+        m_eff = mech.m_c + 0.25 * mech.m_p  # the least mass the cart can present to a stop
+        self._omega_stop = math.sqrt(tr.k_stop / m_eff)  # rad/s (0 without stops)
+        self._damp_rate_per_m = tr.stop_damping * tr.k_stop / m_eff  # 1/s per m of p
+        self._contact_angle = 2.0 * math.pi / profile.integrator.contact_steps_per_period
         self._cart_force: ExternalInput = 0.0
         self._pole_torque: ExternalInput = 0.0
         self._scenario: PaperScenario | None = None
@@ -370,10 +371,12 @@ class CartPolePlant:
     def _contact_substep(
         self, acc: AccelFn, t: float, h: float, F: float, th: float, om: float, x: float, v: float
     ) -> tuple[float, float, float, float, bool]:
-        """One sub-step near or in contact, cut into pieces of at most ``contact_substep``."""
-        m = max(1, math.ceil(h / self.contact_substep - 1e-9))
-        hc = h / m
+        """One sub-step near or in contact, cut into pieces short enough for the stop."""
         x_max = self._x_max
+        reachable = abs(x) - x_max + abs(v) * h
+        rate = max(self._omega_stop, self._damp_rate_per_m * max(reachable, 0.0))
+        m = max(1, math.ceil(h * rate / self._contact_angle - 1e-9))
+        hc = h / m
         touched = False
         for j in range(m):
             th, om, x, v = rk4_step(acc, t + j * hc, hc, F, th, om, x, v)

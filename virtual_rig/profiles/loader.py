@@ -265,7 +265,7 @@ class _Validator:
         if not self._bool(sec, n, "end_stops"):
             self._no_extra(sec, n, ("end_stops",))
             return TrackParams(end_stops=False)
-        self._no_extra(sec, n, ("end_stops", "x_max", "k_stop", "c_stop"))
+        self._no_extra(sec, n, ("end_stops", "x_max", "k_stop", "stop_damping"))
         return TrackParams(
             end_stops=True,
             x_max=self._positive(sec, n, "x_max", "m, end-stop position from track centre"),
@@ -276,7 +276,13 @@ class _Validator:
                 lambda v: 1e3 <= v <= 1e9,
                 "must be between 1e3 and 1e9 (N/m)",
             ),
-            c_stop=self._nonneg(sec, n, "c_stop", "N·s/m"),
+            stop_damping=self._float(
+                sec,
+                n,
+                "stop_damping",
+                lambda v: 0.0 <= v <= 100.0,
+                "must be between 0 and 100 (s/m, Hunt–Crossley λ)",
+            ),
         )
 
     def sensors(self, sec: Mapping[str, Any]) -> SensorParams:

@@ -129,20 +129,24 @@ class TrackParams:
         x_max: end-stop position from track centre, m (inf without end stops). The
             stops touch the cart when |x_c| = x_max.
         k_stop: end-stop contact stiffness, N/m.
-        c_stop: end-stop contact damping, N·s/m. The contact force is the
-            spring-damper force, clipped so that a stop only ever pushes.
+        stop_damping: Hunt–Crossley damping λ of the stops, s/m. With penetration
+            p >= 0 the stop pushes with k_stop·p·(1 + λ·ṗ), clipped at zero so that a
+            stop never pulls. The damping grows with penetration, so the force is
+            continuous at touch-down; the coefficient of restitution is about
+            1 − (2/3)·λ·v_impact for small losses (Marhefka & Orin's approximation),
+            i.e. slow knocks bounce and fast crashes are absorbed.
     """
 
     end_stops: bool
     x_max: float = math.inf
     k_stop: float = 0.0
-    c_stop: float = 0.0
+    stop_damping: float = 0.0
 
     def __post_init__(self) -> None:
         if self.end_stops:
             _require(
-                0.0 < self.x_max < math.inf and self.k_stop > 0.0 and self.c_stop >= 0.0,
-                "end stops need 0 < x_max < inf, k_stop > 0, c_stop >= 0",
+                0.0 < self.x_max < math.inf and self.k_stop > 0.0 and self.stop_damping >= 0.0,
+                "end stops need 0 < x_max < inf, k_stop > 0, stop_damping >= 0",
             )
         else:
             _require(math.isinf(self.x_max), "a track without end stops has x_max = inf")
@@ -189,8 +193,9 @@ class IntegratorParams:
     Attributes:
         max_substep: longest fixed RK4 sub-step, s. ``step(period, ...)`` uses
             ceil(period / max_substep) equal sub-steps.
-        contact_steps_per_period: during end-stop contact each sub-step is cut so
-            that the contact oscillation (2π/ω_stop) spans at least this many steps.
+        contact_steps_per_period: near an end stop each sub-step is cut so that one
+            period of the contact oscillation, 2π/ω_stop, spans at least this many
+            steps (and likewise 2π over the stop's damping rate).
     """
 
     max_substep: float
