@@ -103,3 +103,16 @@ def test_bad_arguments_are_rejected() -> None:
     plant = CartPolePlant(RIG)
     with pytest.raises(ValueError, match="theta = nan"):
         plant.reset(theta=math.nan)
+
+
+def test_explicit_substep_count_equals_the_matching_max_substep() -> None:
+    a = CartPolePlant(RIG)
+    b = CartPolePlant(RIG, max_substep=1e-3 / 4)
+    for p in (a, b):
+        p.reset(theta=0.3, v=0.1)
+    for k in range(300):
+        a.step(1e-3, _command(k), substeps=4)
+        b.step(1e-3, _command(k))
+    assert a.q == b.q
+    with pytest.raises(ValueError, match="substeps"):
+        a.step(1e-3, 0.0, substeps=0)

@@ -27,7 +27,7 @@ Lagrange's equations d/dt ∂T/∂q̇ − ∂T/∂q + ∂V/∂q = Q give M(q) q�
 where F = K_f·i is the motor force, b_p the pivot viscous coefficient, b_c and F_c the
 cart's viscous and (smoothed) Coulomb friction, F_stop the end-stop contact force and
 F_ext, τ_ext the external disturbance inputs. (The θ̇ẋ_c terms of the θ row cancel.)
-det M = m_p L² ((4/3) m_t − m_p cos²θ) >= m_p L² (m_c + m_p/3) > 0, so the closed-form
+det M = m_p L² ((4/3) m_t − m_p cos²θ) >= m_p L² ((4/3) m_c + m_p/3) > 0, so the closed-form
 2×2 solve never divides by zero. A positive F gives θ̈ > 0, as the paper's (34) says.
 The paper's scenario disturbances are generalised accelerations and are added to
 θ̈ and ẍ_c after the solve (see ``virtual_rig.disturbance``).
@@ -37,8 +37,9 @@ End stops
 With penetration p = |x_c| − x_max > 0 a stop pushes back with the Hunt–Crossley force
 k p (1 + λ ṗ), clipped at zero so that a stop never pulls. Unlike a linear
 spring-damper k p + c ṗ, whose damper force jumps to c·ṗ at touch-down, this force is
-continuous at p = 0, so RK4 keeps its order through the impact (a linear damper cost
-~1 % in rebound speed at any practical step). The contact oscillates at
+continuous at p = 0, so RK4 keeps its order through the impact (with a linear damper
+the rebound speed was still 0.7 % off at 60 steps per contact period; with this law it
+is within 2e-5). The contact oscillates at
 ω0 = sqrt(k / m_eff), where the effective mass the stop feels is
 m_t − (3/4) m_p cos²θ >= m_c + m_p/4, and damps at a rate λ k p / m_eff that grows with
 penetration; both are stiff. Only sub-steps that start within |ẋ_c|·2h + 1 mm of a
@@ -51,11 +52,14 @@ Integration
 -----------
 Fixed-step classical RK4 on (θ, θ̇, x_c, ẋ_c), plain floats. The motor current is
 solved exactly per sub-step by the actuator (``virtual_rig.actuator``) and enters as
-the constant force K_f·ī, ī being the exact mean current over the sub-step. With
-the default h = 0.5 ms and pendulum frequencies of a few rad/s the RK4 error is far
-below the encoder resolution; the stiffest free-flight term is the Coulomb
-smoothing, F_c/(v_eps·m) = 400 1/s for the ``rig`` profile, i.e. h·λ = 0.2, well
-inside RK4's stability region (2.78).
+the constant force K_f·ī, ī being the exact mean current over the sub-step: the
+impulse is exact, only its timing inside the sub-step is approximated. With the
+default h = 0.5 ms (two sub-steps per 1 ms period) and pendulum frequencies of a few
+rad/s the RK4 error is far below the encoder resolution: for the ``rig`` profile under
+a varying command the state after 0.5 s is within 1e-5 (rad/s, m/s) of a 1/64 ms
+reference, the current transient's timing being the largest part. The stiffest
+free-flight term is the Coulomb smoothing, F_c/(v_eps·m) ≈ 400 1/s for ``rig``, i.e.
+h·λ = 0.2, well inside RK4's stability region (2.78).
 """
 
 from __future__ import annotations
@@ -319,14 +323,19 @@ class CartPolePlant:
         """Latch a new motor current command, A (held until the next one)."""
         self.actuator.set_command(i_cmd)
 
-    def step(self, period: float, i_cmd: float) -> None:
+    def step(self, period: float, i_cmd: float, substeps: int | None = None) -> None:
         """Latch ``i_cmd`` (A) and advance exactly one control period (s).
 
-        Uses ceil(period / max_substep) equal RK4 sub-steps (locally refined near the
-        end stops).
+        Args:
+            period: control period, s.
+            i_cmd: motor current command, A, held for the period.
+            substeps: number of equal RK4 sub-steps; default ceil(period / max_substep).
+                Sub-steps near an end stop are refined further, locally.
         """
+        if substeps is not None and substeps < 1:
+            raise ValueError(f"substeps = {substeps!r}: need at least 1")
         self.actuator.set_command(i_cmd)
-        self._advance(period)
+        self._advance(period, substeps)
 
     def advance_to(self, t: float) -> None:
         """Integrate with the latched command up to plant time t (s), in equal sub-steps
@@ -339,12 +348,12 @@ class CartPolePlant:
             raise ValueError(f"advance_to({t!r}): the plant is already at t = {self._t!r} s")
         self._advance(t - self._t)
 
-    def _advance(self, duration: float) -> None:
+    def _advance(self, duration: float, substeps: int | None = None) -> None:
         if not duration > 0.0:
             if duration == 0.0:
                 return
             raise ValueError(f"cannot advance by {duration!r} s")
-        n = max(1, math.ceil(duration / self.max_substep - 1e-9))
+        n = substeps or max(1, math.ceil(duration / self.max_substep - 1e-9))
         h = duration / n
         t0 = self._t
         th, om, x, v = self._th, self._om, self._x, self._v
@@ -353,15 +362,17 @@ class CartPolePlant:
         K_f = self.actuator.K_f
         x_max = self._x_max
         reach = 2.0 * h
+        margin = _NEAR_CONTACT_MARGIN
+        rk4 = rk4_step
         contact = False
         for k in range(n):
             F = K_f * advance_drive(h)
             tk = t0 + k * h
-            if x_max - abs(x) < reach * abs(v) + _NEAR_CONTACT_MARGIN:
+            if x_max - abs(x) < reach * abs(v) + margin:
                 th, om, x, v, touched = self._contact_substep(acc, tk, h, F, th, om, x, v)
                 contact = contact or touched
             else:
-                th, om, x, v = rk4_step(acc, tk, h, F, th, om, x, v)
+                th, om, x, v = rk4(acc, tk, h, F, th, om, x, v)
                 # Only an acceleration far beyond the margin's reach could land here.
                 contact = contact or abs(x) > x_max
         self._th, self._om, self._x, self._v = th, om, x, v
