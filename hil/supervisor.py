@@ -1,0 +1,463 @@
+"""The safety supervisor: startup procedure, trips, e-stop latch (DESIGN.md, "Safety").
+
+States, each named in the log::
+
+    DISCONNECTED → CHECKING → WAIT_CAPTURE → ARMING → RUNNING → STOPPED
+                      └───────────┴────────────┴─────────┴──→ ESTOP (latched)
+
+The supervisor is pure logic: the loop feeds it one :class:`Observation` per cycle and
+executes the :class:`Decision` it returns. It never touches the bus or a clock.
+
+* CHECKING: frames arrive (bus up), the drive reports, disabled and fault-free; the
+  encoder answered every SYNC; no new link errors; readings plausible (cart inside its
+  soft limits and still, encoder status clean). All of it for ``check_time``.
+* WAIT_CAPTURE (only once the operator asked to arm, or ``auto_arm``): the pendulum held
+  inside ``capture_window`` and nearly still for ``capture_hold``.
+* ARMING: request enable and wait (``enable_timeout``) for the drive to report operation
+  enabled; then reset the estimators from the measurement and ramp the current limit from
+  ``ramp_start_fraction`` to full over ``ramp_time`` while the controller runs.
+* RUNNING: the controller has the full current limit.
+* STOPPED: a controlled stop (end of run, operator stop): zero current, drive disabled.
+* ESTOP: zero current, drive disabled, ESTOP_HOST sent every cycle; latched until the
+  operator resets, and a reset goes back to CHECKING, never straight to motion.
+
+Trips. While the drive may be enabled (ARMING, RUNNING), any of these sends ESTOP in the
+cycle that detects it: |θ| beyond ``theta_balance``; the cart beyond ``cart_soft_limit``
+or faster than ``cart_speed_limit``; no valid encoder frame for more than
+``stale_periods``; more than ``e2e_max_errors`` link errors in the last ``e2e_window``
+cycles; an overrun streak of ``overrun_streak`` cycles, or more than
+``overrun_window_max`` overruns in the last ``overrun_window`` cycles (after
+``overrun_grace``); a non-finite controller output; a drive fault, or the drive leaving
+operation enabled. An ESTOP frame from any node trips in every state. Before arming the
+drive is disabled, so a failed check only holds the startup in CHECKING, with the reason
+in the log.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+from enum import Enum
+from typing import NamedTuple
+
+from drivers.protocol import EstopReason
+
+
+class State(Enum):
+    """Supervisor states (DESIGN.md)."""
+
+    DISCONNECTED = "DISCONNECTED"
+    CHECKING = "CHECKING"
+    WAIT_CAPTURE = "WAIT_CAPTURE"
+    ARMING = "ARMING"
+    RUNNING = "RUNNING"
+    STOPPED = "STOPPED"
+    ESTOP = "ESTOP"
+
+
+#: States in which the drive may be enabled (motion trips apply).
+ACTIVE = frozenset({State.ARMING, State.RUNNING})
+
+
+class Trip(Enum):
+    """Why the supervisor stopped; each maps onto the DBC's ESTOP reason."""
+
+    THETA_LIMIT = EstopReason.THETA_LIMIT
+    CART_LIMIT = EstopReason.CART_LIMIT
+    CART_SPEED = EstopReason.CART_SPEED
+    STALE_ENCODER = EstopReason.STALE_ENCODER
+    E2E_ERRORS = EstopReason.E2E_ERRORS
+    OVERRUN = EstopReason.OVERRUN
+    NON_FINITE_OUTPUT = EstopReason.NON_FINITE_OUTPUT
+    DRIVE_FAULT = EstopReason.DRIVE_FAULT
+    ESTOP_FRAME = EstopReason.BUTTON
+    OPERATOR = EstopReason.OPERATOR
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorConfig:
+    """Limits and timings of the startup and safety procedure (SI units; times in s).
+
+    Attributes:
+        period: control period.
+        theta_balance: |θ| beyond this trips while active, rad.
+        capture_window: |θ| must be inside this to arm, rad.
+        capture_rate: |θ̇| must be below this to arm ("nearly still"), rad/s.
+        capture_hold: how long the pendulum must be held captured.
+        cart_soft_limit: |x| beyond this trips while active (and fails CHECKING), m.
+        cart_speed_limit: |ẋ| beyond this trips while active, m/s.
+        check_rate: |ẋ| must be below this in CHECKING (cart at rest), m/s.
+        stale_periods: more periods than this without a valid encoder frame trips.
+        e2e_window, e2e_max_errors: link-error rate trip (cycles, count).
+        overrun_grace: no overrun trip during this long after the loop starts.
+        overrun_streak: this many consecutive overrun cycles trip.
+        overrun_window, overrun_window_max: more than max overruns in window cycles trip.
+        check_time: how long every CHECKING condition must hold.
+        enable_timeout: how long ARMING waits for the drive to report operation enabled.
+        ramp_time: current-limit ramp in ARMING.
+        ramp_start_fraction: the ramp's start, as a fraction of ``current_limit``.
+        current_limit: full current limit, A.
+        auto_arm: go from CHECKING to WAIT_CAPTURE without an operator request.
+    """
+
+    period: float = 1e-3
+    theta_balance: float = 0.35
+    capture_window: float = 0.05
+    capture_rate: float = 0.2
+    capture_hold: float = 0.5
+    cart_soft_limit: float = 0.3
+    cart_speed_limit: float = 1.5
+    check_rate: float = 0.05
+    stale_periods: int = 3
+    e2e_window: int = 1000
+    e2e_max_errors: int = 10
+    overrun_grace: float = 0.5
+    overrun_streak: int = 5
+    overrun_window: int = 1000
+    overrun_window_max: int = 10
+    check_time: float = 0.2
+    enable_timeout: float = 0.1
+    ramp_time: float = 0.5
+    ramp_start_fraction: float = 0.2
+    current_limit: float = 2.4
+    auto_arm: bool = False
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type in ("bool", bool):
+                if not isinstance(v, bool):
+                    raise ValueError(f"supervisor.{f.name} = {v!r}: must be true or false")
+                continue
+            if f.type in ("int", int):
+                if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                    raise ValueError(f"supervisor.{f.name} = {v!r}: must be an integer >= 1")
+                continue
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    and v >= 0):
+                raise ValueError(f"supervisor.{f.name} = {v!r}: must be a finite number >= 0")
+        for name in ("period", "theta_balance", "capture_window", "cart_soft_limit",
+                     "cart_speed_limit", "current_limit"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"supervisor.{name} = {getattr(self, name)!r}: must be > 0")
+        if not 0 < self.ramp_start_fraction <= 1:
+            raise ValueError(
+                f"supervisor.ramp_start_fraction = {self.ramp_start_fraction!r}: must be in (0, 1]"
+            )
+        if self.capture_window > self.theta_balance:
+            raise ValueError(
+                f"supervisor.capture_window = {self.capture_window} rad is wider than"
+                f" theta_balance = {self.theta_balance} rad: arming would trip at once"
+            )
+        if self.e2e_max_errors > self.e2e_window or self.overrun_window_max > self.overrun_window:
+            raise ValueError("supervisor: a *_max count cannot exceed its window")
+
+
+class Observation(NamedTuple):
+    """What the loop saw this cycle (SI units).
+
+    Attributes:
+        t: loop time since start, s.
+        encoder_ok: a valid ENCODER frame answered this cycle's SYNC.
+        encoder_status: the encoder's status bits (0 = clean).
+        theta, x: measured angle (rad) and cart position (m).
+        theta_dot, x_dot: rate estimates (rad/s, m/s).
+        link_errors: cumulative count of refused frames (all reasons).
+        overrun: this cycle overran its period.
+        drive_seen: a valid drive status has been received and is fresh.
+        drive_enabled: the drive reports operation enabled.
+        drive_fault: the drive reports a fault (state FAULT or fault bits).
+        estop_frame: an ESTOP frame from another node arrived (its reason) or None.
+        output_finite: the controller's output this cycle is finite (True if none ran).
+    """
+
+    t: float
+    encoder_ok: bool
+    encoder_status: int
+    theta: float
+    x: float
+    theta_dot: float
+    x_dot: float
+    link_errors: int
+    overrun: bool
+    drive_seen: bool
+    drive_enabled: bool
+    drive_fault: bool
+    estop_frame: int | None
+    output_finite: bool
+
+
+class Decision(NamedTuple):
+    """What the loop must do this cycle.
+
+    Attributes:
+        state: the state after this cycle.
+        enable: request the drive enabled.
+        use_controller: the command comes from the controller (else 0 A).
+        current_limit: the limit in force, A (ramped in ARMING, 0 when not active).
+        estop: send ESTOP_HOST with this reason this cycle, or None.
+        fault_reset: pulse the drive's fault reset this cycle.
+        reset_controller: reset the controller from this cycle's measurement first.
+    """
+
+    state: State
+    enable: bool
+    use_controller: bool
+    current_limit: float
+    estop: EstopReason | None
+    fault_reset: bool
+    reset_controller: bool
+
+
+class Event(NamedTuple):
+    """A state change or trip, for the log: level is a foxglove.Log level (1-5)."""
+
+    t: float
+    level: int
+    state: State
+    message: str
+
+
+INFO, WARNING, ERROR = 2, 3, 4
+
+
+class Supervisor:
+    """The state machine. Feed :meth:`step` once per cycle; drain :attr:`events`."""
+
+    def __init__(self, config: SupervisorConfig) -> None:
+        self.config = config
+        self.state = State.DISCONNECTED
+        self.trip: Trip | None = None
+        self.trip_detail = ""
+        self.events: list[Event] = []
+        self._arm_requested = config.auto_arm
+        self._stop_requested = False
+        self._reset_requested = False
+        self._since = 0.0  # when the current state (or sub-phase) began
+        self._cond_since: float | None = None  # start of the current "conditions hold" run
+        self._ramp_start: float | None = None
+        self._t_start: float | None = None
+        self._link_hist: deque[int] = deque(maxlen=config.e2e_window + 1)
+        self._overruns: deque[bool] = deque(maxlen=config.overrun_window)
+        self._overrun_count = 0
+        self._streak = 0
+        self._stale = 0
+        self._why_not = ""
+        self._capture_t: float | None = None
+        self._estop_reason = EstopReason.OTHER
+
+    # -- operator actions -------------------------------------------------------------
+    def request_arm(self) -> None:
+        """Operator: proceed from CHECKING to WAIT_CAPTURE once the checks pass."""
+        self._arm_requested = True
+
+    def request_stop(self) -> None:
+        """Operator or end of run: a controlled stop at the next cycle."""
+        self._stop_requested = True
+
+    def request_reset(self) -> None:
+        """Operator: clear a latched ESTOP (or a STOPPED run) and start over at CHECKING.
+
+        It never restarts motion by itself: the startup procedure runs again, and arming
+        needs ``auto_arm`` or a new :meth:`request_arm`.
+        """
+        self._reset_requested = True
+
+    def trip_now(self, trip: Trip, detail: str, t: float) -> Decision:
+        """Latch ESTOP immediately (exceptions, signals). Returns the ESTOP decision."""
+        self._enter_estop(trip, detail, t)
+        return self._decide(t, reset_controller=False, fault_reset=False)
+
+    # -- the per-cycle step -----------------------------------------------------------
+    def step(self, o: Observation) -> Decision:
+        """Judge one cycle and return what the loop must do."""
+        cfg = self.config
+        t = o.t
+        if self._t_start is None:
+            self._t_start = t
+            self._enter(State.CHECKING, t, "supervisor started")
+        self._track(o)
+        fault_reset = False
+        reset_controller = False
+        state = self.state
+
+        if o.estop_frame is not None and state is not State.ESTOP:
+            try:
+                reason = EstopReason(o.estop_frame)
+            except ValueError:
+                reason = EstopReason.OTHER
+            self._enter_estop(Trip.ESTOP_FRAME, f"ESTOP frame from another node, reason"
+                              f" {reason.name}", t, reason)
+            return self._decide(t, False, False)
+
+        if state is State.ESTOP or state is State.STOPPED:
+            if self._reset_requested:
+                self._reset_requested = False
+                self.trip = None
+                self.trip_detail = ""
+                self._arm_requested = cfg.auto_arm
+                self._stop_requested = False
+                fault_reset = True
+                self._enter(State.CHECKING, t, "operator reset")
+            return self._decide(t, reset_controller, fault_reset)
+
+        if self._stop_requested:
+            self._stop_requested = False
+            self._enter(State.STOPPED, t, "controlled stop")
+            return self._decide(t, False, False)
+
+        if state in ACTIVE:
+            trip = self._active_trip(o)
+            if trip is not None:
+                self._enter_estop(*trip, t)
+                return self._decide(t, False, False)
+            if state is State.ARMING:
+                if self._ramp_start is None:
+                    if o.drive_enabled:
+                        self._ramp_start = t
+                        reset_controller = True
+                        self._event(t, INFO, "drive enabled; estimators reset; ramping limit")
+                    elif t - self._since > cfg.enable_timeout:
+                        self._enter_estop(Trip.DRIVE_FAULT,
+                                          "drive did not report operation enabled within"
+                                          f" {cfg.enable_timeout} s", t)
+                        return self._decide(t, False, False)
+                elif t - self._ramp_start >= cfg.ramp_time:
+                    self._enter(State.RUNNING, t, "current limit at full; running")
+            return self._decide(t, reset_controller, fault_reset)
+
+        # CHECKING and WAIT_CAPTURE: the drive is disabled; failures hold the startup.
+        why = self._check_failure(o)
+        if why:
+            if state is State.WAIT_CAPTURE:
+                self._enter(State.CHECKING, t, f"check failed: {why}", WARNING)
+            elif why != self._why_not:
+                self._event(t, INFO, f"checking: waiting for {why}")
+            self._why_not = why
+            self._cond_since = None
+            return self._decide(t, False, False)
+        self._why_not = ""
+        if state is State.CHECKING:
+            if self._held(t, cfg.check_time) and self._arm_requested:
+                self._enter(State.WAIT_CAPTURE, t, "checks passed; waiting for capture")
+            return self._decide(t, False, False)
+        # WAIT_CAPTURE
+        captured = abs(o.theta) <= cfg.capture_window and abs(o.theta_dot) <= cfg.capture_rate
+        if not captured:
+            self._cond_since = t  # restart the hold (the checks still hold)
+            self._capture_t = None
+            return self._decide(t, False, False)
+        if self._capture_t is None:
+            self._capture_t = t
+        if t - self._capture_t >= cfg.capture_hold:
+            self._capture_t = None
+            self._ramp_start = None
+            self._enter(State.ARMING, t, "pendulum captured; arming")
+            return self._decide(t, False, False)
+        return self._decide(t, False, False)
+
+    # -- helpers ----------------------------------------------------------------------
+    def _track(self, o: Observation) -> None:
+        self._stale = 0 if o.encoder_ok else self._stale + 1
+        self._link_hist.append(o.link_errors)
+        if len(self._overruns) == self._overruns.maxlen and self._overruns[0]:
+            self._overrun_count -= 1
+        self._overruns.append(o.overrun)
+        self._overrun_count += o.overrun
+        self._streak = self._streak + 1 if o.overrun else 0
+
+    def _link_errors_in_window(self) -> int:
+        h = self._link_hist
+        return h[-1] - h[0] if h else 0
+
+    def _active_trip(self, o: Observation) -> tuple[Trip, str] | None:
+        cfg = self.config
+        if self._stale > cfg.stale_periods:
+            return Trip.STALE_ENCODER, f"no valid encoder frame for {self._stale} periods"
+        if self._link_errors_in_window() > cfg.e2e_max_errors:
+            return (Trip.E2E_ERRORS, f"{self._link_errors_in_window()} link errors in the last"
+                    f" {cfg.e2e_window} cycles")
+        if o.drive_fault:
+            return Trip.DRIVE_FAULT, "drive reports a fault"
+        if self.state is State.RUNNING and not o.drive_enabled:
+            return Trip.DRIVE_FAULT, "drive left operation enabled"
+        if not o.output_finite:
+            return Trip.NON_FINITE_OUTPUT, "controller output is not finite"
+        if self._stale == 0:
+            if abs(o.theta) > cfg.theta_balance:
+                return Trip.THETA_LIMIT, f"|theta| = {abs(o.theta):.3f} rad > {cfg.theta_balance}"
+            if abs(o.x) > cfg.cart_soft_limit:
+                return Trip.CART_LIMIT, f"|x| = {abs(o.x):.3f} m > {cfg.cart_soft_limit}"
+            if abs(o.x_dot) > cfg.cart_speed_limit:
+                return (Trip.CART_SPEED,
+                        f"|x_dot| = {abs(o.x_dot):.3f} m/s > {cfg.cart_speed_limit}")
+        assert self._t_start is not None
+        if o.t - self._t_start >= cfg.overrun_grace:
+            if self._streak >= cfg.overrun_streak:
+                return Trip.OVERRUN, f"{self._streak} consecutive overruns"
+            if self._overrun_count > cfg.overrun_window_max:
+                return (Trip.OVERRUN, f"{self._overrun_count} overruns in the last"
+                        f" {cfg.overrun_window} cycles")
+        return None
+
+    def _check_failure(self, o: Observation) -> str:
+        cfg = self.config
+        if not o.encoder_ok:
+            return "the encoder to answer every SYNC"
+        if o.encoder_status:
+            return f"a clean encoder status (bits {o.encoder_status:#x})"
+        if not o.drive_seen:
+            return "a fresh drive status"
+        if o.drive_fault:
+            return "the drive fault to be cleared (operator reset)"
+        if o.drive_enabled:
+            return "the drive to be disabled"
+        if len(self._link_hist) > 1 and self._link_hist[-1] != self._link_hist[-2]:
+            return "a clean link (frames were refused)"
+        if abs(o.x) > cfg.cart_soft_limit:
+            return f"the cart inside its soft limit (|x| = {abs(o.x):.3f} m)"
+        if abs(o.x_dot) > cfg.check_rate:
+            return "the cart at rest"
+        if not (math.isfinite(o.theta) and math.isfinite(o.x)):
+            return "plausible readings"
+        return ""
+
+    def _held(self, t: float, duration: float) -> bool:
+        if self._cond_since is None:
+            self._cond_since = t
+        return t - self._cond_since >= duration
+
+    def _limit(self, t: float) -> float:
+        cfg = self.config
+        if self.state is State.RUNNING:
+            return cfg.current_limit
+        if self.state is State.ARMING and self._ramp_start is not None:
+            frac = cfg.ramp_start_fraction + (1 - cfg.ramp_start_fraction) * min(
+                1.0, (t - self._ramp_start) / cfg.ramp_time if cfg.ramp_time > 0 else 1.0)
+            return cfg.current_limit * frac
+        return 0.0
+
+    def _decide(self, t: float, reset_controller: bool, fault_reset: bool) -> Decision:
+        s = self.state
+        enable = s in ACTIVE
+        use = s is State.RUNNING or (s is State.ARMING and self._ramp_start is not None)
+        estop = self._estop_reason if s is State.ESTOP else None
+        return Decision(s, enable, use, self._limit(t) if use else 0.0, estop, fault_reset,
+                        reset_controller)
+
+    def _enter(self, state: State, t: float, why: str, level: int = INFO) -> None:
+        self.state = state
+        self._since = t
+        self._cond_since = None
+        self._event(t, level, f"{state.value}: {why}")
+
+    def _enter_estop(self, trip: Trip, detail: str, t: float,
+                     reason: EstopReason | None = None) -> None:
+        self.trip = trip
+        self._estop_reason = trip.value if reason is None else reason
+        self.trip_detail = detail
+        self._enter(State.ESTOP, t, f"trip {trip.name}: {detail}", ERROR)
+
+    def _event(self, t: float, level: int, message: str) -> None:
+        self.events.append(Event(t, level, self.state, message))
