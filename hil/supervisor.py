@@ -126,6 +126,8 @@ class SupervisorConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name in _POSITIVE and not (isinstance(v, int | float) and v > 0):
+                raise ValueError(f"supervisor.{f.name} = {v!r}: must be a finite number > 0")
             if f.type in ("bool", bool):
                 if not isinstance(v, bool):
                     raise ValueError(f"supervisor.{f.name} = {v!r}: must be true or false")
@@ -137,10 +139,6 @@ class SupervisorConfig:
             if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
                     and v >= 0):
                 raise ValueError(f"supervisor.{f.name} = {v!r}: must be a finite number >= 0")
-        for name in ("period", "theta_balance", "capture_window", "cart_soft_limit",
-                     "cart_speed_limit", "current_limit"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"supervisor.{name} = {getattr(self, name)!r}: must be > 0")
         if not 0 < self.ramp_start_fraction <= 1:
             raise ValueError(
                 f"supervisor.ramp_start_fraction = {self.ramp_start_fraction!r}: must be in (0, 1]"
@@ -152,6 +150,10 @@ class SupervisorConfig:
             )
         if self.e2e_max_errors > self.e2e_window or self.overrun_window_max > self.overrun_window:
             raise ValueError("supervisor: a *_max count cannot exceed its window")
+
+
+_POSITIVE = frozenset({"period", "theta_balance", "capture_window", "cart_soft_limit",
+                       "cart_speed_limit", "current_limit"})
 
 
 class Observation(NamedTuple):

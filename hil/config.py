@@ -1,0 +1,371 @@
+"""Run configuration: TOML files (stdlib ``tomllib``), validated on load.
+
+A configuration is a handful of sections, each a frozen dataclass. Every error a user
+can hit names the file, the ``[section] key``, the bad value and what is allowed::
+
+    hil/profiles/sim.toml: [run] clock = 'wall': choose one of lockstep, realtime
+
+Unknown sections and keys are errors, so a typo never falls back to a default. Shipped
+profiles live in ``hil/profiles/`` (``sim``, ``rig-sim``, ``rig``); ``load_config`` takes a
+profile name or a path, and CLI flags override file values through ``overrides``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import MISSING, dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from drivers.calibration import RigCalibration
+from hil.supervisor import SupervisorConfig
+
+
+class ConfigError(ValueError):
+    """A configuration file or value that is not allowed (the message says which)."""
+
+
+def _choice(section: str, key: str, value: object, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"[{section}] {key} = {value!r}: choose one of {', '.join(allowed)}")
+
+
+def _positive(section: str, key: str, value: float, zero_ok: bool = False) -> None:
+    ok = math.isfinite(value) and (value >= 0 if zero_ok else value > 0)
+    if not ok:
+        raise ValueError(f"[{section}] {key} = {value!r}: must be a finite number "
+                         + (">= 0" if zero_ok else "> 0"))
+
+
+@dataclass(frozen=True, slots=True)
+class RunSection:
+    """[run]: what to run.
+
+    Attributes:
+        profile: the profile's name (used in the log file name).
+        target: ``virtual`` (an in-process virtual rig) or ``external`` (a real rig, or a
+            virtual rig in another process, on the bus).
+        clock: ``realtime`` or ``lockstep`` (lockstep needs ``target = virtual``).
+        period: control period, s.
+        duration: run length, s; 0 runs until stopped.
+    """
+
+    profile: str = "custom"
+    target: str = "virtual"
+    clock: str = "realtime"
+    period: float = 1e-3
+    duration: float = 10.0
+
+    def __post_init__(self) -> None:
+        _choice("run", "target", self.target, ("virtual", "external"))
+        _choice("run", "clock", self.clock, ("lockstep", "realtime"))
+        _positive("run", "period", self.period)
+        _positive("run", "duration", self.duration, zero_ok=True)
+        if self.clock == "lockstep" and self.target != "virtual":
+            raise ValueError("[run] clock = 'lockstep' needs target = 'virtual': a real rig"
+                             " (or another process) does not wait for us")
+
+
+@dataclass(frozen=True, slots=True)
+class BusSection:
+    """[bus]: the python-can bus (python-can conventions; empty values defer to
+    python-can's own configuration: environment variables and ``can.conf``).
+
+    Attributes:
+        interface: python-can interface name (``virtual``, ``socketcan``, ``pcan``, ...).
+        channel: interface channel (``vcan0``, ``can0``, ``PCAN_USBBUS1``, ...).
+        bitrate: bit/s (ignored by interfaces that do not set it, e.g. socketcan).
+        ignore_config: do not read ``~/.canrc``/``can.conf`` (tests set it).
+    """
+
+    interface: str = "virtual"
+    channel: str = "pendulum-hil"
+    bitrate: int = 1_000_000
+    ignore_config: bool = False
+
+    def __post_init__(self) -> None:
+        if self.bitrate <= 0:
+            raise ValueError(f"[bus] bitrate = {self.bitrate!r}: must be a positive integer")
+        if self.interface == "udp_multicast":
+            raise ValueError("[bus] interface = 'udp_multicast': refused, its traffic leaves the"
+                             " host; use socketcan/vcan or the in-process 'virtual' interface")
+
+
+@dataclass(frozen=True, slots=True)
+class RigSection:
+    """[rig]: the in-process virtual rig (``run.target = virtual``).
+
+    Attributes:
+        profile: virtual-rig profile name (``paper``, ``rig``) or path.
+        theta0_deg: initial pendulum angle, degrees (paper convention).
+        x0: initial cart position, m.
+        scenario: the paper's disturbances on the plant: 0 none, 1 or 2.
+        faults: path of a fault-injection schedule, or empty.
+        seed: random seed of sensor noise and faults.
+        hold_until_driven: emulate the operator's hand holding the pendulum at its start
+            until the drive applies its first non-zero current.
+    """
+
+    profile: str = "paper"
+    theta0_deg: float = -30.0
+    x0: float = 0.0
+    scenario: int = 0
+    faults: str = ""
+    seed: int = 0
+    hold_until_driven: bool = True
+
+    def __post_init__(self) -> None:
+        if self.scenario not in (0, 1, 2):
+            raise ValueError(f"[rig] scenario = {self.scenario!r}: choose one of 0, 1, 2")
+        if not (math.isfinite(self.theta0_deg) and abs(self.theta0_deg) <= 180):
+            raise ValueError(f"[rig] theta0_deg = {self.theta0_deg!r}: must be in [-180, 180]")
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSection:
+    """[controller]: which controller, and where its rates come from.
+
+    Attributes:
+        name: ``doshftsm``, ``hsm``, ``hftsm`` or ``lqr`` (Table 1 presets).
+        velocity: ``td`` (TANH differentiators on the encoder positions; the only choice
+            on a rig, whose encoders report positions only).
+        td_R: the tracking differentiators' speed factor R (Table 1: 25), 1/s.
+    """
+
+    name: str = "doshftsm"
+    velocity: str = "td"
+    td_R: float = 25.0
+
+    def __post_init__(self) -> None:
+        _choice("controller", "name", self.name, ("doshftsm", "hsm", "hftsm", "lqr"))
+        _choice("controller", "velocity", self.velocity, ("td",))
+        _positive("controller", "td_R", self.td_R)
+
+
+@dataclass(frozen=True, slots=True)
+class LimitsSection:
+    """[limits]: the last stage before encoding.
+
+    Attributes:
+        slew_rate: largest |di/dt| of the command, A/s.
+    """
+
+    slew_rate: float = 2000.0
+
+    def __post_init__(self) -> None:
+        if not self.slew_rate > 0:
+            raise ValueError(f"[limits] slew_rate = {self.slew_rate!r}: must be > 0 A/s")
+
+
+@dataclass(frozen=True, slots=True)
+class LogSection:
+    """[log]: the MCAP run log.
+
+    Attributes:
+        enabled: write a log.
+        dir: folder of ``<timestamp>-<profile>.mcap`` files.
+        path: an explicit file path instead (empty: automatic name in ``dir``).
+    """
+
+    enabled: bool = True
+    dir: str = "runs"
+    path: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class RealtimeSection:
+    """[realtime]: optional real-time knobs, applied when permitted (the log says which).
+
+    Attributes:
+        sched_fifo_priority: SCHED_FIFO priority 1..99 for the process, 0 = leave as is.
+        cpu_affinity: CPUs to pin the process to, empty = leave as is.
+        mlockall: lock current and future memory (no page faults in the loop).
+        switch_interval: the interpreter's GIL switch interval during the run, s.
+        spin: how long before each deadline the wait stops sleeping and spins, s.
+    """
+
+    sched_fifo_priority: int = 0
+    cpu_affinity: tuple[int, ...] = ()
+    mlockall: bool = False
+    switch_interval: float = 0.0005
+    spin: float = 0.0002
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.sched_fifo_priority <= 99:
+            raise ValueError(f"[realtime] sched_fifo_priority = {self.sched_fifo_priority!r}:"
+                             " must be 0 (off) or 1..99")
+        if any(c < 0 for c in self.cpu_affinity):
+            raise ValueError(f"[realtime] cpu_affinity = {list(self.cpu_affinity)!r}: CPU"
+                             " numbers must be >= 0")
+        _positive("realtime", "switch_interval", self.switch_interval)
+        _positive("realtime", "spin", self.spin, zero_ok=True)
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole run configuration."""
+
+    run: RunSection = field(default_factory=RunSection)
+    bus: BusSection = field(default_factory=BusSection)
+    rig: RigSection = field(default_factory=RigSection)
+    controller: ControllerSection = field(default_factory=ControllerSection)
+    calibration: RigCalibration | None = None
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    limits: LimitsSection = field(default_factory=LimitsSection)
+    log: LogSection = field(default_factory=LogSection)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
+    #: where it came from, and its text (for the log's attachment)
+    source: str = "<defaults>"
+    text: str = ""
+
+
+_SECTIONS: dict[str, type] = {
+    "run": RunSection,
+    "bus": BusSection,
+    "rig": RigSection,
+    "controller": ControllerSection,
+    "supervisor": SupervisorConfig,
+    "limits": LimitsSection,
+    "log": LogSection,
+    "realtime": RealtimeSection,
+}
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(section: str, key: str, value: Any, tp: Any) -> Any:
+    """Check a TOML value against a dataclass field type (bool, int, float, str, tuple)."""
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        (item,) = {a for a in typing.get_args(tp) if a is not Ellipsis}
+        if not isinstance(value, list):
+            raise ValueError(f"[{section}] {key} = {value!r}: must be a list of {item.__name__}")
+        return tuple(_coerce(section, f"{key}[{i}]", v, item) for i, v in enumerate(value))
+    if origin in (typing.Union, types.UnionType):
+        raise TypeError(f"unsupported field type {tp}")  # no optional fields in sections
+    ok: bool
+    if tp is bool:
+        ok = isinstance(value, bool)
+    elif tp is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif tp is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if ok:
+            value = float(value)
+    elif tp is str:
+        ok = isinstance(value, str)
+    else:
+        raise TypeError(f"unsupported field type {tp}")
+    if not ok:
+        raise ValueError(f"[{section}] {key} = {value!r}: must be {_type_name(tp)}")
+    return value
+
+
+def _build(section: str, cls: type, table: Mapping[str, Any], base: Any) -> Any:
+    hints = typing.get_type_hints(cls)
+    allowed = [f.name for f in fields(cls)]
+    unknown = [k for k in table if k not in allowed]
+    if unknown:
+        raise ValueError(f"[{section}] unknown key(s) {unknown}; allowed keys are {allowed}")
+    values = {k: _coerce(section, k, v, hints[k]) for k, v in table.items()}
+    try:
+        return replace(base, **values)
+    except ValueError as exc:
+        msg = str(exc)
+        # SupervisorConfig words its errors as "supervisor.key = ..."
+        if msg.startswith(f"{section}."):
+            msg = f"[{section}] " + msg[len(section) + 1:]
+        raise ValueError(msg) from None
+
+
+def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str = "",
+                 base: Config | None = None) -> Config:
+    """Build and validate a :class:`Config` from parsed TOML.
+
+    Raises:
+        ConfigError: naming ``source``, the section, the key, the value and the rule.
+    """
+    cfg = base if base is not None else Config()
+    try:
+        unknown = [k for k in data if k not in _SECTIONS and k != "calibration"]
+        if unknown:
+            raise ValueError(f"unknown section(s) {unknown}; allowed are "
+                             f"{[*_SECTIONS, 'calibration']}")
+        built: dict[str, Any] = {}
+        for name, cls in _SECTIONS.items():
+            table = data.get(name, {})
+            if not isinstance(table, Mapping):
+                raise ValueError(f"[{name}] must be a table")
+            built[name] = _build(name, cls, table, getattr(cfg, name))
+        calib = cfg.calibration
+        if "calibration" in data:
+            calib = RigCalibration.from_mapping(data["calibration"])
+        if built["supervisor"].period != built["run"].period:
+            built["supervisor"] = replace(built["supervisor"], period=built["run"].period)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return Config(**built, calibration=calib, source=source, text=text)
+
+
+def bundled_profiles() -> list[str]:
+    """Names of the shipped run profiles (``hil/profiles/*.toml``)."""
+    folder = resources.files("hil.profiles")
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def profile_path(name_or_path: str | os.PathLike[str]) -> Path:
+    """The file of a profile name or path.
+
+    Raises:
+        ConfigError: for an unknown name (listing the shipped ones) or a missing file.
+    """
+    text = os.fspath(name_or_path)
+    if os.sep in text or text.endswith(".toml"):
+        p = Path(text)
+        if not p.is_file():
+            raise ConfigError(f"{text}: no such configuration file")
+        return p
+    if text not in bundled_profiles():
+        raise ConfigError(f"unknown profile {text!r}; shipped profiles are "
+                          f"{', '.join(bundled_profiles())}, or give a path to a .toml file")
+    return Path(str(resources.files("hil.profiles").joinpath(f"{text}.toml")))
+
+
+def load_config(name_or_path: str | os.PathLike[str],
+                overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Config:
+    """Load a profile by name or path, then apply ``overrides`` (section → key → value,
+    e.g. from CLI flags), validating the result.
+
+    Raises:
+        ConfigError: the file is missing or malformed, or a value is not allowed.
+    """
+    path = profile_path(name_or_path)
+    text = path.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    merged: dict[str, Any] = {k: dict(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+    for section, values in (overrides or {}).items():
+        merged.setdefault(section, {})
+        if not isinstance(merged[section], dict):
+            raise ConfigError(f"{path}: [{section}] must be a table")
+        merged[section].update({k: v for k, v in values.items() if v is not None})
+    return from_mapping(merged, str(path), text)
+
+
+def default_for(cls: type, name: str) -> Any:
+    """The default of field ``name`` of a section class (for CLI help texts)."""
+    for f in fields(cls):
+        if f.name == name:
+            return f.default if f.default is not MISSING else None
+    raise KeyError(name)

@@ -1,0 +1,102 @@
+"""Run configuration: shipped profiles load; every error names file, key, value, rule."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil.config import ConfigError, bundled_profiles, load_config
+from virtual_rig.profiles import load_profile
+
+
+def test_shipped_profiles_load() -> None:
+    assert set(bundled_profiles()) >= {"sim", "rig-sim", "rig"}
+    for name in bundled_profiles():
+        cfg = load_config(name)
+        assert cfg.run.profile == name
+        assert cfg.calibration is not None
+        assert cfg.supervisor.period == cfg.run.period
+        assert name in cfg.source and cfg.text
+
+
+def test_sim_profile_is_the_papers_scenario_1_and_says_it_is_simulation_only() -> None:
+    cfg = load_config("sim")
+    assert cfg.rig.profile == "paper" and cfg.rig.scenario == 1
+    assert cfg.rig.theta0_deg == -30.0
+    assert "SIMULATION ONLY" in cfg.text
+    # the relaxed window really admits the paper's start
+    assert cfg.supervisor.capture_window > abs(cfg.rig.theta0_deg) * 3.141592653589793 / 180
+
+
+def test_rig_profile_is_conservative_and_interactive() -> None:
+    rig, rig_sim = load_config("rig"), load_config("rig-sim")
+    assert rig.run.target == "external" and not rig.supervisor.auto_arm
+    assert rig.supervisor.current_limit < rig_sim.supervisor.current_limit
+    assert rig.supervisor.capture_window <= rig_sim.supervisor.capture_window
+    assert rig.supervisor.theta_balance <= rig_sim.supervisor.theta_balance
+
+
+@pytest.mark.parametrize("name", ["sim", "rig-sim"])
+def test_virtual_profiles_calibration_matches_the_virtual_rig_sensors(name: str) -> None:
+    cfg = load_config(name)
+    rig = load_profile(cfg.rig.profile)
+    assert cfg.calibration is not None
+    assert cfg.calibration.angle.counts_per_rev == rig.sensors.counts_per_rev
+    assert cfg.calibration.angle.sign == rig.sensors.angle_sign
+    assert cfg.calibration.cart.counts_per_metre == rig.sensors.counts_per_m
+    assert cfg.calibration.cart.sign == rig.sensors.position_sign
+    assert cfg.calibration.cart.zero_counts == rig.sensors.position_offset_counts
+    assert cfg.calibration.drive.force_constant_N_per_A == rig.actuator.K_f
+
+
+def test_overrides_win_over_the_file() -> None:
+    cfg = load_config("sim", {"run": {"clock": "lockstep", "duration": 2.5},
+                              "controller": {"name": "hsm"}, "bus": {"channel": None}})
+    assert cfg.run.clock == "lockstep" and cfg.run.duration == 2.5
+    assert cfg.controller.name == "hsm"
+    assert cfg.bus.channel == "pendulum-hil-sim"  # None means "not given"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("[run]\nclock = 'wall'\n", ["bad.toml", "[run] clock", "'wall'", "lockstep, realtime"]),
+        ("[run]\nperiod = -1\n", ["bad.toml", "[run] period", "-1", "> 0"]),
+        ("[run]\nperiod = 'fast'\n", ["bad.toml", "[run] period", "'fast'", "must be float"]),
+        ("[run]\nspeed = 1\n", ["bad.toml", "[run] unknown key", "speed", "allowed keys"]),
+        ("[runn]\n", ["bad.toml", "unknown section", "runn"]),
+        ("[supervisor]\ntheta_balance = -0.1\n", ["bad.toml", "[supervisor] theta_balance",
+                                                  "-0.1", "> 0"]),
+        ("[supervisor]\nauto_arm = 'yes'\n", ["bad.toml", "[supervisor] auto_arm", "'yes'"]),
+        ("[controller]\nname = 'pid'\n", ["bad.toml", "[controller] name", "'pid'", "doshftsm"]),
+        ("[controller]\nvelocity = 'measured'\n", ["[controller] velocity", "'measured'", "td"]),
+        ("[bus]\ninterface = 'udp_multicast'\n", ["[bus] interface", "refused"]),
+        ("[run]\nclock = 'lockstep'\ntarget = 'external'\n", ["lockstep", "target"]),
+        ("[rig]\nscenario = 3\n", ["[rig] scenario", "3", "0, 1, 2"]),
+        ("[realtime]\ncpu_affinity = [0, -1]\n", ["[realtime] cpu_affinity", "-1"]),
+        ("[calibration.angle]\ncounts_per_rev = 0\n[calibration.cart]\ncounts_per_metre = 1e6\n"
+         "[calibration.drive]\nforce_constant_N_per_A = 1.0\n", ["bad.toml", "calibration.angle",
+                                                                 "counts_per_rev"]),
+        ("[run\n", ["bad.toml", "not valid TOML"]),
+    ],
+)
+def test_bad_files_name_file_key_value_and_rule(tmp_path: Path, text: str,
+                                                needles: list[str]) -> None:
+    with pytest.raises(ConfigError) as exc:
+        load_config(write(tmp_path, text))
+    for n in needles:
+        assert n in str(exc.value), (n, str(exc.value))
+
+
+def test_unknown_profile_lists_the_shipped_ones() -> None:
+    with pytest.raises(ConfigError, match="rig-sim, sim"):
+        load_config("bench")
+    with pytest.raises(ConfigError, match="no such configuration file"):
+        load_config("/nonexistent/x.toml")
