@@ -1,0 +1,90 @@
+"""Optional real-time knobs for the loop process, applied when permitted.
+
+Each knob reports whether it took effect and why not, so the run log can say exactly
+what the loop ran with. None of them is required: a desktop without privileges still
+runs, just with more jitter.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import os
+import sys
+from dataclasses import dataclass, field
+
+_MCL_CURRENT = 1
+_MCL_FUTURE = 2
+
+
+@dataclass
+class KnobReport:
+    """What was asked and what took effect (``name -> "applied ..."`` or ``"not applied: why"``)."""
+
+    results: dict[str, str] = field(default_factory=dict)
+    _old_switch: float | None = None
+    _old_sched: tuple[int, int] | None = None
+    _libc: ctypes.CDLL | None = None
+
+    def restore(self) -> None:
+        """Undo what was applied (the switch interval, the policy, the memory lock)."""
+        if self._old_switch is not None:
+            sys.setswitchinterval(self._old_switch)
+            self._old_switch = None
+        if self._old_sched is not None:
+            policy, prio = self._old_sched
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy, os.sched_param(prio))
+            self._old_sched = None
+        if self._libc is not None:
+            self._libc.munlockall()
+            self._libc = None
+
+
+def apply_knobs(
+    sched_fifo_priority: int = 0,
+    cpu_affinity: tuple[int, ...] = (),
+    mlockall: bool = False,
+    switch_interval: float | None = None,
+) -> KnobReport:
+    """Apply the requested knobs; never raises for a refused one.
+
+    Args:
+        sched_fifo_priority: SCHED_FIFO priority 1..99, or 0 to leave the policy alone.
+        cpu_affinity: CPUs to pin to, or empty.
+        mlockall: lock all current and future pages.
+        switch_interval: the GIL switch interval to use during the run, s, or None.
+    """
+    rep = KnobReport()
+    if switch_interval is not None:
+        rep._old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(switch_interval)
+        rep.results["switch_interval"] = f"applied {switch_interval * 1e3:g} ms"
+    if sched_fifo_priority:
+        try:
+            rep._old_sched = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(sched_fifo_priority))
+            rep.results["sched_fifo"] = f"applied priority {sched_fifo_priority}"
+        except (OSError, AttributeError) as exc:
+            rep._old_sched = None
+            rep.results["sched_fifo"] = f"not applied: {exc}"
+    if cpu_affinity:
+        try:
+            os.sched_setaffinity(0, set(cpu_affinity))
+            rep.results["cpu_affinity"] = f"applied {sorted(cpu_affinity)}"
+        except (OSError, AttributeError, ValueError) as exc:
+            rep.results["cpu_affinity"] = f"not applied: {exc}"
+    if mlockall:
+        name = ctypes.util.find_library("c")
+        try:
+            libc = ctypes.CDLL(name, use_errno=True)
+            if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+                err = ctypes.get_errno()
+                rep.results["mlockall"] = f"not applied: {os.strerror(err)}"
+            else:
+                rep.results["mlockall"] = "applied"
+                rep._libc = libc
+        except (OSError, AttributeError) as exc:
+            rep.results["mlockall"] = f"not applied: {exc}"
+    return rep

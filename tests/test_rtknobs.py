@@ -1,0 +1,37 @@
+"""Real-time knobs: each reports what took effect, none raises when refused."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from hil.rtknobs import apply_knobs
+
+
+def test_switch_interval_is_applied_and_restored() -> None:
+    before = sys.getswitchinterval()
+    rep = apply_knobs(switch_interval=0.0007)
+    try:
+        assert abs(sys.getswitchinterval() - 0.0007) < 1e-9
+        assert rep.results["switch_interval"].startswith("applied")
+    finally:
+        rep.restore()
+    assert sys.getswitchinterval() == before
+
+
+def test_refused_or_granted_knobs_report_and_never_raise() -> None:
+    cpus = sorted(os.sched_getaffinity(0))
+    rep = apply_knobs(sched_fifo_priority=10, cpu_affinity=(cpus[0],), mlockall=True)
+    try:
+        for knob in ("sched_fifo", "cpu_affinity", "mlockall"):
+            assert rep.results[knob].startswith(("applied", "not applied: ")), rep.results
+        if rep.results["cpu_affinity"].startswith("applied"):
+            assert os.sched_getaffinity(0) == {cpus[0]}
+    finally:
+        rep.restore()
+        os.sched_setaffinity(0, set(cpus))
+
+
+def test_impossible_affinity_is_reported_not_raised() -> None:
+    rep = apply_knobs(cpu_affinity=(10_000,))
+    assert rep.results["cpu_affinity"].startswith("not applied: ")
