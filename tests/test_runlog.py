@@ -1,0 +1,594 @@
+"""Run log: round trip, schemas, foxglove.Log, attachments, metadata, queue policy, close."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import logging
+import math
+import os
+import re
+import signal
+import threading
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from mcap.writer import Writer
+
+from controller.contract import Command
+from hil.runlog import (
+    RunFileError,
+    RunLog,
+    RunLogHandler,
+    RunStats,
+    default_run_path,
+    read_run,
+    unique_path,
+)
+from hil.schemas import CHANNELS, Kind, LogLevel, channel_table, foxglove_level
+
+# --- a minimal structural JSON-schema check (jsonschema is not a dependency) -------------
+# It covers the subset the run log uses: one ``type`` name, ``const``, ``oneOf`` of consts,
+# ``properties``, ``required``, ``minimum``/``maximum``, ``pattern``. Per the run log's
+# documented convention a ``number``/``integer`` field may also be null (NaN, not available).
+
+_TYPES: dict[str, tuple[type, ...]] = {
+    "object": (dict,),
+    "string": (str,),
+    "boolean": (bool,),
+    "integer": (int,),
+    "number": (int, float),
+}
+
+
+def check_schema(schema: dict[str, Any], path: str = "$") -> None:
+    """Assert that a schema is well formed and within what Foxglove's parser accepts."""
+    assert isinstance(schema, dict), path
+    if "oneOf" in schema:
+        alts = schema["oneOf"]
+        assert isinstance(alts, list) and alts, path
+        for a in alts:
+            assert isinstance(a.get("const"), int) and isinstance(a.get("title"), str), path
+        return
+    t = schema.get("type")
+    assert isinstance(t, str) and t in _TYPES, f"{path}: type {t!r} (Foxglove needs one name)"
+    assert "contentEncoding" not in schema, f"{path}: Foxglove accepts only base64"
+    if t == "object":
+        props = schema.get("properties")
+        assert isinstance(props, dict) and props, f"{path}: object without properties"
+        req = schema.get("required", [])
+        assert isinstance(req, list) and set(req) <= set(props), f"{path}: required ⊄ props"
+        for name, sub in props.items():
+            check_schema(sub, f"{path}.{name}")
+    if "pattern" in schema:
+        re.compile(schema["pattern"])
+
+
+def validate(schema: dict[str, Any], value: Any, path: str = "$") -> None:
+    """Assert that ``value`` conforms to ``schema`` (the subset described above)."""
+    if "const" in schema:
+        assert value == schema["const"], f"{path}: {value!r} != const {schema['const']!r}"
+    if "oneOf" in schema:
+        matches = [a for a in schema["oneOf"] if a.get("const") == value]
+        assert len(matches) == 1, f"{path}: {value!r} matches {len(matches)} of oneOf"
+        return
+    t = schema["type"]
+    if value is None and t in ("number", "integer"):
+        return
+    ok = isinstance(value, _TYPES[t]) and not (t != "boolean" and isinstance(value, bool))
+    assert ok, f"{path}: {value!r} is not {t}"
+    if t == "object":
+        for name in schema.get("required", []):
+            assert name in value, f"{path}: missing required {name!r}"
+        for name, sub in schema["properties"].items():
+            if name in value:
+                validate(sub, value[name], f"{path}.{name}")
+        extra = set(value) - set(schema["properties"])
+        assert not extra, f"{path}: keys not in the schema: {sorted(extra)}"
+    if "minimum" in schema:
+        assert value >= schema["minimum"], path
+    if "maximum" in schema:
+        assert value <= schema["maximum"], path
+    if "pattern" in schema:
+        assert re.fullmatch(schema["pattern"], value), f"{path}: {value!r} !~ pattern"
+
+
+# --- sample records ---------------------------------------------------------------------
+
+NAN, INF = math.nan, math.inf
+
+
+class State(Enum):
+    CHECKING = 1
+    RUNNING = 2
+
+
+CMD = Command(1.5, NAN, -0.25, INF, -INF, 0.125, 1.0, -0.5, 0.2, 0.001, -0.002,
+              0.6, -0.7, 12.5, True)
+CMD_JSON = {
+    "u": 1.5, "s1": None, "s2": -0.25, "S_sosl1": None, "S_sosl2": None, "S": 0.125,
+    "u_eq1": 1.0, "u_eq2": -0.5, "u_sw": 0.2, "n1_hat": 0.001, "n2_hat": -0.002,
+    "x2": 0.6, "x4": -0.7, "denom": 12.5, "singular": True,
+}
+FRAME = can.Message(timestamp=12.25, arbitration_id=0x181, is_extended_id=False,
+                    data=b"\x01\xab\x00\xff")
+FRAME_JSON = {"timestamp": 12.25, "arbitration_id": 0x181, "is_extended_id": False, "dlc": 4,
+              "data": "01ab00ff", "is_error_frame": False, "is_remote_frame": False}
+
+# (topic, record, expected JSON without TIME fields); one or more per channel.
+SAMPLES: list[tuple[str, Any, dict[str, Any]]] = [
+    ("/can/rx", FRAME, {**FRAME_JSON, "direction": "rx"}),
+    ("/can/tx", (0.5, 0x201, True, 2, bytearray(b"\x10\x20"), False, False),
+     {"timestamp": 0.5, "arbitration_id": 0x201, "is_extended_id": True, "dlc": 2,
+      "data": "1020", "is_error_frame": False, "is_remote_frame": False, "direction": "tx"}),
+    ("/measurement", (0.01, NAN, -0.2, NAN, 1234, -56, 0, 7, 42, True, False),
+     {"theta": 0.01, "theta_dot": None, "x": -0.2, "x_dot": None, "angle_counts": 1234,
+      "cart_counts": -56, "status": 0, "counter": 7, "cycle": 42, "e2e_ok": True,
+      "stale": False}),
+    ("/controller", CMD, CMD_JSON),
+    ("/command", {"force_cmd": 30.0, "force": 20.0, "current_cmd": 3.0, "current": 2.0,
+                  "limited": True, "force_limit": 20.0, "current_limit": 2.0},
+     {"force_cmd": 30.0, "force": 20.0, "current_cmd": 3.0, "current": 2.0, "limited": True,
+      "force_limit": 20.0, "current_limit": 2.0}),
+    ("/supervisor/state", (State.RUNNING, State.CHECKING, "armed", 1000),
+     {"state": "RUNNING", "previous": "CHECKING", "reason": "armed", "cycle": 1000}),
+    ("/supervisor/log", (logging.WARNING, "θ limit near: 0.3 rad", "supervisor", "sup.py", 12),
+     {"level": 3, "message": "θ limit near: 0.3 rad", "name": "supervisor", "file": "sup.py",
+      "line": 12}),
+    ("/timing", (5, 1000.5, 12.0, 40.0, 35.5, 20.0, False, 0),
+     {"cycle": 5, "period_us": 1000.5, "jitter_us": 12.0, "read_us": 40.0, "compute_us": 35.5,
+      "write_us": 20.0, "overrun": False, "missed": 0}),
+    ("/truth/state", (0.011, 0.5, -0.19, 0.02, 3.5),
+     {"theta": 0.011, "theta_dot": 0.5, "x": -0.19, "x_dot": 0.02, "force": 3.5}),
+    ("/truth/disturbance", (0.1, -0.2, NAN, 0.0),
+     {"n1": 0.1, "n2": -0.2, "force_ext": None, "torque_ext": 0.0}),
+]
+
+
+def write_samples(log: RunLog, t0: int = 1_000_000) -> list[tuple[str, int, dict[str, Any]]]:
+    """Put every sample three times at distinct times; return what should come back."""
+    expected = []
+    for rep in range(3):
+        for i, (topic, rec, exp) in enumerate(SAMPLES):
+            t = t0 + rep * 1_000_000 + i
+            log.put(topic, t, rec)
+            expected.append((topic, log.epoch_ns(t), exp))
+    return expected
+
+
+# --- channel table and schemas ----------------------------------------------------------
+
+
+def test_every_channel_has_a_sample_and_a_wellformed_schema() -> None:
+    assert {s.topic for s in CHANNELS} == {t for t, _, _ in SAMPLES}
+    for spec in CHANNELS:
+        schema = json.loads(spec.schema_bytes())
+        check_schema(schema)
+        assert schema["title"] == spec.schema_name
+        assert schema["required"] == list(schema["properties"])
+
+
+def test_controller_channel_is_the_command_contract() -> None:
+    spec = channel_table()["/controller"]
+    assert spec.record_fields == Command._fields
+    kinds = {f.name: f.kind for f in spec.fields}
+    assert kinds["singular"] is Kind.BOOLEAN
+    assert all(k is Kind.NUMBER for n, k in kinds.items() if n != "singular")
+
+
+def test_duplicate_topics_are_refused() -> None:
+    with pytest.raises(ValueError, match="declared twice"):
+        channel_table(CHANNELS + CHANNELS[:1])
+
+
+def test_foxglove_log_schema_shape() -> None:
+    spec = channel_table()["/supervisor/log"]
+    s = spec.json_schema()
+    assert s["title"] == "foxglove.Log" and s["type"] == "object"
+    assert list(s["properties"]) == ["timestamp", "level", "message", "name", "file", "line"]
+    assert set(s["required"]) == {"timestamp", "level", "message", "name", "file", "line"}
+    ts = s["properties"]["timestamp"]
+    assert ts["type"] == "object"
+    assert ts["properties"]["sec"]["type"] == "integer"
+    assert ts["properties"]["nsec"] == {"type": "integer", "minimum": 0, "maximum": 999_999_999}
+    level = s["properties"]["level"]
+    assert [(a["title"], a["const"]) for a in level["oneOf"]] == [
+        ("UNKNOWN", 0), ("DEBUG", 1), ("INFO", 2), ("WARNING", 3), ("ERROR", 4), ("FATAL", 5)]
+    for k in ("message", "name", "file"):
+        assert s["properties"][k]["type"] == "string"
+    assert s["properties"]["line"]["type"] == "integer"
+    assert spec.record_fields == ("level", "message", "name", "file", "line")
+
+
+@pytest.mark.parametrize(("given", "level"), [
+    (logging.DEBUG, 1), (logging.INFO, 2), (logging.WARNING, 3), (logging.ERROR, 4),
+    (logging.CRITICAL, 5), (5, 5), (0, 0), (LogLevel.ERROR, 4), (15, 2), (45, 5), (6, 1),
+    ("warning", 3), ("WARN", 3), ("critical", 5), ("Fatal", 5), ("bogus", 0),
+])
+def test_log_level_mapping(given: object, level: int) -> None:
+    assert foxglove_level(given) == level
+
+
+def test_log_level_rejects_non_levels() -> None:
+    for bad in (None, 2.0, True):
+        with pytest.raises(TypeError):
+            foxglove_level(bad)
+
+
+# --- round trip -------------------------------------------------------------------------
+
+
+def test_round_trip_every_channel(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "rt.mcap") as log:
+        expected = write_samples(log)
+    run = read_run(log.path)
+    assert run.truncated is False
+    got: dict[str, list[tuple[int, dict[str, Any]]]] = run.channels
+    for spec in CHANNELS:
+        want = [(t, e) for topic, t, e in expected if topic == spec.topic]
+        have = got[spec.topic]
+        assert len(have) == len(want), spec.topic
+        for (t_have, m), (t_want, e) in zip(have, want, strict=True):
+            assert t_have == t_want
+            validate(run.schemas[spec.topic], m, spec.topic)
+            assert run.schema_names[spec.topic] == spec.schema_name
+            stamp = m.pop("timestamp") if spec.time_fields else None
+            assert m == e, spec.topic
+            if stamp is not None:  # foxglove.Log: the stamp is the log time
+                assert stamp == {"sec": t_want // 10**9, "nsec": t_want % 10**9}
+
+
+def test_log_time_is_loop_time_plus_offset(tmp_path: Path) -> None:
+    ticks = iter(range(0, 10**12, 10**6))
+    log = RunLog(tmp_path / "lockstep.mcap", now_ns=lambda: next(ticks),
+                 epoch_offset_ns=1_700_000_000 * 10**9)
+    log.put("/timing", 3 * 10**6, (3, 1000.0, 0.0, 1.0, 1.0, 1.0, False, 0))
+    log.close()
+    run = read_run(log.path)
+    assert run.times("/timing") == [1_700_000_000 * 10**9 + 3 * 10**6]
+    assert run.metadata["clock"]["epoch_offset_ns"] == str(1_700_000_000 * 10**9)
+
+
+def test_bad_records_are_counted_not_fatal(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "bad.mcap") as log:
+        log.put("/timing", 1, (1, 2.0))  # too short
+        log.put("/no/such/topic", 2, (1,))
+        log.put("/command", 3, {"force": 1.0})  # missing keys
+        log.put("/timing", 4, (4, 1000.0, 0.0, 1.0, 1.0, 1.0, False, 0))
+    st = log.close()
+    assert st.encode_errors == 3
+    assert st.first_encode_error is not None and "/timing" in st.first_encode_error
+    assert st.messages == {"/timing": 1}
+    assert read_run(log.path).messages("/timing")[0]["cycle"] == 4
+
+
+def test_logging_handler_writes_foxglove_log(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "h.mcap")
+    logger = logging.getLogger("hil.test.supervisor")
+    logger.setLevel(logging.DEBUG)
+    handler = RunLogHandler(log)
+    logger.addHandler(handler)
+    try:
+        logger.warning("x_c = %.2f m near the end stop", 0.41)
+        logger.debug("detail")
+    finally:
+        logger.removeHandler(handler)
+    log.close()
+    msgs = read_run(log.path).messages("/supervisor/log")
+    assert [m["level"] for m in msgs] == [3, 1]
+    assert msgs[0]["message"] == "x_c = 0.41 m near the end stop"
+    assert msgs[0]["name"] == "hil.test.supervisor"
+    assert msgs[0]["file"].endswith("test_runlog.py") and msgs[0]["line"] > 0
+
+
+# --- attachments and metadata -----------------------------------------------------------
+
+
+def test_attachments_and_metadata_after_close(tmp_path: Path) -> None:
+    cfg = tmp_path / "sim.toml"
+    cfg.write_text('[loop]\nperiod = 0.001\nprofile = "sim"\n')
+    dbc = tmp_path / "pendulum_rig.dbc"
+    dbc.write_bytes(b'VERSION ""\n\nBO_ 257 ENCODER: 8 RIG\n')
+    log = RunLog(tmp_path / "a.mcap", profile="sim", config=cfg, dbc=dbc,
+                 parameters={"controller": "doshftsm", "dt": 0.001, "R": 25})
+    log.attach("notes.txt", b"bench 3", "text/plain")
+    log.add_metadata("operator", {"name": "A. N. Other"})
+    write_samples(log)
+    st = log.close(stats={"cycles": 3, "overruns": 0, "max_jitter_us": 41.5})
+    assert st.complete and st.writer_error is None
+    run = read_run(log.path)
+    a = run.attachments
+    assert a["sim.toml"].media_type == "application/toml"
+    assert a["sim.toml"].data == cfg.read_bytes()
+    assert a["sim.toml"].create_time == cfg.stat().st_mtime_ns
+    assert a["pendulum_rig.dbc"].data == dbc.read_bytes()
+    assert a["pendulum_rig.dbc"].media_type == "text/x-dbc"
+    assert a["notes.txt"].text == "bench 3"
+    md = run.metadata
+    for key in ("python", "python-can", "mcap", "numpy", "pendulum-hil"):
+        assert md["versions"][key], key
+    assert md["versions"]["mcap"][0].isdigit()
+    assert md["parameters"] == {"controller": "doshftsm", "dt": "0.001", "R": "25"}
+    assert md["stats"] == {"cycles": "3", "overruns": "0", "max_jitter_us": "41.5"}
+    assert md["operator"] == {"name": "A. N. Other"}
+    assert md["run"]["profile"] == "sim"
+    assert md["runlog"]["messages"] == str(3 * len(SAMPLES))
+    assert md["runlog"]["dropped"] == "0"
+    assert md["runlog"]["messages/timing"] == "3"
+
+
+def test_missing_config_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(Exception, match="cannot read it to attach"):
+        RunLog(tmp_path / "x.mcap", config=tmp_path / "nope.toml")
+
+
+# --- file naming ------------------------------------------------------------------------
+
+
+def test_default_path_is_utc_stamp_and_profile() -> None:
+    when = dt.datetime(2026, 1, 2, 4, 4, 5, tzinfo=dt.timezone(dt.timedelta(hours=1)))
+    assert default_run_path("runs", "sim", when) == Path("runs/20260102T030405Z-sim.mcap")
+    odd = default_run_path("r", "my profile/../x", when)
+    assert odd == Path("r/20260102T030405Z-my_profile_x.mcap")
+    assert default_run_path("r", "", when).name.endswith("-run.mcap")
+
+
+def test_default_path_creates_the_directory(tmp_path: Path) -> None:
+    log = RunLog(directory=tmp_path / "runs" / "deep", profile="sim")
+    log.close()
+    assert log.path.parent == tmp_path / "runs" / "deep"
+    assert re.fullmatch(r"\d{8}T\d{6}Z-sim\.mcap", log.path.name)
+
+
+def test_never_overwrites(tmp_path: Path) -> None:
+    target = tmp_path / "run.mcap"
+    first = RunLog(target)
+    first.put("/timing", 1, (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    first.close()
+    before = target.read_bytes()
+    second = RunLog(target)
+    second.close()
+    third = RunLog(target)
+    third.close()
+    assert first.path == target
+    assert second.path == tmp_path / "run-1.mcap"
+    assert third.path == tmp_path / "run-2.mcap"
+    assert target.read_bytes() == before
+    assert unique_path(target) == tmp_path / "run-3.mcap"
+
+
+# --- close ------------------------------------------------------------------------------
+
+
+def test_close_is_idempotent_and_put_after_close_is_harmless(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "c.mcap")
+    write_samples(log)
+    st1 = log.close({"cycles": 3})
+    size = log.path.stat().st_size
+    log.put("/timing", 99, (9, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    st2 = log.close({"cycles": 999})
+    assert st2 is st1 and isinstance(st1, RunStats)
+    assert log.closed and st1.complete
+    assert log.path.stat().st_size == size
+    assert read_run(log.path).metadata["stats"] == {"cycles": "3"}
+
+
+def test_context_manager_closes_on_exception(tmp_path: Path) -> None:
+    with pytest.raises(KeyboardInterrupt), RunLog(tmp_path / "cm.mcap") as log:
+        write_samples(log)
+        raise KeyboardInterrupt
+    assert log.closed
+    run = read_run(log.path)
+    assert not run.truncated
+    assert len(run.messages("/controller")) == 3
+
+
+def test_close_from_a_signal_handler(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "sig.mcap")
+    results: list[RunStats] = []
+
+    def handler(signum: int, frame: object) -> None:
+        results.append(log.close({"stopped_by": "signal"}))
+
+    old = signal.signal(signal.SIGUSR1, handler)
+    try:
+        for k in range(200):
+            log.put("/timing", k, (k, 1000.0, 0.0, 1.0, 1.0, 1.0, False, 0))
+            if k == 100:
+                os.kill(os.getpid(), signal.SIGUSR1)
+    finally:
+        signal.signal(signal.SIGUSR1, old)
+    assert len(results) == 1 and results[0].complete
+    assert log.close() is results[0]
+    run = read_run(log.path)
+    assert [m["cycle"] for m in run.messages("/timing")] == list(range(101))
+    assert run.metadata["stats"] == {"stopped_by": "signal"}
+
+
+class _InterruptedClose(RunLog):
+    """Delivers a signal to itself in the middle of close(), as Ctrl-C might."""
+
+    def _finish_file(self, stats: Any) -> None:
+        os.kill(os.getpid(), signal.SIGUSR1)
+        time.sleep(0)  # the handler runs here, re-entering close()
+        super()._finish_file(stats)
+
+
+def test_signal_during_close_does_not_deadlock(tmp_path: Path) -> None:
+    log = _InterruptedClose(tmp_path / "reenter.mcap")
+    inner: list[RunStats] = []
+    old = signal.signal(signal.SIGUSR1, lambda s, f: inner.append(log.close()))
+    try:
+        write_samples(log)
+        outer = log.close()
+    finally:
+        signal.signal(signal.SIGUSR1, old)
+    assert len(inner) == 1 and not inner[0].complete
+    assert inner[0].writer_error == "close() interrupted while closing"
+    assert outer.complete and log.close() is outer
+    assert not read_run(log.path).truncated
+
+
+class _DiskFull(RunLog):
+    def _flush(self, now: float) -> None:
+        raise OSError(28, "No space left on device (test)")
+
+
+def _wait_for(cond: Any, what: str, limit_s: float = 30.0) -> None:
+    """Liveness wait (not a timing assertion): poll until cond() or give up."""
+    end = time.monotonic() + limit_s
+    while not cond():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.005)
+
+
+def test_dead_writer_is_reported_and_close_does_not_hang(tmp_path: Path) -> None:
+    log = _DiskFull(tmp_path / "full.mcap", flush_interval_s=0.01)
+    write_samples(log)
+    _wait_for(lambda: log.error is not None, "the writer to die")
+    for k in range(1000):  # must neither block nor raise
+        log.put("/timing", k, (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    st = log.close({"cycles": 1})
+    assert not st.complete
+    assert st.writer_error is not None and "No space left" in st.writer_error
+    assert st.dropped.get("/timing", 0) == 1000
+    assert log.close() is st
+    assert read_run(log.path).truncated
+
+
+# --- queue policy -----------------------------------------------------------------------
+
+
+class _GatedLog(RunLog):
+    """A writer that stops at its first record until the gate opens (a slowed writer)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.gate = threading.Event()
+        super().__init__(*args, **kwargs)
+
+    def _write_item(self, item: Any) -> None:
+        self.gate.wait()
+        super()._write_item(item)
+
+
+def test_full_queue_drops_newest_and_never_blocks(tmp_path: Path) -> None:
+    cap, n = 100, 5000
+    log = _GatedLog(tmp_path / "slow.mcap", max_queue=cap)
+    done = threading.Event()
+
+    def producer() -> None:
+        for k in range(n):
+            log.put("/timing" if k % 2 else "/measurement", k,
+                    (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0) if k % 2 else
+                    (0.0, 0.0, 0.0, 0.0, k, 0, 0, 0, 0, True, False))
+        done.set()
+
+    th = threading.Thread(target=producer)
+    th.start()
+    th.join(30.0)  # liveness: a blocking put would never get here
+    assert done.is_set(), "put() blocked behind a stalled writer"
+    dropped_while_stalled = sum(log._dropped.values())
+    # The stalled writer holds at most one record; the queue holds cap.
+    assert n - cap - 1 <= dropped_while_stalled <= n - cap
+    log.gate.set()
+    st = log.close()
+    assert st.total_dropped == dropped_while_stalled
+    assert st.total_messages + st.total_dropped == n
+    assert set(st.dropped) <= {"/timing", "/measurement"}
+    assert st.high_water == cap and st.capacity == cap
+    run = read_run(log.path)
+    # What was kept is the start of the run, contiguous: the newest records were dropped.
+    cycles = [m["cycle"] for m in run.messages("/timing")]
+    assert cycles == list(range(1, 2 * len(cycles), 2))
+    assert run.metadata["runlog"]["queue_high_water"] == str(cap)
+
+
+def test_writer_keeps_up_without_drops_at_loop_rates(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "rate.mcap")
+    for k in range(5000):
+        log.put("/controller", k, CMD)
+        log.put("/can/rx", k, FRAME)
+    st = log.close()
+    assert st.total_dropped == 0 and st.messages == {"/controller": 5000, "/can/rx": 5000}
+    assert st.high_water <= 10_000
+
+
+def test_without_writer_flush_chunks_close_by_size(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delattr(Writer, "flush")
+    with RunLog(tmp_path / "old.mcap") as log:
+        expected = write_samples(log)
+    run = read_run(log.path)
+    assert sum(len(v) for v in run.channels.values()) == len(expected)
+    assert run.metadata["runlog_config"]["chunk_flush"] == "size only (old mcap)"
+
+
+# --- reading foreign and broken files ---------------------------------------------------
+
+
+def test_read_run_rejects_foreign_files(tmp_path: Path) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello")
+    with pytest.raises(ValueError, match=r"notes\.mcap: not an MCAP file"):
+        read_run(text)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(RunFileError, match="empty"):
+        read_run(empty)
+
+    ros = tmp_path / "ros.mcap"
+    with open(ros, "wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel("/chatter", "cdr", w.register_schema("std_msgs/String",
+                                                                      "ros2msg", b"string data"))
+        w.add_message(cid, 1, b"\x00\x01\x00\x00", 1)
+        w.finish()  # type: ignore[no-untyped-call]
+    with pytest.raises(ValueError, match=r"ros\.mcap: channel '/chatter' has message encoding"):
+        read_run(ros)
+
+
+def test_read_run_rejects_broken_data(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "ok.mcap", max_queue=10_000) as log:
+        for k in range(2000):
+            log.put("/controller", k, CMD)
+    data = bytearray(log.path.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 4096] = os.urandom(4096)
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"broken\.mcap"):
+        read_run(broken)
+
+
+def test_read_run_of_a_header_only_file(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "h.mcap")
+    size_at_open = log.path.stat().st_size
+    log.close()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(log.path.read_bytes()[:size_at_open])
+    run = read_run(cut)
+    assert run.truncated and run.channels == {}
+    assert "versions" in run.metadata
+
+
+def test_attach_after_close_is_refused(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "late.mcap")
+    log.close()
+    with pytest.raises(RuntimeError, match=r"attach\(\) after close"):
+        log.attach("x.txt", b"x", "text/plain")
+    with pytest.raises(RuntimeError, match=r"add_metadata\(\) after close"):
+        log.add_metadata("x", {"a": 1})
+
+
+def test_times_are_taken_as_integer_ns(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "t.mcap", epoch_offset_ns=0) as log:
+        log.put("/timing", 1.5e9, (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))  # type: ignore[arg-type]
+        log.put("/timing", -5, (2, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))  # before 1970: refused
+    st = log.close()
+    assert st.messages == {"/timing": 1} and st.encode_errors == 1
+    assert read_run(log.path).times("/timing") == [1_500_000_000]
