@@ -246,8 +246,9 @@ class RunLog:
         profile: the config profile's name (file name and ``run`` metadata).
         directory: where the default path goes.
         channels: the channel table (default :data:`hil.schemas.CHANNELS`).
-        config: path of the run's TOML config, attached as ``config.toml``-like name.
-        dbc: path of the DBC file, attached under its file name.
+        config: path of the run's TOML config, attached under its file name
+            (media type ``application/toml``).
+        dbc: path of the DBC file, attached under its file name (``text/x-dbc``).
         parameters: arbitrary parameters for the ``parameters`` metadata record (values
             are written with ``str``).
         now_ns: the loop's time base in ns (see the module docstring).
@@ -612,7 +613,9 @@ class RunLog:
         Args:
             stats: the end-of-run statistics (values written with ``str``) for the
                 ``stats`` metadata record, written before the summary.
-            timeout_s: how long to wait for the writer to drain, s.
+            timeout_s: how long to wait for the writer to drain, s. A full default queue
+                (100 000 records at ~15 µs) drains in about 1.5 s. If the writer is
+                still busy after it, the file is left without a footer.
 
         Returns:
             The logger's own statistics.
@@ -725,7 +728,7 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
         ``lateness_med_us``, ``lateness_p99_us``: wake lateness of a 1 kHz deadline
             loop that logs 8 records per cycle; ``lateness_base_p99_us`` without logging.
     """
-    calls, batches = (2000, 9) if quick else (10000, 31)
+    calls, batches = (1000, 9) if quick else (2000, 31)
     with tempfile.TemporaryDirectory() as d:
         log = RunLog(Path(d) / "bench.mcap", max_queue=calls * batches + 10,
                      fsync_interval_s=None)
@@ -737,7 +740,7 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
             for i in range(calls):
                 put("/controller", i, cmd)
             samples.append((time.perf_counter_ns() - t0) / calls / 1000.0)
-        st = log.close()
+        st = log.close(timeout_s=120.0)  # the backlog is far beyond a run's
         put_med, put_p90 = _median_p90(samples)
 
         codec = ChannelCodec(channel_table()["/controller"])
