@@ -1,0 +1,529 @@
+"""The fixed-rate bridge loop: read → update → write, once per period (DESIGN.md).
+
+Per cycle:
+
+1. wait for the deadline (:mod:`hil.clock`);
+2. send SYNC(k); in lockstep with an in-process rig, let the rig answer (``peer.service``);
+3. take the ENCODER frame answering SYNC(k), or time out; every other frame on the way
+   (DRIVE_STATUS, ESTOP_*) is judged and dispatched; bad frames are counted, never raised;
+4. decode, check and convert counts to SI (``drivers`` calibration);
+5. estimate and control (only while the supervisor lets the controller run);
+6. supervise (:mod:`hil.supervisor`), which can trip in this very cycle;
+7. limit (:mod:`hil.limits`) and send CURRENT_CMD (and ESTOP_HOST on a trip);
+8. hand the cycle's records to the logger (a deque append each).
+
+Each phase is timed. A late cycle counts its missed periods and the clock skips ahead.
+Whatever ends the run (its duration, a stop request, a signal, an exception), the loop
+ends in ``finally`` with zero current and the drive disabled, and the log closed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import queue
+import statistics
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import can
+
+from controller.base import ControllerBase
+from controller.contract import Command, Measurement
+from controller.observer import TanhGains, TanhTD
+from drivers.busload import frame_bits
+from drivers.calibration import RigCalibration
+from drivers.codec import EncoderFrame, EstopFrame
+from drivers.drive import DriveAdapter
+from drivers.e2e import LinkHealth
+from drivers.frames import FrameReceiver, FrameTransmitter
+from drivers.protocol import DRIVE_STATUS_ID, ENCODER_ID, ESTOP_HOST_ID, DriveFault, DriveState
+from hil.clock import Clock
+from hil.limits import CommandLimiter
+from hil.supervisor import Decision, Observation, State, Supervisor, Trip
+
+#: The host's receive path listens to these (DRIVE_STATUS goes to the drive adapter).
+HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
+
+
+class Peer(Protocol):
+    """An in-process rig stepped inline in lockstep: answer what is on its bus now."""
+
+    def service(self) -> None:
+        """Handle every frame waiting on the rig's side of the bus (never blocks)."""
+        ...
+
+
+class Recorder(Protocol):
+    """Where cycle records go (``hil.runlog.RunLog`` has this shape)."""
+
+    def put(self, topic: str, t_ns: int, record: object) -> None:
+        """Hand one record over; must not block."""
+        ...
+
+
+#: Returns the rig's true state and disturbance as two plain tuples for the log, or None.
+TruthSource = Callable[[], tuple[tuple[float, ...], tuple[float, ...]] | None]
+
+
+class TxTap:
+    """The bus as the drive adapter sees it: every frame it sends is also counted and
+    logged by the bridge (``on_tx``) before it goes out."""
+
+    __slots__ = ("_bus", "on_tx")
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self._bus = bus
+        self.on_tx: Callable[[can.Message], None] | None = None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send through the real bus (python-can's ``BusABC.send`` signature)."""
+        if self.on_tx is not None:
+            self.on_tx(msg)
+        self._bus.send(msg, timeout)
+
+
+DriveFactory = Callable[[TxTap], DriveAdapter]
+
+
+@dataclass
+class LoopStats:
+    """End-of-run statistics (times in µs unless the name says otherwise)."""
+
+    cycles: int = 0
+    duration_s: float = 0.0
+    period_mean_us: float = 0.0
+    period_std_us: float = 0.0
+    jitter_p50_us: float = 0.0
+    jitter_p99_us: float = 0.0
+    jitter_max_us: float = 0.0
+    enc_to_cmd_p50_us: float = 0.0
+    enc_to_cmd_p99_us: float = 0.0
+    enc_to_cmd_max_us: float = 0.0
+    read_p50_us: float = 0.0
+    compute_p50_us: float = 0.0
+    write_p50_us: float = 0.0
+    overruns: int = 0
+    missed_cycles: int = 0
+    encoder_timeouts: int = 0
+    bus_load: float = 0.0
+    final_state: str = ""
+    trip: str = ""
+    trip_detail: str = ""
+    cycles_per_s: float = 0.0
+    link: dict[str, int] = field(default_factory=dict)
+
+    def as_flat(self) -> dict[str, object]:
+        """One level of str → value, for MCAP metadata."""
+        d = asdict(self)
+        link = d.pop("link")
+        d.update({f"link.{k}": v for k, v in link.items()})
+        return d
+
+
+def _pct(sorted_vals: list[float], q: float) -> float:
+    if not sorted_vals:
+        return 0.0
+    return sorted_vals[min(len(sorted_vals) - 1, math.ceil(q * len(sorted_vals)) - 1)]
+
+
+def _frame_tuple(msg: can.Message) -> tuple[Any, ...]:
+    return (msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data),
+            msg.is_error_frame, msg.is_remote_frame)
+
+
+class Bridge:
+    """The loop. Build it with its parts, then :meth:`run`.
+
+    Args:
+        bus: the python-can bus (not owned: the caller shuts it down).
+        clock: real-time or lockstep clock (its period is the control period).
+        controller: the controller (its ``dt`` must equal the clock period).
+        calibration: counts ↔ SI and current ↔ force.
+        drive_factory: builds the drive adapter on the bridge's :class:`TxTap` of ``bus``,
+            so that its frames are logged too.
+        supervisor: the safety supervisor.
+        limiter: the command limiter.
+        log: where records go, or None.
+        peer: an in-process lockstep rig to service after each SYNC, or None.
+        truth: the rig's truth for the log (virtual rigs), or None.
+        read_timeout: how long to wait for the ENCODER frame in real time, s (default
+            half a period).
+        rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        clock: Clock,
+        controller: ControllerBase,
+        calibration: RigCalibration,
+        drive_factory: DriveFactory,
+        supervisor: Supervisor,
+        limiter: CommandLimiter,
+        log: Recorder | None = None,
+        peer: Peer | None = None,
+        truth: TruthSource | None = None,
+        read_timeout: float | None = None,
+        rate_gains: TanhGains | None = None,
+        health: LinkHealth | None = None,
+    ) -> None:
+        if abs(controller.dt - clock.period) > 1e-12:
+            raise ValueError(f"controller dt = {controller.dt} s differs from the clock period"
+                             f" {clock.period} s")
+        self.bus = bus
+        self.clock = clock
+        self.controller = controller
+        self.cal = calibration
+        self._tap = TxTap(bus)
+        self._tap.on_tx = self._log_tx
+        self.drive = drive_factory(self._tap)
+        self.sup = supervisor
+        self.limiter = limiter
+        self.log = log
+        self.peer = peer
+        self.truth = truth
+        self.period = clock.period
+        self.read_timeout = 0.5 * clock.period if read_timeout is None else read_timeout
+        self.health = health if health is not None else self.drive.health
+        self.rx = FrameReceiver(HOST_RX, health=self.health)
+        self.tx = FrameTransmitter()
+        gains = rate_gains if rate_gains is not None else controller.td_gains
+        self._rate_th = TanhTD(gains, self.period)
+        self._rate_x = TanhTD(gains, self.period)
+        self.commands: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self.stop_event = threading.Event()
+        self.stats = LoopStats()
+        self.last: dict[str, Any] = {}
+        self._bits = 0
+        self._drive_mode_enabled = False
+        self._t_ns0 = 0
+
+    # -- logging helpers ----------------------------------------------------------------
+    def _log_tx(self, msg: can.Message) -> None:
+        self._bits += frame_bits(len(msg.data))
+        if self.log is not None:
+            self.log.put("/can/tx", self._now_ns(), _frame_tuple(msg))
+
+    def _now_ns(self) -> int:
+        return int(self.clock.now() * 1e9)
+
+    def _send(self, msg: can.Message) -> bool:
+        self._log_tx(msg)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.health.tx_failed += 1
+            return False
+        return True
+
+    # -- operator -------------------------------------------------------------------------
+    def command(self, what: str) -> None:
+        """Queue an operator command for the next cycle: ``arm``, ``stop``, ``reset``."""
+        self.commands.put(what)
+
+    def _operator(self) -> None:
+        while True:
+            try:
+                what = self.commands.get_nowait()
+            except queue.Empty:
+                return
+            if what == "arm":
+                self.sup.request_arm()
+            elif what == "stop":
+                self.sup.request_stop()
+            elif what == "reset":
+                self.sup.request_reset()
+
+    # -- the run --------------------------------------------------------------------------
+    def run(self, duration: float = 0.0,
+            on_status: Callable[[dict[str, Any]], None] | None = None,
+            status_every: int = 100) -> LoopStats:
+        """Run until ``duration`` s have passed (0: until stopped), ``stop_event`` is set,
+        or an exception; always end safe. Returns the statistics.
+
+        Raises:
+            Whatever ended the run abnormally, after the safe stop.
+        """
+        clock = self.clock
+        period = self.period
+        realtime = clock.realtime
+        n_cycles = round(duration / period) if duration > 0 else None
+        sup = self.sup
+        log = self.log
+        cal = self.cal
+        angle_cal, cart_cal, drive_cal = cal.angle, cal.cart, cal.drive
+        controller = self.controller
+        limiter = self.limiter
+        bus = self.bus
+        drive = self.drive
+        rx = self.rx
+        peer = self.peer
+        truth = self.truth
+        perf = time.perf_counter
+        jitter: list[float] = []
+        wakes: list[float] = []
+        enc_cmd: list[float] = []
+        reads: list[float] = []
+        computes: list[float] = []
+        writes: list[float] = []
+        prev_state = sup.state
+        prev = Decision(sup.state, False, False, 0.0, None, False, False)
+        theta = x = 0.0
+        angle_counts = cart_counts = status = counter = 0
+        have_meas = False
+        cmd: Command | None = None
+        u_force = 0.0
+        overruns = missed_total = timeouts = 0
+        last_overrun = False
+        cycles = 0
+        t_run0 = perf()
+        error: BaseException | None = None
+        clock.start()
+        t_clock0 = clock.time_of(0)
+        self._t_ns0 = int(t_clock0 * 1e9)
+        try:
+            while not self.stop_event.is_set():
+                if n_cycles is not None and cycles >= n_cycles:
+                    break
+                tick = clock.wait()
+                t_wake = perf()
+                k = tick.k
+                t = tick.deadline - t_clock0
+                t_ns = int(tick.deadline * 1e9)
+                self._operator()
+                # ---- read ------------------------------------------------------------
+                cyc = k & 0xFF
+                self._send(self.tx.sync(cyc))
+                if peer is not None:
+                    peer.service()
+                enc: EncoderFrame | None = None
+                estop_reason: int | None = None
+                t_enc = t_wake
+                end = t_wake + self.read_timeout
+                timeout = 0.0
+                while True:
+                    if realtime and enc is None:
+                        timeout = end - perf()
+                        if timeout < 0:
+                            timeout = 0.0
+                    else:
+                        timeout = 0.0
+                    msg = bus.recv(timeout)
+                    if msg is None:
+                        break
+                    self._bits += frame_bits(len(msg.data))
+                    if log is not None:
+                        log.put("/can/rx", t_ns, _frame_tuple(msg))
+                    if msg.arbitration_id == DRIVE_STATUS_ID:
+                        drive.on_frame(msg)
+                        continue
+                    f = rx.receive(msg)
+                    if f is None:
+                        continue
+                    if msg.arbitration_id == ENCODER_ID:
+                        assert isinstance(f, EncoderFrame)
+                        if f.cycle == cyc and enc is None:
+                            enc = f
+                            t_enc = perf()
+                        # an answer to an older SYNC is late: ignore it
+                    elif isinstance(f, EstopFrame):
+                        estop_reason = f.reason
+                # ---- convert -----------------------------------------------------------
+                encoder_ok = enc is not None
+                if enc is not None:
+                    theta = angle_cal.to_rad(enc.angle_counts)
+                    x = cart_cal.to_m(enc.cart_counts)
+                    angle_counts, cart_counts = enc.angle_counts, enc.cart_counts
+                    status, counter = enc.status, enc.counter
+                    if not have_meas:
+                        self._rate_th.reset(theta)
+                        self._rate_x.reset(x)
+                        have_meas = True
+                    theta_dot = self._rate_th.update(theta)[1]
+                    x_dot = self._rate_x.update(x)[1]
+                else:
+                    timeouts += 1
+                    theta_dot, x_dot = self._rate_th.x2, self._rate_x.x2
+                t_read = perf()
+                # ---- estimate and control --------------------------------------------
+                m = Measurement(theta, x)
+                finite = True
+                if prev.use_controller and encoder_ok:
+                    cmd = controller.update(m)
+                    finite = math.isfinite(cmd.u)
+                # else: a missing sample holds the last command (ZOH) until the
+                # supervisor's staleness limit trips.
+                st = drive.status()
+                faulted = st.state == DriveState.FAULT or st.faults != DriveFault(0)
+                obs = Observation(
+                    t, encoder_ok, status, theta, x, theta_dot, x_dot,
+                    self.health.rejected + self.health.unknown_id + self.health.bad_frame_type,
+                    last_overrun,
+                    st.fresh and st.reports > 0, st.state == DriveState.OPERATION_ENABLED,
+                    faulted, estop_reason, finite,
+                )
+                d = sup.step(obs)
+                if d.reset_controller:
+                    controller.reset(m)
+                    cmd = controller.update(m)
+                    if not math.isfinite(cmd.u):
+                        d = sup.trip_now(Trip.NON_FINITE_OUTPUT,
+                                         "controller output is not finite", t)
+                # ---- limit -----------------------------------------------------------
+                if d.use_controller and cmd is not None:
+                    i_req = drive_cal.current_for_force(cmd.u)
+                    i_out, limited = limiter.apply(i_req, d.current_limit)
+                    u_force = drive_cal.force_for_current(i_out)
+                    controller.report_applied(u_force)
+                    f_req = cmd.u
+                else:
+                    i_req = f_req = 0.0
+                    i_out = limiter.stop()
+                    limited = False
+                    u_force = 0.0
+                t_compute = perf()
+                # ---- write -----------------------------------------------------------
+                if d.estop is not None:
+                    self._send(self.tx.estop(ESTOP_HOST_ID, int(d.estop))[0])
+                    drive.disable()
+                    self._drive_mode_enabled = False
+                elif d.fault_reset:
+                    drive.fault_reset()
+                    self._drive_mode_enabled = False
+                elif d.enable and not self._drive_mode_enabled:
+                    drive.enable()
+                    self._drive_mode_enabled = True
+                elif not d.enable and self._drive_mode_enabled:
+                    drive.disable()
+                    self._drive_mode_enabled = False
+                else:
+                    drive.command_current(i_out)
+                t_write = perf()
+                # ---- log -------------------------------------------------------------
+                if log is not None:
+                    jit_us = (t_wake - tick.deadline) * 1e6 if realtime else 0.0
+                    per_us = (t_wake - wakes[-1]) * 1e6 if (realtime and wakes) else period * 1e6
+                    log.put("/timing", t_ns, (k, per_us, jit_us, (t_read - t_wake) * 1e6,
+                                              (t_compute - t_read) * 1e6,
+                                              (t_write - t_compute) * 1e6, False, tick.missed))
+                    log.put("/measurement", t_ns, (theta, theta_dot, x, x_dot, angle_counts,
+                                                   cart_counts, status, counter, cyc,
+                                                   encoder_ok, not encoder_ok))
+                    if cmd is not None and d.use_controller:
+                        log.put("/controller", t_ns, tuple(cmd))
+                    limit_a = d.current_limit
+                    log.put("/command", t_ns, (f_req, u_force, i_req, i_out, limited,
+                                               drive_cal.force_for_current(limit_a), limit_a))
+                    if truth is not None:
+                        tr = truth()
+                        if tr is not None:
+                            log.put("/truth/state", t_ns, tr[0])
+                            log.put("/truth/disturbance", t_ns, tr[1])
+                if d.state is not prev_state:
+                    if log is not None:
+                        reason = sup.events[-1].message if sup.events else ""
+                        log.put("/supervisor/state", t_ns,
+                                (d.state.value, prev_state.value, reason, k))
+                    prev_state = d.state
+                if sup.events:
+                    if log is not None:
+                        for ev in sup.events:
+                            log.put("/supervisor/log", int((ev.t + t_clock0) * 1e9),
+                                    (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+                    sup.events.clear()
+                # ---- timing bookkeeping -------------------------------------------------
+                if realtime:
+                    jitter.append(t_wake - tick.deadline)
+                    last_overrun = perf() > tick.deadline + period or tick.missed > 0
+                    overruns += last_overrun
+                    if encoder_ok:
+                        enc_cmd.append(t_write - t_enc)
+                wakes.append(t_wake)
+                reads.append(t_read - t_wake)
+                computes.append(t_compute - t_read)
+                writes.append(t_write - t_compute)
+                missed_total += tick.missed
+                prev = d
+                cycles += 1
+                if on_status is not None and cycles % status_every == 0:
+                    on_status({"state": d.state.value, "theta": theta, "x": x, "current": i_out,
+                               "jitter_us": jitter[-1] * 1e6 if jitter else 0.0,
+                               "overruns": overruns, "t": t})
+        except BaseException as exc:
+            error = exc
+            raise
+        finally:
+            self._safe_stop(error)
+            elapsed = perf() - t_run0
+            self.stats = self._finish_stats(cycles, elapsed, jitter, wakes, enc_cmd, reads,
+                                            computes, writes, overruns, missed_total, timeouts)
+        return self.stats
+
+    def _safe_stop(self, error: BaseException | None) -> None:
+        """Zero current and the drive disabled, whatever happened; never raises."""
+        t = self.clock.now() - self.clock.time_of(0)
+        try:
+            if error is not None and self.sup.state is not State.ESTOP:
+                self.sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}",
+                                  t)
+                self._send(self.tx.estop(ESTOP_HOST_ID, int(Trip.OPERATOR.value))[0])
+            elif self.sup.state not in (State.ESTOP, State.STOPPED):
+                self.sup.request_stop()
+                self.sup.step(Observation(t, False, 0, 0.0, 0.0, 0.0, 0.0, 0, False, False,
+                                          False, False, None, True))
+        except Exception:  # the drive must still be disabled below
+            pass
+        try:
+            self.limiter.stop()
+            self.drive.disable()
+            self._drive_mode_enabled = False
+            if self.peer is not None:
+                self.peer.service()
+        except Exception:
+            pass
+        if self.log is not None:
+            for ev in self.sup.events:
+                self.log.put("/supervisor/log", self._now_ns(),
+                             (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+            self.sup.events.clear()
+
+    def _finish_stats(self, cycles: int, elapsed: float, jitter: list[float],
+                      wakes: list[float], enc_cmd: list[float], reads: list[float],
+                      computes: list[float], writes: list[float], overruns: int,
+                      missed: int, timeouts: int) -> LoopStats:
+        us = 1e6
+        periods = [b - a for a, b in itertools.pairwise(wakes)] if self.clock.realtime \
+            else []
+        js = sorted(jitter)
+        ec = sorted(enc_cmd)
+        sim_s = cycles * self.period
+        span = (wakes[-1] - wakes[0]) if (self.clock.realtime and len(wakes) > 1) else sim_s
+        s = LoopStats(
+            cycles=cycles,
+            duration_s=elapsed,
+            period_mean_us=statistics.fmean(periods) * us if periods else self.period * us,
+            period_std_us=statistics.pstdev(periods) * us if len(periods) > 1 else 0.0,
+            jitter_p50_us=_pct(js, 0.5) * us,
+            jitter_p99_us=_pct(js, 0.99) * us,
+            jitter_max_us=(js[-1] * us) if js else 0.0,
+            enc_to_cmd_p50_us=_pct(ec, 0.5) * us,
+            enc_to_cmd_p99_us=_pct(ec, 0.99) * us,
+            enc_to_cmd_max_us=(ec[-1] * us) if ec else 0.0,
+            read_p50_us=statistics.median(reads) * us if reads else 0.0,
+            compute_p50_us=statistics.median(computes) * us if computes else 0.0,
+            write_p50_us=statistics.median(writes) * us if writes else 0.0,
+            overruns=overruns,
+            missed_cycles=missed,
+            encoder_timeouts=timeouts,
+            bus_load=self._bits / (span * 1_000_000) if span > 0 else 0.0,
+            final_state=self.sup.state.value,
+            trip=self.sup.trip.name if self.sup.trip else "",
+            trip_detail=self.sup.trip_detail,
+            cycles_per_s=cycles / elapsed if elapsed > 0 else 0.0,
+            link=self.health.as_dict(),
+        )
+        return s
