@@ -136,16 +136,23 @@ class ControllerSection:
         velocity: ``td`` (TANH differentiators on the encoder positions; the only choice
             on a rig, whose encoders report positions only).
         td_R: the tracking differentiators' speed factor R (Table 1: 25), 1/s.
+        m_c, m_p, L, g: the nominal model (34) the controller assumes (kg, kg, m, m/s²);
+            the paper's values by default.
     """
 
     name: str = "doshftsm"
     velocity: str = "td"
     td_R: float = 25.0
+    m_c: float = 1.0
+    m_p: float = 0.05
+    L: float = 0.5
+    g: float = 9.8
 
     def __post_init__(self) -> None:
         _choice("controller", "name", self.name, ("doshftsm", "hsm", "hftsm", "lqr"))
         _choice("controller", "velocity", self.velocity, ("td",))
-        _positive("controller", "td_R", self.td_R)
+        for key in ("td_R", "m_c", "m_p", "L", "g"):
+            _positive("controller", key, getattr(self, key))
 
 
 @dataclass(frozen=True, slots=True)
