@@ -15,6 +15,7 @@ import math
 import os
 import tomllib
 from collections.abc import Callable, Mapping
+from dataclasses import fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, cast
@@ -24,12 +25,22 @@ from virtual_rig.profiles.schema import (
     FrictionParams,
     IntegratorParams,
     MechanicsParams,
+    NodeParams,
     RigProfile,
     SensorParams,
     TrackParams,
 )
 
-_SECTIONS = ("profile", "mechanics", "friction", "actuator", "track", "sensors", "integrator")
+_SECTIONS = (
+    "profile",
+    "mechanics",
+    "friction",
+    "actuator",
+    "track",
+    "sensors",
+    "integrator",
+    "nodes",
+)
 
 
 class ProfileError(ValueError):
@@ -189,6 +200,7 @@ class _Validator:
             track=self.track(self._section(data, "track")),
             sensors=self.sensors(self._section(data, "sensors")),
             integrator=self.integrator(self._section(data, "integrator")),
+            nodes=self.nodes(self._section(data, "nodes") if "nodes" in data else {}),
             source=self.source,
         )
 
@@ -351,3 +363,33 @@ class _Validator:
             ),
             contact_steps_per_period=steps,
         )
+
+    def nodes(self, sec: Mapping[str, Any]) -> NodeParams:
+        """The optional ``[nodes]`` section; every key has the DBC's default."""
+        n = "nodes"
+        defaults = NodeParams()
+        self._no_extra(sec, n, tuple(f.name for f in fields(NodeParams)))
+        values: dict[str, Any] = {}
+        if "command_delay" in sec:
+            values["command_delay"] = self._float(
+                sec, n, "command_delay", lambda v: 0.0 <= v < 0.01,
+                "must be >= 0 and < 0.01 (s), less than one control period",
+            )  # fmt: skip
+        if "watchdog_periods" in sec:
+            values["watchdog_periods"] = self._int(
+                sec, n, "watchdog_periods", lambda v: 1 <= v <= 100_000,
+                "must be between 1 and 100000 (control periods)",
+            )  # fmt: skip
+        if "e2e_error_limit" in sec:
+            values["e2e_error_limit"] = self._int(
+                sec, n, "e2e_error_limit", lambda v: 0 <= v <= 100_000,
+                "must be between 0 (check off) and 100000 (rejected frames)",
+            )  # fmt: skip
+        for key in ("status_period", "estop_hold", "e2e_window", "button_repeat"):
+            if key in sec:
+                values[key] = self._float(
+                    sec, n, key, lambda v: 1e-4 <= v <= 10.0, "must be between 1e-4 and 10 (s)"
+                )
+        if "overcurrent_margin" in sec:
+            values["overcurrent_margin"] = self._nonneg(sec, n, "overcurrent_margin", "A")
+        return replace(defaults, **values)

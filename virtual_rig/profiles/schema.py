@@ -207,6 +207,55 @@ class IntegratorParams:
 
 
 @dataclass(frozen=True, slots=True)
+class NodeParams:
+    """The rig's bus nodes: drive supervision, status rate, lockstep I/O delay.
+
+    All optional in a profile file (section ``[nodes]``); the defaults are the DBC's.
+
+    Attributes:
+        command_delay: lockstep only: a CURRENT_CMD received after SYNC(k) takes effect
+            at plant time t_k + command_delay, s (0 <= delay < control period). Models
+            the encoder reply, the host's computation and the command frame; 0 is the
+            paper's ideal sampled-data loop. In real time a command acts on arrival.
+        watchdog_periods: the drive latches FAULT_WATCHDOG when no valid, fresh
+            CURRENT_CMD arrived for this many control periods (armed by the first
+            valid command).
+        status_period: DRIVE_STATUS cycle time, s (DBC: 10 ms); a state change sends
+            one more, at most once per control period.
+        overcurrent_margin: A. The drive trips (FAULT_OVERCURRENT) when a valid command
+            in OPERATION_ENABLED asks for more than i_peak + margin, or the measured
+            current exceeds i_peak + margin; commands up to that are just saturated at
+            i_peak. No trip with an ideal actuator (i_peak = inf).
+        estop_hold: s. An e-stop's cause stays present until no ESTOP_* frame arrived
+            for this long, so a fault reset while a stop is still being sent fails.
+        e2e_error_limit: FAULT_E2E when this many CURRENT_CMD frames were rejected
+            (CRC, counter, DLC) within ``e2e_window``; 0 disables the check.
+        e2e_window: s, see ``e2e_error_limit``.
+        button_repeat: s. The e-stop button node repeats ESTOP_BUTTON at this period
+            while pressed.
+    """
+
+    command_delay: float = 0.0
+    watchdog_periods: int = 10
+    status_period: float = 0.01
+    overcurrent_margin: float = 0.5
+    estop_hold: float = 0.05
+    e2e_error_limit: int = 10
+    e2e_window: float = 0.1
+    button_repeat: float = 0.01
+
+    def __post_init__(self) -> None:
+        _require(
+            0.0 <= self.command_delay < 0.01, "NodeParams.command_delay must be in [0, 0.01) s"
+        )
+        _require(self.watchdog_periods >= 1, "NodeParams.watchdog_periods must be >= 1")
+        for name in ("status_period", "estop_hold", "e2e_window", "button_repeat"):
+            _require(0.0 < getattr(self, name) < math.inf, f"NodeParams.{name} must be > 0")
+        _require(self.overcurrent_margin >= 0.0, "NodeParams.overcurrent_margin must be >= 0")
+        _require(self.e2e_error_limit >= 0, "NodeParams.e2e_error_limit must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
 class RigProfile:
     """A complete description of one virtual rig.
 
@@ -215,6 +264,7 @@ class RigProfile:
         description: one line for humans and logs.
         source: where it was loaded from (file path), or ``"<code>"``.
         mechanics, friction, actuator, track, sensors, integrator: the sections.
+        nodes: the bus nodes' parameters (optional section; DBC defaults).
     """
 
     name: str
@@ -225,4 +275,5 @@ class RigProfile:
     track: TrackParams
     sensors: SensorParams
     integrator: IntegratorParams
+    nodes: NodeParams = field(default_factory=NodeParams)
     source: str = field(default="<code>")
