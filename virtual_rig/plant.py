@@ -274,6 +274,11 @@ class CartPolePlant:
         """(θ, θ̇, x_c, ẋ_c) in rad, rad/s, m, m/s."""
         return self._th, self._om, self._x, self._v
 
+    @property
+    def in_contact(self) -> bool:
+        """True if the cart touched an end stop during the last advance, or touches one now."""
+        return self._contact or abs(self._x) > self._x_max
+
     def state(self) -> RigState:
         """The truth record at the present instant (see ``RigState``)."""
         t, th, om, x, v = self._t, self._th, self._om, self._x, self._v
@@ -337,6 +342,35 @@ class CartPolePlant:
         self.actuator.set_command(i_cmd)
         self._advance(period, substeps)
 
+    def step_delayed(self, period: float, delay: float, i_cmd: float) -> None:
+        """Advance one control period (s) in which a new command ``i_cmd`` (A) takes
+        effect ``delay`` s after its start; until then the latched command holds.
+
+        The lockstep rig models the host's I/O delay with it. When ``delay`` falls on a
+        boundary of the period's equal sub-steps (the bundled ``rig``: 0.5 ms of 1 ms
+        with 0.5 ms sub-steps) this is one integration pass with the command switched
+        between two sub-steps; otherwise the period is integrated in two pieces.
+
+        Raises:
+            ValueError: if ``delay`` is not in [0, period).
+        """
+        if not 0.0 <= delay < period:
+            raise ValueError(f"delay = {delay!r} s: must be >= 0 and < period = {period!r} s")
+        if delay == 0.0:
+            self.step(period, i_cmd)
+            return
+        n = max(1, math.ceil(period / self.max_substep - 1e-9))
+        j = delay * n / period
+        switch = round(j)
+        if 0 < switch < n and abs(j - switch) < 1e-9:
+            self._advance(period, n, switch, i_cmd)
+            return
+        self._advance(delay)
+        touched = self._contact
+        self.actuator.set_command(i_cmd)
+        self._advance(period - delay)
+        self._contact = self._contact or touched
+
     def advance_to(self, t: float) -> None:
         """Integrate with the latched command up to plant time t (s), in equal sub-steps
         no longer than ``max_substep``.
@@ -348,7 +382,15 @@ class CartPolePlant:
             raise ValueError(f"advance_to({t!r}): the plant is already at t = {self._t!r} s")
         self._advance(t - self._t)
 
-    def _advance(self, duration: float, substeps: int | None = None) -> None:
+    def _advance(
+        self,
+        duration: float,
+        substeps: int | None = None,
+        switch_at: int = -1,
+        switch_cmd: float = 0.0,
+    ) -> None:
+        """Integrate ``duration`` s in equal sub-steps; before sub-step ``switch_at``
+        (if >= 0) the command becomes ``switch_cmd``."""
         if not duration > 0.0:
             if duration == 0.0:
                 return
@@ -366,6 +408,8 @@ class CartPolePlant:
         rk4 = rk4_step
         contact = False
         for k in range(n):
+            if k == switch_at:
+                self.actuator.set_command(switch_cmd)
             F = K_f * advance_drive(h)
             tk = t0 + k * h
             if x_max - abs(x) < reach * abs(v) + margin:
