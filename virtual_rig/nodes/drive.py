@@ -1,0 +1,338 @@
+"""The drive node: CiA 402 subset state machine, command watchdog, faults, DRIVE_STATUS.
+
+State machine, exactly as ``pendulum_rig.dbc`` (CURRENT_CMD comment) says; every
+transition is taken on a *valid* CURRENT_CMD (CRC, DLC and alive counter good):
+
+====================  ===========================================  ====================
+state                 command                                      next state
+====================  ===========================================  ====================
+SWITCH_ON_DISABLED    ENABLE=0, QUICK_STOP=0                       READY_TO_SWITCH_ON
+SWITCH_ON_DISABLED    ENABLE=1 (ignored: never enable unseen)      SWITCH_ON_DISABLED
+READY_TO_SWITCH_ON    QUICK_STOP=1 (CiA 402 transition 7)          SWITCH_ON_DISABLED
+READY_TO_SWITCH_ON    ENABLE=1                                     OPERATION_ENABLED
+OPERATION_ENABLED     QUICK_STOP=1 (precedence over ENABLE)        QUICK_STOP_ACTIVE
+OPERATION_ENABLED     ENABLE=0                                     READY_TO_SWITCH_ON
+QUICK_STOP_ACTIVE     QUICK_STOP=0                                 SWITCH_ON_DISABLED
+FAULT                 FAULT_RESET rising edge, no cause remains    SWITCH_ON_DISABLED
+====================  ===========================================  ====================
+
+READY_TO_SWITCH_ON → OPERATION_ENABLED passes SWITCHED_ON within the one command, so
+SWITCHED_ON is never reported. One command makes at most one transition (a reset does
+not also ready the drive). The plant gets the commanded current only in
+OPERATION_ENABLED (and the actuator saturates it at its own limit); in every other state
+the drive demands zero.
+
+Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero current):
+
+* WATCHDOG: armed by the first valid CURRENT_CMD; trips when ``watchdog_periods``
+  control periods passed since the last valid, fresh one. Rejected frames (bad CRC,
+  wrong DLC, repeated or jumping counter) do not feed it.
+* ESTOP: any valid ESTOP_HOST / ESTOP_BUTTON frame (an unknown REASON still stops).
+  Its cause stays present until no e-stop frame arrived for ``estop_hold`` s.
+* OVERCURRENT: a valid command in OPERATION_ENABLED asking for more than
+  ``i_peak + overcurrent_margin`` (A) - a host that far beyond the drive's limit has a
+  scale or sign error, so the drive refuses instead of saturating - or the measured
+  current beyond the same level (checked at every period boundary / poll; the current
+  loop clamps at i_peak, so in practice only fault injection makes this happen). Commands
+  up to the trip level are saturated at i_peak by the actuator.
+* E2E: ``e2e_error_limit`` CURRENT_CMD frames rejected within ``e2e_window`` s.
+* END_STOP: the cart hit an end stop while OPERATION_ENABLED or QUICK_STOP_ACTIVE
+  (a cart resting on a stop while disabled, e.g. after homing, is not a fault).
+* INTERNAL, UNDERVOLTAGE, OVERTEMPERATURE (and any other bit): only when forced by
+  :meth:`DriveNode.force_fault` (fault injection); the cause lasts until
+  :meth:`DriveNode.clear_forced`.
+
+A FAULT_RESET rising edge clears the latched bits whose cause is gone; the drive leaves
+FAULT only when none remains. On a WATCHDOG, OVERCURRENT, E2E, END_STOP or forced trip
+the drive sends one ESTOP_DRIVE (REASON: WATCHDOG, CURRENT_LIMIT, E2E_ERRORS or
+DRIVE_FAULT), as the DBC allows, so a supervisor hears about it at once.
+
+DRIVE_STATUS goes out every ``status_period`` (rig time multiples of it) and, on a state
+or fault change, once more - at most once per control period (a second change within
+the period is reported at the period's end).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import can
+
+from drivers.calibration import amps_to_mA
+from drivers.codec import CurrentCmdFrame, EstopFrame
+from drivers.frames import FrameReceiver, FrameTransmitter
+from drivers.protocol import (
+    CURRENT_CMD_ID,
+    ESTOP_DRIVE_ID,
+    DriveFault,
+    DriveState,
+    EstopReason,
+)
+from virtual_rig.nodes.base import TIME_EPS, Node, PlantPort
+from virtual_rig.profiles.schema import NodeParams
+
+_S = DriveState
+_ENABLED = _S.OPERATION_ENABLED
+_FAULT = _S.FAULT
+_QUICK_STOP = _S.QUICK_STOP_ACTIVE
+# Fault bits as plain ints: IntFlag arithmetic costs a microsecond per operation.
+_WATCHDOG = int(DriveFault.WATCHDOG)
+_ESTOP = int(DriveFault.ESTOP)
+_OVERCURRENT = int(DriveFault.OVERCURRENT)
+_E2E = int(DriveFault.E2E)
+_END_STOP = int(DriveFault.END_STOP)
+_ESTOP_REASON = {
+    _WATCHDOG: int(EstopReason.WATCHDOG),
+    _OVERCURRENT: int(EstopReason.CURRENT_LIMIT),
+    _E2E: int(EstopReason.E2E_ERRORS),
+}
+
+
+class DriveNode(Node):
+    """The linear-motor drive on the bus (see the module docstring for the rules).
+
+    Args:
+        params: the profile's ``[nodes]`` parameters.
+        plant: the drive's access to the physics.
+        i_peak: the actuator's peak current, A (``inf`` for an ideal actuator).
+        estop_on_fault: send one ESTOP_DRIVE when the drive trips on its own.
+
+    Attributes:
+        state: the CiA 402 state.
+        health: receive counts of CURRENT_CMD and ESTOP_* frames this drive judged.
+        trip_level: overcurrent trip level, A.
+        watchdog_timeout: s.
+        commands: valid CURRENT_CMD frames received.
+    """
+
+    name = "drive"
+    listens = ("CURRENT_CMD", "ESTOP_HOST", "ESTOP_BUTTON")
+
+    def __init__(
+        self,
+        params: NodeParams,
+        plant: PlantPort,
+        *,
+        i_peak: float,
+        period: float,
+        estop_on_fault: bool = True,
+    ) -> None:
+        super().__init__()
+        self.params = params
+        self._plant = plant
+        self._measured = plant.measured_current
+        self._in_contact = plant.in_contact
+        self._period = period
+        self.trip_level = i_peak + params.overcurrent_margin
+        self.watchdog_timeout = params.watchdog_periods * period
+        self.estop_on_fault = estop_on_fault
+        self._rx = FrameReceiver(list(self.listens))
+        self.health = self._rx.health
+        self._tx = FrameTransmitter()
+        self.state = _S.SWITCH_ON_DISABLED
+        self._faults = 0  # latched DriveFault bits
+        self._forced = 0
+        self._last_valid = -math.inf  # rig time of the last valid command
+        self._armed = False
+        self._last_reset_bit = False
+        self._last_estop = -math.inf
+        self._rejects: deque[float] = deque()
+        self._demand = 0.0  # current the power stage is told to follow, A
+        self._status_k = 0  # next periodic DRIVE_STATUS is at _status_k · status_period
+        self._event_sent = -math.inf  # rig time of the last change-triggered status
+        self._event_pending = False
+        self.commands = 0
+
+    # -- public controls (fault injection, tests) -----------------------------------------
+
+    def force_fault(self, fault: DriveFault) -> None:
+        """Make ``fault``'s cause present (and trip on it) until :meth:`clear_forced`."""
+        self.link.post(lambda: self._force(fault))
+
+    def clear_forced(self, fault: DriveFault) -> None:
+        """Remove a forced cause; the latched bit stays until a fault reset."""
+        self.link.post(lambda: self._unforce(fault))
+
+    def _force(self, fault: DriveFault) -> None:
+        self._forced |= int(fault)
+        self._trip(int(fault), self.link.now)
+
+    def _unforce(self, fault: DriveFault) -> None:
+        self._forced &= ~int(fault)
+
+    @property
+    def faults(self) -> DriveFault:
+        """The latched fault bits."""
+        return DriveFault(self._faults)
+
+    @property
+    def demand(self) -> float:
+        """The current the drive demands from its power stage, A (0 unless enabled)."""
+        return self._demand
+
+    # -- frames ----------------------------------------------------------------------------
+
+    def on_frame(self, msg: can.Message, t: float) -> None:
+        """Judge a CURRENT_CMD or ESTOP_* frame and act on it."""
+        frame = self._rx.receive(msg)
+        if frame is None:
+            if msg.arbitration_id == CURRENT_CMD_ID:
+                self._rejected(t)
+            return
+        if isinstance(frame, CurrentCmdFrame):
+            self._command(frame, t)
+        elif isinstance(frame, EstopFrame):
+            self._estop(t)
+
+    def _command(self, cmd: CurrentCmdFrame, t: float) -> None:
+        self.commands += 1
+        self._last_valid = t
+        self._armed = True
+        rising = cmd.fault_reset and not self._last_reset_bit
+        self._last_reset_bit = cmd.fault_reset
+        state = self.state
+        if state == _FAULT:
+            if rising:
+                self._reset(t)
+            return
+        enable, quick = cmd.enable, cmd.quick_stop
+        new = state
+        if state == _S.SWITCH_ON_DISABLED:
+            if not enable and not quick:
+                new = _S.READY_TO_SWITCH_ON
+        elif state == _S.READY_TO_SWITCH_ON:
+            if quick:
+                new = _S.SWITCH_ON_DISABLED
+            elif enable:
+                new = _ENABLED
+        elif state == _ENABLED:
+            if quick:
+                new = _S.QUICK_STOP_ACTIVE
+            elif not enable:
+                new = _S.READY_TO_SWITCH_ON
+        elif state == _S.QUICK_STOP_ACTIVE and not quick:
+            new = _S.SWITCH_ON_DISABLED
+        if new == _ENABLED:
+            current = cmd.current_mA * 0.001
+            if abs(current) > self.trip_level:
+                self._trip(_OVERCURRENT, t, from_frame=True)
+                return
+            self._set_demand(current, from_frame=True)
+        else:
+            self._set_demand(0.0, from_frame=True)
+        if new != state:
+            self.state = new
+            self._changed(t)
+
+    def _estop(self, t: float) -> None:
+        self._last_estop = t
+        if not self._faults & _ESTOP or self.state != _FAULT:
+            self._trip(_ESTOP, t, from_frame=True)
+
+    def _rejected(self, t: float) -> None:
+        limit = self.params.e2e_error_limit
+        if not limit:
+            return
+        rejects = self._rejects
+        rejects.append(t)
+        window_start = t - self.params.e2e_window
+        while rejects and rejects[0] < window_start - TIME_EPS:
+            rejects.popleft()
+        if len(rejects) >= limit and not self._faults & _E2E:
+            self._trip(_E2E, t, from_frame=True)
+
+    # -- faults ----------------------------------------------------------------------------
+
+    def _trip(self, fault: int, t: float, *, from_frame: bool = False) -> None:
+        new_bit = not self._faults & fault
+        self._faults |= fault
+        self._set_demand(0.0, from_frame=from_frame)
+        changed = new_bit or self.state != _FAULT
+        self.state = _FAULT
+        if changed:
+            self._changed(t)
+            if new_bit and self.estop_on_fault and fault != _ESTOP:
+                reason = _ESTOP_REASON.get(fault, int(EstopReason.DRIVE_FAULT))
+                msg, _ = self._tx.estop(ESTOP_DRIVE_ID, reason)
+                self.link.send(msg)
+
+    def causes(self, t: float) -> DriveFault:
+        """The fault causes present at rig time ``t`` (what a reset cannot clear)."""
+        present = self._forced
+        if self._armed and t - self._last_valid >= self.watchdog_timeout - TIME_EPS:
+            present |= _WATCHDOG
+        if t - self._last_estop < self.params.estop_hold - TIME_EPS:
+            present |= _ESTOP
+        if abs(self._plant.measured_current()) > self.trip_level:
+            present |= _OVERCURRENT
+        limit = self.params.e2e_error_limit
+        if limit:
+            window_start = t - self.params.e2e_window
+            recent = sum(1 for r in self._rejects if r >= window_start - TIME_EPS)
+            if recent >= limit:
+                present |= _E2E
+        if self._faults & _END_STOP and self._plant.in_contact():
+            present |= _END_STOP
+        return DriveFault(present)
+
+    def _reset(self, t: float) -> None:
+        remaining = self._faults & int(self.causes(t))
+        if remaining == self._faults and remaining:
+            return
+        self._faults = remaining
+        if not remaining:
+            self.state = _S.SWITCH_ON_DISABLED
+        self._changed(t)
+
+    def _set_demand(self, current: float, *, from_frame: bool) -> None:
+        if current != self._demand:
+            self._demand = current
+            self._plant.apply_current(current, from_frame=from_frame)
+
+    # -- time ------------------------------------------------------------------------------
+
+    def poll(self, t: float) -> None:
+        """Watchdog, measured overcurrent, end stop, and the DRIVE_STATUS schedule."""
+        if (
+            self._armed
+            and not self._faults & _WATCHDOG
+            and t - self._last_valid >= self.watchdog_timeout - TIME_EPS
+        ):
+            self._trip(_WATCHDOG, t)
+        if abs(self._measured()) > self.trip_level:
+            self._trip(_OVERCURRENT, t)
+        state = self.state
+        if state in (_ENABLED, _QUICK_STOP) and self._in_contact():
+            self._trip(_END_STOP, t)
+        status_period = self.params.status_period
+        if t >= self._status_k * status_period - TIME_EPS:
+            self._send_status()
+            self._event_pending = False
+            self._status_k = math.floor((t + TIME_EPS) / status_period) + 1
+        elif self._event_pending and t >= self._event_sent + self._period - TIME_EPS:
+            self._event_pending = False
+            self._event_sent = t
+            self._send_status()
+
+    def next_due(self) -> float:
+        """The next periodic status, pending event status or watchdog expiry."""
+        due = self._status_k * self.params.status_period
+        if self._event_pending:
+            due = min(due, self._event_sent + self._period)
+        if self._armed and not self._faults & _WATCHDOG:
+            due = min(due, self._last_valid + self.watchdog_timeout)
+        return due
+
+    def _changed(self, t: float) -> None:
+        if t >= self._event_sent + self._period - TIME_EPS:
+            self._event_sent = t
+            self._event_pending = False
+            self._send_status()
+        else:
+            self._event_pending = True
+
+    def _send_status(self) -> None:
+        measured, _ = amps_to_mA(self._plant.measured_current())
+        msg, _ = self._tx.drive_status(int(self.state), self._faults, measured)
+        self.link.send(msg)
