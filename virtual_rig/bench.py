@@ -12,6 +12,9 @@ import math
 import statistics
 import time
 
+import can
+
+from drivers.frames import FrameTransmitter
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.plant import CartPolePlant
 from virtual_rig.profiles import load_profile
@@ -91,6 +94,248 @@ def physics_timings(
     return results
 
 
+
+
+# -- the rig on the bus ---------------------------------------------------------------------
+
+
+class _SinkBus(can.BusABC):
+    """A bus that takes every frame and delivers none: the rig's work without transport."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="sink")
+        self.sent = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent += 1
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+def _host_frames(n: int) -> tuple[list[can.Message], list[can.Message]]:
+    """SYNC and CURRENT_CMD frames for n cycles: one disabled command, then enabled ones
+    with a slow ±0.05 A cosine (the pendulum hangs, the cart moves a few cm)."""
+    tx = FrameTransmitter()
+    syncs = [tx.sync(k) for k in range(n)]
+    cmds = []
+    for k in range(n):
+        enable = k >= 2
+        current = round(50 * math.cos(0.01 * k)) if enable else 0
+        cmds.append(tx.current_cmd(enable, False, False, current)[0])
+    return syncs, cmds
+
+
+def _median_us(samples: list[int], per: int) -> float:
+    return statistics.median(samples) / per / 1000.0
+
+
+def rig_timings(
+    *, periods_per_batch: int = 200, batches: int = 30, warmup: int = 200
+) -> dict[str, float]:
+    """Median µs of the rig's own work per 1 ms period, bus transport excluded.
+
+    One period = handling one SYNC (physics of the period in two pieces at
+    ``command_delay``, truth-free, encoder sample, counts, ENCODER encode) and one
+    CURRENT_CMD (E2E check, drive state machine, delayed command). Frames are handed to
+    :meth:`VirtualRig.handle` and sent into a sink, so python-can costs nothing here.
+
+    Returns:
+        ``rig_period``: ``rig`` profile off the end stops (the budgeted case, <= 20 µs);
+        ``rig_period_sync`` / ``rig_period_cmd``: its two halves;
+        ``rig_period_paper``: the ``paper`` profile (no delay, ideal actuator);
+        ``physics_only``: ``CartPolePlant.step`` for the same period, for reference.
+    """
+    from virtual_rig.rig import VirtualRig
+
+    n = warmup + periods_per_batch * batches
+    syncs, cmds = _host_frames(n)
+    results: dict[str, float] = {}
+    for name in ("rig", "paper"):
+        rig = VirtualRig(_SinkBus(), name, initial=(math.pi - 0.3, 0.0, 0.0, 0.0))
+        handle = rig.handle
+        for k in range(warmup):
+            handle(syncs[k])
+            handle(cmds[k])
+        whole: list[int] = []
+        sync_part: list[int] = []
+        cmd_part: list[int] = []
+        clock = time.perf_counter_ns
+        for b in range(batches):
+            lo = warmup + b * periods_per_batch
+            hi = lo + periods_per_batch
+            start = clock()
+            for k in range(lo, hi):
+                handle(syncs[k])
+                handle(cmds[k])
+            whole.append(clock() - start)
+            if name == "rig":
+                # The same batch again, on a fresh rig at the same state, split in halves.
+                pass
+        results[f"rig_period{'' if name == 'rig' else '_paper'}"] = _median_us(
+            whole, periods_per_batch
+        )
+        if name == "rig":
+            rig2 = VirtualRig(_SinkBus(), name, initial=(math.pi - 0.3, 0.0, 0.0, 0.0))
+            for k in range(warmup):
+                rig2.handle(syncs[k])
+                rig2.handle(cmds[k])
+            for b in range(batches):
+                lo = warmup + b * periods_per_batch
+                s_ns = c_ns = 0
+                for k in range(lo, lo + periods_per_batch):
+                    t0 = clock()
+                    rig2.handle(syncs[k])
+                    t1 = clock()
+                    rig2.handle(cmds[k])
+                    t2 = clock()
+                    s_ns += t1 - t0
+                    c_ns += t2 - t1
+                sync_part.append(s_ns)
+                cmd_part.append(c_ns)
+            results["rig_period_sync"] = _median_us(sync_part, periods_per_batch)
+            results["rig_period_cmd"] = _median_us(cmd_part, periods_per_batch)
+    plant = CartPolePlant(load_profile("rig"))
+    plant.reset(theta=math.pi - 0.3)
+    commands = [0.05 * math.cos(0.01 * k) for k in range(periods_per_batch)]
+    results["physics_only"] = _time_case(plant, commands, 1e-3, batches, False)
+    return results
+
+
+def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float]:
+    """A bare lockstep exchange over python-can's ``virtual`` bus, and where time goes.
+
+    Each cycle: the host sends SYNC, calls ``rig.service()`` (the rig steps the period's
+    physics, samples, answers ENCODER), receives and judges ENCODER, sends CURRENT_CMD
+    (handled by the rig at its next ``service``; the ``_each_send`` variant calls
+    ``service`` after the command as well).
+
+    Returns:
+        ``cycles_per_s`` and ``cycle_us`` (median over ``repeats`` runs of ``cycles``),
+        ``cycles_per_s_service_each_send``; the per-cycle phases measured in a separate,
+        instrumented run: ``host_send_sync_us``, ``rig_service_us`` (everything the rig
+        does in the cycle: receiving SYNC and CURRENT_CMD, physics, encoder, sending
+        ENCODER), ``host_recv_encoder_us`` (recv and E2E judge), ``host_send_cmd_us``
+        (encode and send); and the python-can primitives on this machine:
+        ``bus_send_us`` (``VirtualBus.send`` to one receiver, including its deepcopy),
+        ``bus_recv_us`` (``recv(0)`` of a waiting frame), ``bus_recv_empty_us``
+        (``recv(0)`` of an empty queue), ``deepcopy_us``; ``rig_work_us``: the rig's own
+        part (``rig_timings()['rig_period']``) for comparison.
+    """
+    import copy
+    import itertools
+
+    from drivers.codec import EncoderFrame
+    from drivers.frames import FrameReceiver
+    from virtual_rig.rig import VirtualRig
+
+    channel_ids = itertools.count()
+
+    def setup() -> tuple[can.BusABC, VirtualRig]:
+        channel = f"virtual_rig-bench-{id(setup)}-{next(channel_ids)}"
+        host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        rig_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        rig = VirtualRig(rig_bus, "rig", initial=(math.pi - 0.3, 0.0, 0.0, 0.0), own_bus=True)
+        return host, rig
+
+    syncs, cmds = _host_frames(cycles)
+    clock = time.perf_counter_ns
+
+    def plain(each_send: bool) -> float:
+        host, rig = setup()
+        rx = FrameReceiver(["ENCODER", "DRIVE_STATUS", "ESTOP_DRIVE"])
+        send, recv, service, receive = host.send, host.recv, rig.service, rx.receive
+        try:
+            start = clock()
+            for k in range(cycles):
+                send(syncs[k])
+                service()
+                msg = recv(0)
+                while msg is not None:
+                    receive(msg)
+                    msg = recv(0)
+                send(cmds[k])
+                if each_send:
+                    service()
+            elapsed = clock() - start
+        finally:
+            host.shutdown()
+            rig.close()
+        if rx.health.rejected or rx.health.stream("ENCODER").good != cycles:
+            raise AssertionError(f"bench exchange lost frames: {rx.health.as_dict()}")
+        return elapsed / cycles / 1000.0
+
+    cycle_us = statistics.median(plain(False) for _ in range(repeats))
+    each_us = statistics.median(plain(True) for _ in range(repeats))
+
+    host, rig = setup()
+    rx = FrameReceiver(["ENCODER", "DRIVE_STATUS", "ESTOP_DRIVE"])
+    phase = [0, 0, 0, 0]
+    try:
+        for k in range(cycles):
+            t0 = clock()
+            host.send(syncs[k])
+            t1 = clock()
+            rig.service()
+            t2 = clock()
+            msg = host.recv(0)
+            while msg is not None:
+                frame = rx.receive(msg)
+                assert frame is None or isinstance(frame, EncoderFrame) or frame is not None
+                msg = host.recv(0)
+            t3 = clock()
+            host.send(cmds[k])
+            t4 = clock()
+            phase[0] += t1 - t0
+            phase[1] += t2 - t1
+            phase[2] += t3 - t2
+            phase[3] += t4 - t3
+    finally:
+        host.shutdown()
+        rig.close()
+
+    a = can.Bus(interface="virtual", channel="virtual_rig-bench-prim", ignore_config=True)
+    b = can.Bus(interface="virtual", channel="virtual_rig-bench-prim", ignore_config=True)
+    try:
+        msg = syncs[0]
+        n = 5000
+        start = clock()
+        for _ in range(n):
+            a.send(msg)
+        send_ns = clock() - start
+        start = clock()
+        for _ in range(n):
+            b.recv(0)
+        recv_ns = clock() - start
+        start = clock()
+        for _ in range(n):
+            b.recv(0)
+        empty_ns = clock() - start
+        start = clock()
+        for _ in range(n):
+            copy.deepcopy(msg)
+        copy_ns = clock() - start
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+    return {
+        "cycles_per_s": 1e6 / cycle_us,
+        "cycle_us": cycle_us,
+        "cycles_per_s_service_each_send": 1e6 / each_us,
+        "host_send_sync_us": phase[0] / cycles / 1000.0,
+        "rig_service_us": phase[1] / cycles / 1000.0,
+        "host_recv_encoder_us": phase[2] / cycles / 1000.0,
+        "host_send_cmd_us": phase[3] / cycles / 1000.0,
+        "bus_send_us": send_ns / n / 1000.0,
+        "bus_recv_us": recv_ns / n / 1000.0,
+        "bus_recv_empty_us": empty_ns / n / 1000.0,
+        "deepcopy_us": copy_ns / n / 1000.0,
+        "rig_work_us": rig_timings(periods_per_batch=200, batches=10)["rig_period"],
+    }
+
+
 if __name__ == "__main__":
-    for name, value in physics_timings().items():
-        print(f"{name:24s} {value:8.2f}")
+    for table in (physics_timings(), rig_timings(), exchange_timings()):
+        for name, value in table.items():
+            print(f"{name:32s} {value:10.2f}")
