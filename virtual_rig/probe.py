@@ -49,6 +49,7 @@ class HostProbe:
     Args:
         bus: the host's bus (not owned).
         frozen_after: equal answers in a row that count as a frozen sensor.
+        keep: keep every received frame in :attr:`received`, with the cycle it came in.
 
     Attributes:
         health: receive counts (the host's ``LinkHealth``).
@@ -58,10 +59,12 @@ class HostProbe:
         answered, missing, sync_mismatch, repeats, frozen, stale, drive_estops: counts
             (see the module docstring).
         tx_failed: sends the bus refused.
+        received: ``(cycle, frame)`` of every received frame, if ``keep``.
     """
 
-    def __init__(self, bus: can.BusABC, *, frozen_after: int = 20) -> None:
+    def __init__(self, bus: can.BusABC, *, frozen_after: int = 20, keep: bool = False) -> None:
         self.bus = bus
+        self.received: list[tuple[int, can.Message]] | None = [] if keep else None
         self.frozen_after = frozen_after
         self._tx = FrameTransmitter()
         self._rx = FrameReceiver(["ENCODER", "DRIVE_STATUS", "ESTOP_DRIVE", "ESTOP_BUTTON"])
@@ -128,6 +131,8 @@ class HostProbe:
 
     def on_frame(self, msg: can.Message) -> Frame | None:
         """Judge one received frame and update the checks; returns it if accepted."""
+        if self.received is not None:
+            self.received.append((self.cycle, msg))
         frame = self._rx.receive(msg)
         if isinstance(frame, EncoderFrame):
             self._on_encoder(frame)

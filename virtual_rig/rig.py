@@ -189,15 +189,21 @@ class VirtualRig:
         own_bus: bool = False,
         max_wait: float = 0.002,
     ) -> None:
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"period = {period!r} s must be finite and > 0")
-        self.profile = load_profile(profile) if isinstance(profile, str) else profile
+        try:
+            if not (math.isfinite(period) and period > 0):
+                raise ValueError(f"period = {period!r} s must be finite and > 0")
+            self.profile = load_profile(profile) if isinstance(profile, str) else profile
+            delay = self.profile.nodes.command_delay
+            if not delay < period:
+                raise ValueError(
+                    f"{self.profile.source}: [nodes] command_delay = {delay} s "
+                    f"must be shorter than the control period {period} s"
+                )
+        except ValueError:
+            if own_bus:
+                bus.shutdown()
+            raise
         nodes_params = self.profile.nodes
-        if not nodes_params.command_delay < period:
-            raise ValueError(
-                f"{self.profile.source}: [nodes] command_delay = {nodes_params.command_delay} s "
-                f"must be shorter than the control period {period} s"
-            )
         self._bus = bus
         self._own_bus = own_bus
         self.period = float(period)
@@ -304,8 +310,8 @@ class VirtualRig:
         """The plant's true state and disturbance.
 
         In lockstep (or with no rig thread), the present instant; while the rig thread
-        runs, the truth at the last SYNC (a consistent snapshot, safe to read from
-        any thread).
+        runs, a consistent snapshot safe to read from any thread: in real time from the
+        thread's last wake-up (at most ``max_wait`` old), in lockstep from the last SYNC.
         """
         if self._thread is not None and self._snapshot is not None:
             return self._snapshot
@@ -663,6 +669,8 @@ class VirtualRig:
                 node.poll(t)
         if self._local:
             self._drain_local(t)
+        if self._thread is not None:
+            self._snapshot = self.plant.state()
 
     def __repr__(self) -> str:
         return (
