@@ -22,6 +22,10 @@ def _session(entries: list[dict[str, Any]], seed: int = 3, **options: Any) -> Lo
     return LockstepSession("rig", faults=FaultSchedule.from_entries(entries, seed=seed), **options)
 
 
+def _drive_state(session: LockstepSession) -> DriveState:
+    return session.rig.drive.state
+
+
 def _affected(session: LockstepSession, index: int = 1) -> int:
     assert session.rig.stage is not None
     return session.rig.stage.affected[index]
@@ -171,11 +175,11 @@ def test_a_forced_drive_fault_is_reported_and_latched() -> None:
         assert status.faults == DriveFault.INTERNAL
         assert s.probe.drive_estops == 1
         s.cycle(fault_reset=True)  # cause still present (cycle 41 < 50)
-        assert s.rig.drive.state == DriveState.FAULT
+        assert _drive_state(s) == DriveState.FAULT
         for _ in range(10):
             s.cycle()
         s.cycle(fault_reset=True)
-        assert s.rig.drive.state == DriveState.SWITCH_ON_DISABLED
+        assert _drive_state(s) == DriveState.SWITCH_ON_DISABLED
 
 
 def test_bus_silence_stops_every_answer_for_its_window() -> None:
@@ -215,9 +219,9 @@ def test_delayed_commands_reach_the_drive_late_but_valid() -> None:
     with _session([entry]) as s:
         s.cycle()
         s.cycle(enable=True)
-        assert s.rig.drive.state == DriveState.SWITCH_ON_DISABLED
+        assert _drive_state(s) == DriveState.SWITCH_ON_DISABLED
         s.run(3)
-        assert s.rig.drive.state == DriveState.OPERATION_ENABLED
+        assert _drive_state(s) == DriveState.OPERATION_ENABLED
         assert s.rig.drive.health.stream("CURRENT_CMD").rejected == 0
 
 

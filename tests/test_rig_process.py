@@ -108,7 +108,7 @@ def test_bad_arguments_profiles_and_schedules_exit_2(
 
 def _socketcan_missing() -> bool:
     try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()  # type: ignore[attr-defined]
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
     except (AttributeError, OSError):
         return True
     return False

@@ -22,9 +22,11 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
+from typing import Any, cast
 
+import can
 import pytest
 
 from drivers.e2e import data_id_seed, e2e_crc
@@ -70,9 +72,7 @@ pytestmark = [
 ]
 
 
-def _bus():  # type: ignore[no-untyped-def]
-    import can
-
+def _bus() -> can.BusABC:
     return can.Bus(interface="socketcan", channel=CHANNEL, ignore_config=True)
 
 
@@ -216,8 +216,6 @@ def test_candump_captures_the_rig_and_cantools_decodes_it(
     candump = shutil.which("candump")
     if candump is None:
         pytest.skip("can-utils' candump is not installed (apt-get install -y can-utils)")
-    import can
-
     dump = tmp_path / "candump.txt"
     stdbuf = shutil.which("stdbuf")
     argv = ([stdbuf, "-oL"] if stdbuf else []) + [candump, CHANNEL]
@@ -244,7 +242,8 @@ def test_candump_captures_the_rig_and_cantools_decodes_it(
         recorder.communicate(timeout=WAIT)
     lines = [ln for ln in dump.read_text().splitlines() if ln.strip() and " 7FF " not in ln]
     db = load_dbc()
-    encoders, statuses = [], []
+    encoders: list[tuple[bytes, Mapping[str, Any]]] = []
+    statuses: list[Mapping[str, Any]] = []
     pattern = re.compile(r"^\s*(\S+)\s+([0-9A-F]{3})\s+\[(\d)\]\s*((?:[0-9A-F]{2}\s*)*)$")
     for line in lines:
         match = pattern.match(line)
@@ -253,9 +252,9 @@ def test_candump_captures_the_rig_and_cantools_decodes_it(
         data = bytes.fromhex(match.group(4).replace(" ", ""))
         assert len(data) == int(match.group(3))
         if frame_id == ENCODER_ID:
-            encoders.append((data, db.decode_message(frame_id, data)))
+            encoders.append((data, cast(Mapping[str, Any], db.decode_message(frame_id, data))))
         elif frame_id == DRIVE_STATUS_ID:
-            statuses.append(db.decode_message(frame_id, data))
+            statuses.append(cast(Mapping[str, Any], db.decode_message(frame_id, data)))
     assert [sig["SYNC_CYCLE"] for _, sig in encoders] == list(range(40))
     assert [sig["ALIVE_COUNTER"] for _, sig in encoders] == [k % 16 for k in range(40)]
     seed = data_id_seed(ENCODER_DATA_ID)
