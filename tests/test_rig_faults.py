@@ -6,13 +6,15 @@ virtual bus."""
 from __future__ import annotations
 
 import math
+import tomllib
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from drivers.protocol import DriveFault, DriveState, EncoderStatus
-from virtual_rig.faults import FaultSchedule, ScheduleError, load_schedule
+from virtual_rig.faults import FAULT_KINDS, FaultSchedule, ScheduleError, load_schedule
 from virtual_rig.probe import LockstepSession
 
 
@@ -369,3 +371,19 @@ def test_schedule_file_errors_name_the_file(tmp_path: Path) -> None:
     seed.write_text('seed = "x"\n', encoding="utf-8")
     with pytest.raises(ScheduleError, match="seed = 'x': must be an integer"):
         load_schedule(seed)
+
+
+def test_the_bundled_campaign_loads_and_runs() -> None:
+    text = (resources.files("virtual_rig.faults") / "campaign.toml").read_text(encoding="utf-8")
+    schedule = FaultSchedule.from_mapping(tomllib.loads(text), source="campaign.toml")
+    assert {e.fault for e in schedule.entries} == set(FAULT_KINDS)
+    with LockstepSession("rig", faults=schedule, initial=(0.5, 0.0, 0.0, 0.0)) as s:
+        s.cycle()
+        for _ in range(3700):
+            s.cycle(0, enable=True)
+        assert s.rig.stage is not None
+        assert all(count > 0 for count in s.rig.stage.affected.values()), s.rig.stage.affected
+        h = s.probe.health
+        assert h.stream("ENCODER").bad_crc > 0 and h.stream("ENCODER").repeated_counter > 0
+        assert h.stream("DRIVE_STATUS").wrong_dlc > 0 and h.unknown_id > 0
+        assert s.probe.frozen >= 1 and s.probe.sync_mismatch > 0 and s.probe.drive_estops >= 1

@@ -169,9 +169,6 @@ def rig_timings(
                 handle(syncs[k])
                 handle(cmds[k])
             whole.append(clock() - start)
-            if name == "rig":
-                # The same batch again, on a fresh rig at the same state, split in halves.
-                pass
         results[f"rig_period{'' if name == 'rig' else '_paper'}"] = _median_us(
             whole, periods_per_batch
         )
@@ -219,13 +216,14 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
         (encode and send); and the python-can primitives on this machine:
         ``bus_send_us`` (``VirtualBus.send`` to one receiver, including its deepcopy),
         ``bus_recv_us`` (``recv(0)`` of a waiting frame), ``bus_recv_empty_us``
-        (``recv(0)`` of an empty queue), ``deepcopy_us``; ``rig_work_us``: the rig's own
-        part (``rig_timings()['rig_period']``) for comparison.
+        (``recv(0)`` of an empty queue), ``deepcopy_us``; ``bus_only_cycle_us`` and
+        ``bus_only_cycles_per_s``: the same frames per cycle (3 sends, 5 ``recv(0)``)
+        with no work at either end, i.e. what python-can's virtual bus alone costs;
+        ``rig_work_us``: the rig's own part (``rig_timings()['rig_period']``).
     """
     import copy
     import itertools
 
-    from drivers.codec import EncoderFrame
     from drivers.frames import FrameReceiver
     from virtual_rig.rig import VirtualRig
 
@@ -280,8 +278,7 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
             t2 = clock()
             msg = host.recv(0)
             while msg is not None:
-                frame = rx.receive(msg)
-                assert frame is None or isinstance(frame, EncoderFrame) or frame is not None
+                rx.receive(msg)
                 msg = host.recv(0)
             t3 = clock()
             host.send(cmds[k])
@@ -290,6 +287,29 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
             phase[1] += t2 - t1
             phase[2] += t3 - t2
             phase[3] += t4 - t3
+    finally:
+        host.shutdown()
+        rig.close()
+
+    # The same frame pattern with no work at either end: what python-can alone costs.
+    host, rig = setup()
+    rig_bus = rig.bus
+    encoder_frame = FrameTransmitter().encoder(0, 0, 0, 0)[0]
+    bus_only: list[float] = []
+    try:
+        for _ in range(repeats):
+            start = clock()
+            for k in range(cycles):
+                host.send(syncs[k])
+                msg = rig_bus.recv(0)  # CURRENT_CMD of the last cycle, then SYNC, then empty
+                while msg is not None:
+                    msg = rig_bus.recv(0)
+                rig_bus.send(encoder_frame)
+                msg = host.recv(0)  # ENCODER, then empty
+                while msg is not None:
+                    msg = host.recv(0)
+                host.send(cmds[k])
+            bus_only.append((clock() - start) / cycles / 1000.0)
     finally:
         host.shutdown()
         rig.close()
@@ -327,6 +347,8 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
         "rig_service_us": phase[1] / cycles / 1000.0,
         "host_recv_encoder_us": phase[2] / cycles / 1000.0,
         "host_send_cmd_us": phase[3] / cycles / 1000.0,
+        "bus_only_cycle_us": statistics.median(bus_only),
+        "bus_only_cycles_per_s": 1e6 / statistics.median(bus_only),
         "bus_send_us": send_ns / n / 1000.0,
         "bus_recv_us": recv_ns / n / 1000.0,
         "bus_recv_empty_us": empty_ns / n / 1000.0,

@@ -190,19 +190,34 @@ class VirtualRig:
         max_wait: float = 0.002,
     ) -> None:
         try:
-            if not (math.isfinite(period) and period > 0):
-                raise ValueError(f"period = {period!r} s must be finite and > 0")
-            self.profile = load_profile(profile) if isinstance(profile, str) else profile
-            delay = self.profile.nodes.command_delay
-            if not delay < period:
-                raise ValueError(
-                    f"{self.profile.source}: [nodes] command_delay = {delay} s "
-                    f"must be shorter than the control period {period} s"
-                )
-        except ValueError:
+            self._build(bus, profile, clock, faults, seed, period, initial, scenario, own_bus)
+        except BaseException:
             if own_bus:
                 bus.shutdown()
             raise
+        self.max_wait = max_wait
+
+    def _build(
+        self,
+        bus: can.BusABC,
+        profile: RigProfile | str,
+        clock: str | RigClock,
+        faults: FaultSchedule | None,
+        seed: int,
+        period: float,
+        initial: tuple[float, float, float, float],
+        scenario: PaperScenario | None,
+        own_bus: bool,
+    ) -> None:
+        if not (math.isfinite(period) and period > 0):
+            raise ValueError(f"period = {period!r} s must be finite and > 0")
+        self.profile = load_profile(profile) if isinstance(profile, str) else profile
+        delay = self.profile.nodes.command_delay
+        if not delay < period:
+            raise ValueError(
+                f"{self.profile.source}: [nodes] command_delay = {delay} s "
+                f"must be shorter than the control period {period} s"
+            )
         nodes_params = self.profile.nodes
         self._bus = bus
         self._own_bus = own_bus
@@ -210,7 +225,6 @@ class VirtualRig:
         self._clock = make_rig_clock(clock, self.period) if isinstance(clock, str) else clock
         self._realtime = self._clock.realtime
         self._delay = self._clock.effect_delay(nodes_params.command_delay)
-        self.max_wait = max_wait
         self.plant = CartPolePlant(self.profile)
         self.plant.set_scenario(scenario)
         self.plant.reset(*initial)
