@@ -1,9 +1,15 @@
-"""Timing of the rig's physics per control period, for ``hil bench`` to report.
+"""Timing of the virtual rig, for ``hil bench`` to report (medians, µs).
 
-Each case runs a plant in lockstep with a precomputed command sequence, times batches
-of periods with ``time.perf_counter_ns`` and reports the median over batches of the
-mean time per period, in µs. The budget the project set is <= 20 µs per 1 ms period
-off the end stops (``rig_free``) with CPython 3.11.
+* :func:`physics_timings`: the plant alone per control period, several situations.
+* :func:`rig_timings`: the rig's whole work per period (physics, encoder sample and
+  counts, E2E codecs, drive state machine) with the bus transport replaced by a sink.
+  Budget: <= 20 µs off the end stops (``rig_period``), CPython 3.11.
+* :func:`exchange_timings`: a bare lockstep exchange over python-can's ``virtual`` bus
+  (SYNC → ENCODER → CURRENT_CMD), with where the time goes. Target: >= 20 000
+  cycles/s.
+
+Each figure is the median over batches of the mean time per period or call, timed with
+``time.perf_counter_ns``. No test asserts on them (the machine is shared and noisy).
 """
 
 from __future__ import annotations
