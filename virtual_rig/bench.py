@@ -158,7 +158,7 @@ def rig_timings(
     syncs, cmds = _host_frames(n)
     results: dict[str, float] = {}
     for name in ("rig", "paper"):
-        rig = VirtualRig(_SinkBus(), name, initial=(math.pi - 0.3, 0.0, 0.0, 0.0))
+        rig = VirtualRig(_SinkBus(), name, initial=(math.pi - 0.3, 0.0, 0.0, 0.0), own_bus=True)
         handle = rig.handle
         for k in range(warmup):
             handle(syncs[k])
@@ -179,7 +179,9 @@ def rig_timings(
             whole, periods_per_batch
         )
         if name == "rig":
-            rig2 = VirtualRig(_SinkBus(), name, initial=(math.pi - 0.3, 0.0, 0.0, 0.0))
+            rig2 = VirtualRig(
+                _SinkBus(), name, initial=(math.pi - 0.3, 0.0, 0.0, 0.0), own_bus=True
+            )
             for k in range(warmup):
                 rig2.handle(syncs[k])
                 rig2.handle(cmds[k])
@@ -198,6 +200,8 @@ def rig_timings(
                 cmd_part.append(c_ns)
             results["rig_period_sync"] = _median_us(sync_part, periods_per_batch)
             results["rig_period_cmd"] = _median_us(cmd_part, periods_per_batch)
+            rig2.close()
+        rig.close()
     plant = CartPolePlant(load_profile("rig"))
     plant.reset(theta=math.pi - 0.3)
     commands = [0.05 * math.cos(0.01 * k) for k in range(periods_per_batch)]
