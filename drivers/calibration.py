@@ -128,6 +128,9 @@ class AngleCalibration:
         steps = (self.sign * (counts - self.zero_counts)) % cpr
         if 2 * steps > cpr:
             steps -= cpr
+        elif 2 * steps == cpr:
+            # half a turn: steps·2π/cpr can round to just above π; the wrap is (−π, π]
+            return math.pi
         return steps * _TWO_PI / cpr
 
     def to_counts(self, theta_rad: float) -> int:

@@ -260,3 +260,11 @@ def test_rig_calibration_config_errors(config: dict[str, Any], fragment: str) ->
     with pytest.raises(ValueError) as info:
         RigCalibration.from_mapping(config)
     assert fragment in str(info.value)
+
+
+def test_half_turn_is_exactly_pi_for_any_even_counts_per_rev() -> None:
+    # 13·2π/26 rounds to just above π in floating point; the wrap is (−π, π].
+    from drivers.calibration import AngleCalibration
+
+    for cpr in (2, 26, 10000, 65536):
+        assert AngleCalibration(counts_per_rev=cpr).to_rad(cpr // 2) == math.pi
