@@ -124,7 +124,7 @@ def test_ideal_actuator_force_is_the_command() -> None:
     plant = CartPolePlant(paper)
     plant.step(1e-3, 3.7)
     s = plant.state()
-    assert s.current == 3.7 and s.force == 3.7 * paper.actuator.K_f == 3.7
+    assert s.current == 3.7 and s.force == 3.7 * paper.actuator.K_f == 37.0
 
 
 def test_zero_time_constant_follows_the_command_instantly_but_still_limits() -> None:

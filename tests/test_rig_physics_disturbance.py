@@ -142,7 +142,7 @@ def test_scenario_trajectory_follows_the_papers_disturbed_model() -> None:
     # ideal actuator: a time-varying u needs fine command updates to be comparable
     worst = 0.0
     for k in range(round(T / dt)):
-        plant.step(dt, u((k + 0.5) * dt))  # midpoint ZOH
+        plant.step(dt, u((k + 0.5) * dt) / PAPER.actuator.K_f)  # midpoint ZOH, current in A
         y = ref.sol(plant.t)
         worst = max(worst, max(abs(a - b) for a, b in zip(plant.q, y, strict=True)))
     # the only mismatch is the ZOH of u at 1 ms (an O(dt²) effect per period)

@@ -23,7 +23,7 @@ def test_paper_profile_is_the_papers_ideal_plant() -> None:
     p = load_profile("paper")
     m = p.mechanics
     assert (m.m_c, m.m_p, m.L, m.g) == (1.0, 0.05, 0.5, 9.8)
-    assert p.actuator.model == "ideal" and p.actuator.K_f == 1.0
+    assert p.actuator.model == "ideal" and p.actuator.K_f == 10.0
     assert math.isinf(p.actuator.i_peak) and p.actuator.tau == 0.0
     f = p.friction
     assert f.cart_viscous == f.cart_coulomb == f.pivot_viscous == 0.0
@@ -99,7 +99,7 @@ def test_bad_values_are_named_in_the_error(
 def test_ideal_actuator_rejects_drive_keys(tmp_path: Path) -> None:
     text = (resources.files("virtual_rig.profiles") / "paper.toml").read_text(encoding="utf-8")
     path = tmp_path / "p.toml"
-    path.write_text(text.replace("K_f = 1.0", "K_f = 1.0\ni_peak = 3.0"), encoding="utf-8")
+    path.write_text(text.replace("K_f = 10.0", "K_f = 10.0\ni_peak = 3.0"), encoding="utf-8")
     with pytest.raises(ProfileError, match=r"\[actuator\] i_peak = 3.0: unknown key"):
         load_profile(path)
 
