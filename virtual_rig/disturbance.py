@@ -49,6 +49,9 @@ class PaperScenario:
         df2_sin: Δf2 coefficient of sin x3, m/s².
         force_amp: amplitude of the matched cart force force_amp·sin t, N.
         force_until: the cart force acts for 0 <= t < force_until, s.
+        start: plant time at which the scenario's clock starts (t above is measured from
+            it; nothing acts before it), s. A rig whose pole is held by hand until the
+            drive first pushes starts the scenario at the release.
     """
 
     name: str
@@ -59,6 +62,7 @@ class PaperScenario:
     df2_sin: float
     force_amp: float = 0.0
     force_until: float = 0.0
+    start: float = 0.0
 
     @classmethod
     def scenario_1(cls) -> PaperScenario:

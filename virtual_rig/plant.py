@@ -143,8 +143,9 @@ def make_accelerations(
         d1, d2 = scenario.d1_amp, scenario.d2_amp
         df1s, df1c, df2s = scenario.df1_sin, scenario.df1_cos, scenario.df2_sin
         f_amp, f_until = scenario.force_amp, scenario.force_until
+        t_start = scenario.start
     else:
-        d1 = d2 = df1s = df1c = df2s = f_amp = f_until = 0.0
+        d1 = d2 = df1s = df1c = df2s = f_amp = f_until = t_start = 0.0
     sin, cos, tanh = math.sin, math.cos, math.tanh
 
     def acc(
@@ -169,14 +170,15 @@ def make_accelerations(
             r_x += F_ext_fn(t, th, om, x, v)
         if tq_fn is not None:
             r_th += tq_fn(t, th, om, x, v)
-        if has_scn and t < f_until:
-            r_x += f_amp * sin(t)
+        ts = t - t_start  # the scenario's own time
+        if has_scn and 0.0 <= ts < f_until:
+            r_x += f_amp * sin(ts)
         m12 = mpL * c  # M's off-diagonal is −m12
         det = Jm_t - m12 * m12
         th_dd = (m_t * r_th + m12 * r_x) / det
         x_dd = (m12 * r_th + J * r_x) / det
-        if has_scn:
-            st = sin(t)
+        if has_scn and ts >= 0.0:
+            st = sin(ts)
             th_dd += d1 * st + df1s * s + df1c * c
             x_dd += d2 * st + df2s * sin(x)
         return th_dd, x_dd
@@ -263,6 +265,13 @@ class CartPolePlant:
         self._t, self._th, self._om, self._x, self._v = float(t), theta, omega, x, v
         self.actuator.reset()
         self._contact = abs(x) > self._x_max
+
+    def hold_at(self, t: float) -> None:
+        """Let time pass to t (s) with the state held still (an operator's hand on the
+        pole before the drive takes over); the drive's state is untouched."""
+        if t < self._t:
+            raise ValueError(f"hold_at({t!r}): the plant is already at t = {self._t!r} s")
+        self._t = t
 
     @property
     def t(self) -> float:

@@ -40,6 +40,7 @@ i.e. the instant the encoder samples). The truth never goes on the bus.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import itertools
 import math
@@ -157,6 +158,9 @@ class VirtualRig:
         initial: initial (θ, θ̇, x_c, ẋ_c) in rad, rad/s, m, m/s.
         scenario: the paper's scenario disturbance, or None.
         own_bus: shut the bus down in :meth:`close`.
+        hold: emulate the operator's hand: the pole (and cart) stay at ``initial``, while
+            time passes, until the drive first applies a non-zero current; the scenario's
+            clock starts at that release (:attr:`released_at`).
         max_wait: longest blocking ``recv`` in :meth:`run_once` when no timer is due,
             s; bounds how late a posted action (e.g. a button press from another
             thread) runs.
@@ -187,6 +191,7 @@ class VirtualRig:
         initial: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
         scenario: PaperScenario | None = None,
         own_bus: bool = False,
+        hold: bool = False,
         max_wait: float = 0.002,
     ) -> None:
         try:
@@ -196,6 +201,9 @@ class VirtualRig:
                 bus.shutdown()
             raise
         self.max_wait = max_wait
+        self._held = hold
+        #: plant time at which the hand let go (None: still held, or never held)
+        self.released_at: float | None = None
 
     def _build(
         self,
@@ -617,7 +625,23 @@ class VirtualRig:
         theta, _, x, _ = self.plant.q
         return theta, x
 
+    def _release(self) -> None:
+        """The hand lets go: from now on the physics runs; the scenario clock starts."""
+        self._held = False
+        plant = self.plant
+        self.released_at = plant.t
+        scn = plant.scenario
+        if scn is not None:
+            plant.set_scenario(dataclasses.replace(scn, start=plant.t))
+
     def _apply_current(self, current_A: float, from_frame: bool) -> None:
+        if self._held and current_A != 0.0 and (self._realtime or not from_frame
+                                                 or self._delay == 0.0):
+            # takes effect now (real time, or no modelled delay): the hand lets go now;
+            # a delayed lockstep command releases inside _integrate_period instead
+            if self._realtime:
+                self._advance_realtime()
+            self._release()
         if from_frame and self._delay > 0.0:
             # Lockstep: every frame of period k acts at t_k + command_delay; the last
             # one handled wins, as it would on the drive.
@@ -634,6 +658,20 @@ class VirtualRig:
         every period has the same sub-steps and a run is bit-identical."""
         plant = self.plant
         pending = self._pending
+        if self._held:
+            current = plant.actuator.command if pending is None else pending
+            if current == 0.0:
+                self._pending = None
+                plant.hold_at(plant.t + self.period)
+                return
+            # the first non-zero current takes effect at t_k + delay: held until then
+            delay = self._delay if pending is not None else 0.0
+            if delay > 0.0:
+                plant.hold_at(plant.t + delay)
+            self._release()
+            self._pending = None
+            plant.step(self.period - delay, current)
+            return
         if pending is None:
             plant.step(self.period, plant.actuator.command)
         else:
@@ -643,7 +681,10 @@ class VirtualRig:
     def _advance_realtime(self) -> None:
         now = self._clock.now(self._t)
         if now > self.plant.t:
-            self.plant.advance_to(now)
+            if self._held:
+                self.plant.hold_at(now)
+            else:
+                self.plant.advance_to(now)
         self._t = now
 
     def _next_due(self, now: float) -> float:
