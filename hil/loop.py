@@ -19,6 +19,7 @@ ends in ``finally`` with zero current and the drive disabled, and the log closed
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import queue
@@ -43,7 +44,7 @@ from drivers.frames import FrameReceiver, FrameTransmitter
 from drivers.protocol import DRIVE_STATUS_ID, ENCODER_ID, ESTOP_HOST_ID, DriveFault, DriveState
 from hil.clock import Clock
 from hil.limits import CommandLimiter
-from hil.supervisor import Decision, Observation, State, Supervisor, Trip
+from hil.supervisor import Decision, Event, Observation, State, Supervisor, Trip
 
 #: The host's receive path listens to these (DRIVE_STATUS goes to the drive adapter).
 HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
@@ -52,7 +53,7 @@ HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
 class Peer(Protocol):
     """An in-process rig stepped inline in lockstep: answer what is on its bus now."""
 
-    def service(self) -> None:
+    def service(self) -> object:
         """Handle every frame waiting on the rig's side of the bus (never blocks)."""
         ...
 
@@ -241,7 +242,8 @@ class Bridge:
     # -- the run --------------------------------------------------------------------------
     def run(self, duration: float = 0.0,
             on_status: Callable[[dict[str, Any]], None] | None = None,
-            status_every: int = 100) -> LoopStats:
+            status_every: int = 100,
+            on_event: Callable[[Event], None] | None = None) -> LoopStats:
         """Run until ``duration`` s have passed (0: until stopped), ``stop_event`` is set,
         or an exception; always end safe. Returns the statistics.
 
@@ -430,10 +432,12 @@ class Bridge:
                                 (d.state.value, prev_state.value, reason, k))
                     prev_state = d.state
                 if sup.events:
-                    if log is not None:
-                        for ev in sup.events:
+                    for ev in sup.events:
+                        if log is not None:
                             log.put("/supervisor/log", int((ev.t + t_clock0) * 1e9),
                                     (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+                        if on_event is not None:
+                            on_event(ev)
                     sup.events.clear()
                 # ---- timing bookkeeping -------------------------------------------------
                 if realtime:
@@ -457,13 +461,14 @@ class Bridge:
             error = exc
             raise
         finally:
-            self._safe_stop(error)
+            self._safe_stop(error, on_event)
             elapsed = perf() - t_run0
             self.stats = self._finish_stats(cycles, elapsed, jitter, wakes, enc_cmd, reads,
                                             computes, writes, overruns, missed_total, timeouts)
         return self.stats
 
-    def _safe_stop(self, error: BaseException | None) -> None:
+    def _safe_stop(self, error: BaseException | None,
+                   on_event: Callable[[Event], None] | None = None) -> None:
         """Zero current and the drive disabled, whatever happened; never raises."""
         t = self.clock.now() - self.clock.time_of(0)
         try:
@@ -485,11 +490,14 @@ class Bridge:
                 self.peer.service()
         except Exception:
             pass
-        if self.log is not None:
-            for ev in self.sup.events:
+        for ev in self.sup.events:
+            if self.log is not None:
                 self.log.put("/supervisor/log", self._now_ns(),
                              (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
-            self.sup.events.clear()
+            if on_event is not None:
+                with contextlib.suppress(Exception):
+                    on_event(ev)
+        self.sup.events.clear()
 
     def _finish_stats(self, cycles: int, elapsed: float, jitter: list[float],
                       wakes: list[float], enc_cmd: list[float], reads: list[float],

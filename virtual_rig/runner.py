@@ -64,6 +64,8 @@ class RigRunConfig:
         x0: initial cart position, m.
         scenario: the paper's scenario disturbance 1 or 2, or None.
         idle_timeout: stop after this many wall s without a received frame, or None.
+        hold: the operator's hand holds the pole at ``theta0`` until the drive first
+            applies a non-zero current.
         bus_options: more keyword arguments for ``can.Bus``.
     """
 
@@ -78,6 +80,7 @@ class RigRunConfig:
     theta0: float = 0.0
     x0: float = 0.0
     scenario: int | None = None
+    hold: bool = False
     idle_timeout: float | None = None
     bus_options: Mapping[str, Any] = field(default_factory=dict)
 
@@ -174,6 +177,7 @@ def run(
             initial=(config.theta0, 0.0, config.x0, 0.0),
             scenario=scenario,
             own_bus=True,
+            hold=config.hold,
         )
         if config.truth_log:
             log = TruthLog(
@@ -269,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--theta0", type=float, default=0.0, help="initial angle, rad")
     parser.add_argument("--x0", type=float, default=0.0, help="initial cart position, m")
     parser.add_argument("--scenario", type=int, choices=(1, 2), help="paper's disturbance")
+    parser.add_argument("--hold", action="store_true",
+                        help="hold the pole at --theta0 until the drive first pushes")
     parser.add_argument(
         "--idle-timeout", type=float, metavar="S", help="stop after S wall s without a frame"
     )
@@ -299,6 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         x0=args.x0,
         scenario=args.scenario,
         idle_timeout=args.idle_timeout,
+        hold=args.hold,
         bus_options=dict(args.bus_option),
     )
     try:

@@ -1,0 +1,228 @@
+"""Assemble a bridge from a :class:`hil.config.Config` and run it safely.
+
+This is the one place that knows how the parts fit: the host bus, an in-process virtual
+rig (``run.target = virtual``) or nothing (a real rig, or a rig in another process), the
+clock, the controller, the drive adapter, the supervisor, the limiter and the run log.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import can
+
+from controller.model import CartPoleParams
+from controller.observer import TanhGains
+from controller.registry import make_controller
+from drivers.e2e import LinkHealth
+from drivers.protocol import dbc_path
+from drivers.rig_drive import PROTOCOL_CURRENT_LIMIT_A, RigDriveAdapter
+from hil.clock import Clock, LockstepClock, RealTimeClock
+from hil.config import Config
+from hil.limits import CommandLimiter
+from hil.loop import Bridge, LoopStats, TxTap
+from hil.rtknobs import KnobReport, apply_knobs
+from hil.supervisor import Event, Supervisor
+from virtual_rig.disturbance import PaperScenario
+from virtual_rig.faults import load_schedule
+from virtual_rig.rig import VirtualRig
+
+
+class HilError(RuntimeError):
+    """A run cannot start (the message says why and what to do)."""
+
+
+def open_bus(cfg: Config) -> can.BusABC:
+    """The host's python-can bus, by python-can conventions.
+
+    Raises:
+        HilError: naming the interface and channel when the bus cannot be opened.
+    """
+    b = cfg.bus
+    kwargs: dict[str, Any] = {"ignore_config": b.ignore_config}
+    if b.interface:
+        kwargs["interface"] = b.interface
+    if b.channel:
+        kwargs["channel"] = b.channel
+    if b.interface not in ("virtual", "socketcan"):
+        kwargs["bitrate"] = b.bitrate  # socketcan sets the bitrate with ip link, not here
+    try:
+        return can.Bus(**kwargs)
+    except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:
+        hint = ""
+        if b.interface == "socketcan":
+            hint = (" (is the interface up? `ip link set can0 up type can bitrate 1000000`;"
+                    " on a kernel without SocketCAN use ../shared/tools/vcan-vm/run-in-vcan-vm)")
+        raise HilError(f"cannot open the {b.interface} bus {b.channel!r}: {exc}{hint}") from exc
+
+
+@dataclass
+class Session:
+    """Everything a run holds; :meth:`close` releases it all (idempotent)."""
+
+    cfg: Config
+    bridge: Bridge
+    bus: can.BusABC
+    rig: VirtualRig | None = None
+    log: Any = None
+    knobs: KnobReport | None = None
+    closers: list[Callable[[], None]] = field(default_factory=list)
+    log_stats: Any = None
+
+    def close(self, stats: LoopStats | None = None) -> None:
+        """Stop the rig thread, close the log (with the loop's statistics), shut buses."""
+        if self.rig is not None:
+            self.rig.stop()
+        if self.log is not None:
+            meta: dict[str, object] = dict(stats.as_flat()) if stats is not None else {}
+            if self.knobs is not None:
+                meta.update({f"knob.{k}": v for k, v in self.knobs.results.items()})
+            self.log_stats = self.log.close(meta)
+            self.log = None
+        if self.knobs is not None:
+            self.knobs.restore()
+            self.knobs = None
+        while self.closers:
+            fn = self.closers.pop()
+            with suppress(Exception):
+                fn()
+
+
+def _truth_source(rig: VirtualRig) -> Callable[[], tuple[tuple[float, ...], tuple[float, ...]]]:
+    nan = math.nan
+
+    def truth() -> tuple[tuple[float, ...], tuple[float, ...]]:
+        s = rig.truth()
+        return (s.theta, s.omega, s.x, s.v, s.force), (s.n1, s.n2, nan, nan)
+
+    return truth
+
+
+def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | None = None,
+          lockstep: bool | None = None) -> Session:
+    """Build a session from a configuration.
+
+    Args:
+        cfg: the configuration.
+        with_rig: start an in-process virtual rig (default: ``run.target == "virtual"``).
+        log_path: the log file (default: from ``[log]``); ignored when logging is off.
+        lockstep: override ``run.clock``.
+
+    Raises:
+        HilError: the bus cannot be opened, or the configuration cannot run as asked.
+    """
+    if cfg.calibration is None:
+        raise HilError(f"{cfg.source}: no [calibration] section; the bridge needs counts ↔ SI")
+    use_rig = (cfg.run.target == "virtual") if with_rig is None else with_rig
+    clock_name = cfg.run.clock if lockstep is None else ("lockstep" if lockstep else "realtime")
+    if clock_name == "lockstep" and not use_rig:
+        raise HilError("lockstep needs the in-process virtual rig (run.target = 'virtual')")
+    period = cfg.run.period
+    clock: Clock = (LockstepClock(period) if clock_name == "lockstep"
+                    else RealTimeClock(period, spin=cfg.realtime.spin))
+    closers: list[Callable[[], None]] = []
+    bus = open_bus(cfg)
+    closers.append(bus.shutdown)
+    rig: VirtualRig | None = None
+    log: Any = None
+    try:
+        if use_rig:
+            rig_bus = open_bus(cfg)
+            scenario = PaperScenario.by_number(cfg.rig.scenario) if cfg.rig.scenario else None
+            faults = load_schedule(cfg.rig.faults) if cfg.rig.faults else None
+            rig = VirtualRig(rig_bus, cfg.rig.profile, clock=clock_name, faults=faults,
+                             seed=cfg.rig.seed, period=period,
+                             initial=(math.radians(cfg.rig.theta0_deg), 0.0, cfg.rig.x0, 0.0),
+                             scenario=scenario, own_bus=True, hold=cfg.rig.hold_until_driven)
+            closers.append(rig.close)
+        c = cfg.controller
+        plant = CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g)
+        controller = make_controller(c.name, plant, period, c.velocity,
+                                     td_gains=TanhGains(R=c.td_R))
+        health = LinkHealth()
+        limit = min(cfg.supervisor.current_limit, PROTOCOL_CURRENT_LIMIT_A)
+
+        def drive_factory(tap: TxTap) -> RigDriveAdapter:
+            return RigDriveAdapter(tap, current_limit_A=limit,  # type: ignore[arg-type]
+                                   clock=clock.now, health=health)
+
+        if cfg.log.enabled:
+            from hil.runlog import RunLog
+
+            path = log_path if log_path is not None else (cfg.log.path or None)
+            source = Path(cfg.source)
+            log = RunLog(path, profile=cfg.run.profile, directory=cfg.log.dir,
+                         config=source if source.is_file() else None, dbc=dbc_path(),
+                         parameters={"controller": c.name, "clock": clock_name,
+                                     "rig": cfg.rig.profile if use_rig else "external",
+                                     "interface": cfg.bus.interface, "channel": cfg.bus.channel,
+                                     "period_s": period},
+                         now_ns=lambda: int(clock.now() * 1e9))
+        bridge = Bridge(bus, clock, controller, cfg.calibration, drive_factory,
+                        Supervisor(cfg.supervisor), CommandLimiter(cfg.limits.slew_rate, period),
+                        log=log, peer=rig if clock_name == "lockstep" else None,
+                        truth=_truth_source(rig) if rig is not None else None, health=health)
+    except BaseException:
+        if log is not None:
+            log.close()
+        for fn in reversed(closers):
+            with suppress(Exception):
+                fn()
+        raise
+    return Session(cfg, bridge, bus, rig, log, None, closers)
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
+    """SIGINT and SIGTERM set ``stop`` (a controlled stop) instead of raising; the
+    previous handlers come back afterwards. Yields the signals received."""
+    got: list[int] = []
+    previous: dict[signal.Signals, Any] = {}
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        got.append(signum)
+        stop.set()
+
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            previous[s] = signal.signal(s, handler)
+    try:
+        yield got
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def run(session: Session, duration: float | None = None,
+        on_status: Callable[[dict[str, Any]], None] | None = None,
+        on_event: Callable[[Event], None] | None = None) -> LoopStats:
+    """Run a built session to its end and release everything; always ends safe.
+
+    Raises:
+        Whatever ended the loop abnormally, after the safe stop and the log's close.
+    """
+    cfg = session.cfg
+    rt = cfg.realtime
+    stats: LoopStats | None = None
+    if session.bridge.clock.realtime:
+        session.knobs = apply_knobs(rt.sched_fifo_priority, rt.cpu_affinity, rt.mlockall,
+                                    rt.switch_interval)
+        if session.log is not None:
+            session.log.add_metadata("realtime_knobs", session.knobs.results)
+    if session.rig is not None and session.bridge.clock.realtime:
+        session.rig.start()
+    try:
+        with stop_on_signals(session.bridge.stop_event):
+            stats = session.bridge.run(cfg.run.duration if duration is None else duration,
+                                       on_status=on_status, on_event=on_event)
+    finally:
+        session.close(stats if stats is not None else session.bridge.stats)
+    return stats
