@@ -168,7 +168,7 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
                          now_ns=lambda: int(clock.now() * 1e9))
         bridge = Bridge(bus, clock, controller, cfg.calibration, drive_factory,
                         Supervisor(cfg.supervisor), CommandLimiter(cfg.limits.slew_rate, period),
-                        log=log, peer=rig if clock_name == "lockstep" else None,
+                        log=log, peer=rig,
                         truth=_truth_source(rig) if rig is not None else None, health=health)
     except BaseException:
         if log is not None:
@@ -214,11 +214,9 @@ def run(session: Session, duration: float | None = None,
     stats: LoopStats | None = None
     if session.bridge.clock.realtime:
         session.knobs = apply_knobs(rt.sched_fifo_priority, rt.cpu_affinity, rt.mlockall,
-                                    rt.switch_interval)
+                                    rt.switch_interval, rt.timer_slack_ns)
         if session.log is not None:
             session.log.add_metadata("realtime_knobs", session.knobs.results)
-    if session.rig is not None and session.bridge.clock.realtime:
-        session.rig.start()
     try:
         with stop_on_signals(session.bridge.stop_event):
             stats = session.bridge.run(cfg.run.duration if duration is None else duration,

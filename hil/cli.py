@@ -67,6 +67,37 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--workers", type=int, default=2, help="processes to use (default: 2)")
     pp.set_defaults(func=_cmd_paper)
 
+    from hil import commands
+
+    ps = sub.add_parser("sim", help="the main job: the controller on the in-process virtual rig,"
+                        " real time at 1 kHz, live status, summary and MCAP log")
+    commands.add_common(ps, "sim")
+    ps.add_argument("--lockstep", action="store_true",
+                    help="lockstep clock: as fast as possible, bit-for-bit repeatable")
+    ps.add_argument("--scenario", type=int, choices=(0, 1, 2),
+                    help="the paper's disturbances on the virtual plant (default: the profile's)")
+    ps.set_defaults(func=commands.cmd_sim)
+
+    pr = sub.add_parser("run", help="the physical rig (or a rig process) on the bus;"
+                        " interactive arming")
+    commands.add_common(pr, "rig")
+    pr.add_argument("--auto-arm", action="store_true",
+                    help="arm without an operator key once the checks pass and the pendulum"
+                         " is captured (scripts and tests)")
+    pr.set_defaults(func=commands.cmd_run)
+
+    pc = sub.add_parser("check", help="pre-flight checks only; never enables the drive")
+    commands.add_common(pc, "rig")
+    pc.add_argument("--timeout", type=_positive_float, default=3.0,
+                    help="give up after this many s (default: 3)")
+    pc.add_argument("--external", action="store_true",
+                    help="check a rig on the bus even if the profile names a virtual one")
+    pc.set_defaults(func=commands.cmd_check)
+
+    prg = sub.add_parser("rig", help="a standalone virtual rig on a bus"
+                         " (arguments as python -m virtual_rig --help)", add_help=False)
+    prg.set_defaults(func=None)
+
     pb = sub.add_parser("bench", help="benchmarks: per-update timings of each component")
     pb.add_argument("--json", action="store_true", help="print machine-readable results")
     pb.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
@@ -77,11 +108,18 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``hil``; returns the process exit status."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["rig"]:
+        from hil.commands import cmd_rig
+
+        return cmd_rig(argv[1:])
     args = parser.parse_args(argv)
+    from hil.app import HilError
+
     try:
         status: int = args.func(args)
         return status
-    except ValueError as exc:  # user errors: one clear line, no traceback
+    except (ValueError, HilError) as exc:  # user errors: one clear line, no traceback
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,9 +1,11 @@
 """The loop's two clocks behind one small interface (DESIGN.md, "Time").
 
 * :class:`RealTimeClock`: absolute deadlines ``t0 + k·period`` on a monotonic clock.
-  It sleeps until shortly before the deadline, then spins the last stretch with
-  ``time.sleep(0)``, which releases the GIL on every turn, so an in-process rig or
-  logger thread is not starved while the loop waits. A late cycle counts the periods it
+  It sleeps until shortly before the deadline, then spins the last stretch calling
+  ``os.sched_yield()``, which releases the GIL on every turn (for about a µs), so another
+  thread of the process is not starved while the loop waits. (``time.sleep(0)`` would
+  too, but costs 25-80 µs per call on a VM with the default timer slack: too coarse to
+  hit a deadline.) A late cycle counts the periods it
   missed and skips ahead; it never bursts to catch up.
 * :class:`LockstepClock`: nothing sleeps; tick k is at virtual time ``k·period``. The
   virtual rig advances its physics by exactly one period per SYNC, so runs are
@@ -15,6 +17,7 @@ Chosen by configuration name (``CLOCKS``), never by code path.
 from __future__ import annotations
 
 import math
+import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -105,6 +108,7 @@ class RealTimeClock(Clock):
             overshoots by tens of µs; the spin absorbs that.
         now: the monotonic time source (injectable for tests), s.
         sleep: the sleep function (injectable for tests).
+        yield_: called on every spin turn (injectable for tests).
     """
 
     name = "realtime"
@@ -113,9 +117,10 @@ class RealTimeClock(Clock):
     def __init__(
         self,
         period: float,
-        spin: float = 200e-6,
+        spin: float = 400e-6,
         now: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
+        yield_: Callable[[], None] = os.sched_yield,
     ) -> None:
         super().__init__(period)
         if not (0 <= spin < period):
@@ -123,6 +128,7 @@ class RealTimeClock(Clock):
         self.spin = spin
         self._now = now
         self._sleep = sleep
+        self._yield = yield_
 
     def now(self) -> float:
         """Monotonic time, s."""
@@ -144,8 +150,9 @@ class RealTimeClock(Clock):
         if remaining > self.spin:
             self._sleep(remaining - self.spin)
         t = now()
+        spin_turn = self._yield
         while t < deadline:
-            self._sleep(0)  # releases the GIL: other threads may run during the spin
+            spin_turn()  # releases the GIL: other threads may run during the spin
             t = now()
         self._k = k
         return Tick(k, deadline, t, missed)

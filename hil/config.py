@@ -194,14 +194,18 @@ class RealtimeSection:
         cpu_affinity: CPUs to pin the process to, empty = leave as is.
         mlockall: lock current and future memory (no page faults in the loop).
         switch_interval: the interpreter's GIL switch interval during the run, s.
-        spin: how long before each deadline the wait stops sleeping and spins, s.
+        spin: how long before each deadline the wait stops sleeping and spins, s (the
+            OS sleep overshoots by up to a few hundred µs on a busy VM).
+        timer_slack_ns: the process's timer slack (PR_SET_TIMERSLACK), ns; 0 = leave it
+            (the Linux default of 50 µs makes every sleep that much later).
     """
 
     sched_fifo_priority: int = 0
     cpu_affinity: tuple[int, ...] = ()
     mlockall: bool = False
     switch_interval: float = 0.0005
-    spin: float = 0.0002
+    spin: float = 0.0004
+    timer_slack_ns: int = 1
 
     def __post_init__(self) -> None:
         if not 0 <= self.sched_fifo_priority <= 99:
@@ -212,6 +216,9 @@ class RealtimeSection:
                              " numbers must be >= 0")
         _positive("realtime", "switch_interval", self.switch_interval)
         _positive("realtime", "spin", self.spin, zero_ok=True)
+        if self.timer_slack_ns < 0:
+            raise ValueError(f"[realtime] timer_slack_ns = {self.timer_slack_ns!r}: must be"
+                             " >= 0 (0 = leave it)")
 
 
 @dataclass(frozen=True)

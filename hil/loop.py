@@ -149,7 +149,8 @@ class Bridge:
         supervisor: the safety supervisor.
         limiter: the command limiter.
         log: where records go, or None.
-        peer: an in-process lockstep rig to service after each SYNC, or None.
+        peer: an in-process rig stepped inline (lockstep or real time), or None for a rig
+            that answers by itself (a real rig, another process).
         truth: the rig's truth for the log (virtual rigs), or None.
         read_timeout: how long to wait for the ENCODER frame in real time, s (default
             half a period).
@@ -306,16 +307,19 @@ class Bridge:
                 estop_reason: int | None = None
                 t_enc = t_wake
                 end = t_wake + self.read_timeout
-                timeout = 0.0
                 while True:
-                    if realtime and enc is None:
-                        timeout = end - perf()
-                        if timeout < 0:
-                            timeout = 0.0
-                    else:
-                        timeout = 0.0
+                    # Wait for the answer only while it is missing and in real time: a
+                    # bus peer blocks in recv; an inline rig is polled (its reply latency
+                    # is real time too). Then drain what is already there.
+                    timeout = 0.0
+                    if realtime and enc is None and peer is None:
+                        timeout = max(0.0, end - perf())
                     msg = bus.recv(timeout)
                     if msg is None:
+                        if peer is not None and realtime and enc is None and perf() < end:
+                            time.sleep(0)  # let other threads have the GIL, then poll
+                            peer.service()
+                            continue
                         break
                     self._bits += frame_bits(len(msg.data))
                     if log is not None:
@@ -405,6 +409,8 @@ class Bridge:
                 else:
                     drive.command_current(i_out)
                 t_write = perf()
+                if peer is not None and realtime:
+                    peer.service()  # the rig takes the command when it arrives
                 # ---- log -------------------------------------------------------------
                 if log is not None:
                     jit_us = (t_wake - tick.deadline) * 1e6 if realtime else 0.0

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
 
 
 @dataclass
@@ -26,6 +28,8 @@ class KnobReport:
     _old_switch: float | None = None
     _old_sched: tuple[int, int] | None = None
     _libc: ctypes.CDLL | None = None
+    _old_slack: int | None = None
+    _libc_slack: ctypes.CDLL | None = None
 
     def restore(self) -> None:
         """Undo what was applied (the switch interval, the policy, the memory lock)."""
@@ -40,6 +44,9 @@ class KnobReport:
         if self._libc is not None:
             self._libc.munlockall()
             self._libc = None
+        if self._libc_slack is not None and self._old_slack is not None:
+            self._libc_slack.prctl(_PR_SET_TIMERSLACK, self._old_slack, 0, 0, 0)
+            self._libc_slack = None
 
 
 def apply_knobs(
@@ -47,6 +54,7 @@ def apply_knobs(
     cpu_affinity: tuple[int, ...] = (),
     mlockall: bool = False,
     switch_interval: float | None = None,
+    timer_slack_ns: int = 0,
 ) -> KnobReport:
     """Apply the requested knobs; never raises for a refused one.
 
@@ -55,8 +63,20 @@ def apply_knobs(
         cpu_affinity: CPUs to pin to, or empty.
         mlockall: lock all current and future pages.
         switch_interval: the GIL switch interval to use during the run, s, or None.
+        timer_slack_ns: the thread's timer slack (``prctl(PR_SET_TIMERSLACK)``), ns, or 0.
     """
     rep = KnobReport()
+    if timer_slack_ns:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+            old = libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
+            if libc.prctl(_PR_SET_TIMERSLACK, timer_slack_ns, 0, 0, 0) != 0:
+                raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+            rep._old_slack = old
+            rep._libc_slack = libc
+            rep.results["timer_slack"] = f"applied {timer_slack_ns} ns (was {old} ns)"
+        except (OSError, AttributeError) as exc:
+            rep.results["timer_slack"] = f"not applied: {exc}"
     if switch_interval is not None:
         rep._old_switch = sys.getswitchinterval()
         sys.setswitchinterval(switch_interval)

@@ -248,8 +248,15 @@ class Supervisor:
         self._why_not = ""
         self._capture_t: float | None = None
         self._estop_reason = EstopReason.OTHER
+        #: every CHECKING condition has held for ``check_time`` (pre-flight result)
+        self.checks_ok = False
 
     # -- operator actions -------------------------------------------------------------
+    @property
+    def waiting_for(self) -> str:
+        """The CHECKING condition not met at the last step ('' when all are)."""
+        return self._why_not
+
     def request_arm(self) -> None:
         """Operator: proceed from CHECKING to WAIT_CAPTURE once the checks pass."""
         self._arm_requested = True
@@ -332,6 +339,7 @@ class Supervisor:
         # CHECKING and WAIT_CAPTURE: the drive is disabled; failures hold the startup.
         why = self._check_failure(o)
         if why:
+            self.checks_ok = False
             if state is State.WAIT_CAPTURE:
                 self._enter(State.CHECKING, t, f"check failed: {why}", WARNING)
             elif why != self._why_not:
@@ -341,7 +349,12 @@ class Supervisor:
             return self._decide(t, False, False)
         self._why_not = ""
         if state is State.CHECKING:
-            if self._held(t, cfg.check_time) and self._arm_requested:
+            held = self._held(t, cfg.check_time)
+            if held and not self.checks_ok:
+                self.checks_ok = True
+                if not self._arm_requested:
+                    self._event(t, INFO, "checks passed; waiting for the operator to arm")
+            if held and self._arm_requested:
                 self._enter(State.WAIT_CAPTURE, t, "checks passed; waiting for capture")
             return self._decide(t, False, False)
         # WAIT_CAPTURE

@@ -13,13 +13,18 @@ class FakeTime:
     def __init__(self) -> None:
         self.t = 100.0
         self.sleeps: list[float] = []
+        self.spins = 0
 
     def now(self) -> float:
         return self.t
 
     def sleep(self, dt: float) -> None:
         self.sleeps.append(dt)
-        self.t += dt if dt > 0 else 1e-6  # a spin turn takes a microsecond
+        self.t += dt
+
+    def spin_turn(self) -> None:
+        self.spins += 1
+        self.t += 1e-6  # a spin turn takes a microsecond
 
 
 def test_lockstep_ticks_are_exact_and_never_block() -> None:
@@ -33,7 +38,7 @@ def test_lockstep_ticks_are_exact_and_never_block() -> None:
 
 def test_realtime_sleeps_then_spins_to_the_absolute_deadline() -> None:
     ft = FakeTime()
-    c = RealTimeClock(1e-3, spin=2e-4, now=ft.now, sleep=ft.sleep)
+    c = RealTimeClock(1e-3, spin=2e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     t0 = ft.t
     first = c.wait()
@@ -44,15 +49,14 @@ def test_realtime_sleeps_then_spins_to_the_absolute_deadline() -> None:
     assert tick.deadline == pytest.approx(t0 + 1e-3)
     assert tick.woke >= tick.deadline
     assert tick.jitter < 2e-6
-    # one long sleep of (remaining - spin), then short spin turns with sleep(0)
-    long_sleeps = [s for s in ft.sleeps if s > 0]
-    assert long_sleeps == [pytest.approx(1e-3 - 3e-4 - 2e-4)]
-    assert ft.sleeps.count(0) > 0
+    # one sleep of (remaining - spin), then short spin turns that release the GIL
+    assert ft.sleeps == [pytest.approx(1e-3 - 3e-4 - 2e-4)]
+    assert ft.spins > 0
 
 
 def test_realtime_deadlines_do_not_drift() -> None:
     ft = FakeTime()
-    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep)
+    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     t0 = ft.t
     for _ in range(1000):
@@ -63,7 +67,7 @@ def test_realtime_deadlines_do_not_drift() -> None:
 
 def test_a_late_cycle_counts_missed_periods_and_skips_ahead() -> None:
     ft = FakeTime()
-    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep)
+    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     t0 = ft.t
     c.wait()

@@ -35,3 +35,18 @@ def test_refused_or_granted_knobs_report_and_never_raise() -> None:
 def test_impossible_affinity_is_reported_not_raised() -> None:
     rep = apply_knobs(cpu_affinity=(10_000,))
     assert rep.results["cpu_affinity"].startswith("not applied: ")
+
+
+def test_timer_slack_is_applied_and_restored() -> None:
+    import ctypes
+
+    libc = ctypes.CDLL(None)
+    before = libc.prctl(30, 0, 0, 0, 0)  # PR_GET_TIMERSLACK
+    rep = apply_knobs(timer_slack_ns=1000)
+    try:
+        assert rep.results["timer_slack"].startswith(("applied", "not applied: "))
+        if rep.results["timer_slack"].startswith("applied"):
+            assert libc.prctl(30, 0, 0, 0, 0) == 1000
+    finally:
+        rep.restore()
+    assert libc.prctl(30, 0, 0, 0, 0) == before

@@ -1,0 +1,243 @@
+"""The bridge's sub-commands: ``hil sim``, ``hil run``, ``hil check``, ``hil rig``."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
+
+from hil.app import Session, build, run
+from hil.config import Config, load_config
+from hil.loop import LoopStats
+from hil.supervisor import Event
+
+LEVEL_NAMES = {1: "debug", 2: "info", 3: "WARNING", 4: "ERROR", 5: "FATAL"}
+
+
+def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
+    """Flags shared by sim, run and check; CLI values override the profile's."""
+    p.add_argument("--profile", default=default_profile,
+                   help="run profile: sim, rig-sim, rig, or a TOML path"
+                        f" (default: {default_profile})")
+    p.add_argument("--duration", type=float, help="run length in s (0: until stopped)")
+    p.add_argument("--controller", choices=("doshftsm", "hsm", "hftsm", "lqr"),
+                   help="controller (default: the profile's)")
+    p.add_argument("--interface", help="python-can interface (virtual, socketcan, pcan, ...)")
+    p.add_argument("--channel", help="python-can channel (vcan0, can0, ...)")
+    p.add_argument("--bitrate", type=int, help="bit/s (interfaces that set it)")
+    p.add_argument("--ignore-can-config", action="store_true",
+                   help="do not read ~/.canrc or can.conf")
+    p.add_argument("--log", metavar="FILE.mcap", help="write the run log here")
+    p.add_argument("--log-dir", help="folder for automatic log names (default: the profile's)")
+    p.add_argument("--no-log", action="store_true", help="do not write a run log")
+
+
+def overrides(args: argparse.Namespace, **extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """CLI flags as config overrides (None means: not given)."""
+    o: dict[str, dict[str, Any]] = {
+        "run": {"duration": args.duration},
+        "controller": {"name": args.controller},
+        "bus": {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate,
+                "ignore_config": True if args.ignore_can_config else None},
+        "log": {"dir": args.log_dir, "path": args.log, "enabled": False if args.no_log else None},
+    }
+    for section, values in extra.items():
+        o.setdefault(section, {}).update(values)
+    return o
+
+
+class StatusLine:
+    """The live one-line status: state, θ, x, i, loop jitter, overruns.
+
+    On a terminal it rewrites one line; otherwise it prints a line every ``every_s`` of
+    run time, so CI logs stay short.
+    """
+
+    def __init__(self, out: TextIO, every_s: float = 1.0) -> None:
+        self.out = out
+        self.tty = out.isatty()
+        self.every_s = every_s
+        self._next = 0.0
+        self._last_wall = 0.0
+
+    def __call__(self, s: dict[str, Any]) -> None:
+        if self.tty:
+            now = time.monotonic()
+            if now - self._last_wall < 0.1:
+                return
+            self._last_wall = now
+        elif s["t"] < self._next:
+            return
+        self._next = s["t"] + self.every_s
+        line = (f"t {s['t']:7.2f} s  {s['state']:<12} θ {math.degrees(s['theta']):+7.2f}°"
+                f"  x {s['x']:+.3f} m  i {s['current']:+.3f} A  jitter {s['jitter_us']:6.1f} µs"
+                f"  overruns {s['overruns']}")
+        if self.tty:
+            self.out.write("\r" + line + "\x1b[K")
+        else:
+            self.out.write(line + "\n")
+        self.out.flush()
+
+    def event(self, ev: Event) -> None:
+        """Print a supervisor event on its own line."""
+        if self.tty:
+            self.out.write("\r\x1b[K")
+        self.out.write(f"[{ev.t:8.3f} s] {LEVEL_NAMES.get(ev.level, '?'):7} {ev.message}\n")
+        self.out.flush()
+
+
+def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
+    """The end-of-run table and the log's path."""
+    rows = [
+        ("cycles", f"{stats.cycles}", f"{stats.cycles_per_s:,.0f} cycles/s of wall time"),
+        ("final state", stats.final_state,
+         stats.trip and f"trip {stats.trip}: {stats.trip_detail}"),
+        ("period mean / std", f"{stats.period_mean_us:.1f} / {stats.period_std_us:.1f} µs", ""),
+        ("wake jitter p50 / p99 / max",
+         f"{stats.jitter_p50_us:.1f} / {stats.jitter_p99_us:.1f} / {stats.jitter_max_us:.1f} µs",
+         "" if session.bridge.clock.realtime else "lockstep: no wall-clock deadlines"),
+        ("ENCODER → CURRENT_CMD p50 / p99",
+         f"{stats.enc_to_cmd_p50_us:.1f} / {stats.enc_to_cmd_p99_us:.1f} µs", ""),
+        ("read / compute / write p50",
+         f"{stats.read_p50_us:.1f} / {stats.compute_p50_us:.1f} / {stats.write_p50_us:.1f} µs", ""),
+        ("overruns / missed cycles", f"{stats.overruns} / {stats.missed_cycles}", ""),
+        ("encoder timeouts", f"{stats.encoder_timeouts}", ""),
+        ("bus load", f"{100 * stats.bus_load:.1f} %", "worst-case stuffing, 1 Mbit/s"),
+    ]
+    bad = {k: v for k, v in stats.link.items() if v and not k.endswith("good") and k != "good"}
+    rows.append(("link errors", f"{sum(bad.values())}",
+                 ", ".join(f"{k} {v}" for k, v in bad.items())))
+    out.write("\nRun summary\n")
+    for name, value, note in rows:
+        out.write(f"  {name:<32} {value:<28} {note}\n")
+    ls = session.log_stats
+    if ls is not None:
+        dropped = sum(ls.dropped.values()) if ls.dropped else 0
+        out.write(f"  {'run log':<32} {ls.path}\n")
+        out.write(f"  {'':<32} {sum(ls.messages.values())} messages"
+                  + (f", {dropped} dropped" if dropped else "")
+                  + ("" if ls.complete else " (INCOMPLETE: " + str(ls.writer_error) + ")") + "\n")
+    out.flush()
+
+
+def _load(args: argparse.Namespace, **extra: dict[str, Any]) -> Config:
+    return load_config(args.profile, overrides(args, **extra))
+
+
+def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
+             prepare: Callable[[Session], None] | None = None) -> tuple[Session, LoopStats]:
+    session = build(cfg, with_rig=with_rig)
+    status = StatusLine(out)
+    if prepare is not None:
+        prepare(session)
+    stats = run(session, on_status=status, on_event=status.event)
+    if status.tty:
+        out.write("\n")
+    return session, stats
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """``hil sim``: the in-process virtual rig, real time at 1 kHz (or ``--lockstep``)."""
+    extra: dict[str, dict[str, Any]] = {"run": {"target": "virtual"}}
+    if args.lockstep:
+        extra["run"]["clock"] = "lockstep"
+    if args.scenario is not None:
+        extra["rig"] = {"scenario": args.scenario}
+    cfg = _load(args, **extra)
+    out = sys.stderr
+    out.write(f"hil sim: profile {cfg.run.profile}, rig {cfg.rig.profile}, controller "
+              f"{cfg.controller.name}, {cfg.run.clock}, {cfg.run.duration:g} s\n")
+    session, stats = _execute(cfg, out)
+    summary(stats, session, sys.stdout)
+    return 0 if stats.final_state == "STOPPED" else 1
+
+
+def _operator_keys(session: Session, stream: TextIO, out: TextIO) -> threading.Thread:
+    """Read operator commands from ``stream``: a(rm), s(top), r(eset), q(uit)."""
+    bridge = session.bridge
+
+    def reader() -> None:
+        for line in stream:
+            key = line.strip().lower()[:1]
+            if key == "a":
+                bridge.command("arm")
+            elif key == "s":
+                bridge.command("stop")
+            elif key == "r":
+                bridge.command("reset")
+            elif key == "q":
+                bridge.stop_event.set()
+                return
+            elif key:
+                out.write("keys: a = arm, s = stop, r = reset after an e-stop, q = quit\n")
+
+    t = threading.Thread(target=reader, name="operator-keys", daemon=True)
+    t.start()
+    return t
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """``hil run``: the physical rig (or any rig on the bus), interactive arming."""
+    extra: dict[str, dict[str, Any]] = {"run": {"target": "external", "clock": "realtime"}}
+    if args.auto_arm:
+        extra["supervisor"] = {"auto_arm": True}
+    cfg = _load(args, **extra)
+    out = sys.stderr
+    out.write(f"hil run: profile {cfg.run.profile} on {cfg.bus.interface} {cfg.bus.channel},"
+              f" controller {cfg.controller.name}\n")
+    if not cfg.supervisor.auto_arm:
+        out.write("Pre-flight checks run first. Then hold the pendulum upright inside the "
+                  f"capture window (±{math.degrees(cfg.supervisor.capture_window):.1f}°) and "
+                  "press a + Enter to arm.\nKeys: a = arm, s = stop, r = reset after an "
+                  "e-stop, q = quit. Ctrl-C stops safely at any time.\n")
+
+    def prepare(session: Session) -> None:
+        if not cfg.supervisor.auto_arm:
+            _operator_keys(session, sys.stdin, out)
+
+    session, stats = _execute(cfg, out, with_rig=False, prepare=prepare)
+    summary(stats, session, sys.stdout)
+    return 0 if stats.final_state == "STOPPED" else 1
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """``hil check``: the pre-flight checks only; it never enables the drive."""
+    extra: dict[str, dict[str, Any]] = {
+        "supervisor": {"auto_arm": False},
+        "run": {"clock": "realtime", "duration": args.timeout},
+        "log": {"enabled": False} if args.log is None else {},
+    }
+    if args.external:
+        extra["run"]["target"] = "external"
+    cfg = _load(args, **extra)
+    out = sys.stdout
+    session = build(cfg)
+    bridge = session.bridge
+    sup = bridge.sup
+
+    def watch(_s: dict[str, Any]) -> None:
+        if sup.checks_ok:
+            bridge.stop_event.set()
+
+    def event(ev: Event) -> None:
+        out.write(f"[{ev.t:7.3f} s] {ev.message}\n")
+
+    stats = run(session, on_status=watch, on_event=event)
+    del stats
+    if sup.checks_ok:
+        out.write("pre-flight: all checks passed (the drive was never enabled)\n")
+        return 0
+    out.write(f"pre-flight: FAILED, waiting for {sup.waiting_for or 'the checks to hold'}"
+              f" after {args.timeout:g} s\n")
+    return 1
+
+
+def cmd_rig(argv: list[str]) -> int:
+    """``hil rig``: a standalone virtual rig on a bus (``python -m virtual_rig``)."""
+    from virtual_rig.runner import main
+
+    return main(argv)
