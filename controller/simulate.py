@@ -24,6 +24,7 @@ set and the records cut at the last finite sample.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -109,6 +110,8 @@ def simulate(
     plant: CartPoleParams | None = None,
     force_limit: float | None = None,
     report_applied: bool = True,
+    sensor: Callable[[float, float], tuple[float, float]] | None = None,
+    actuator: Callable[[float], float] | None = None,
 ) -> SimResult:
     """Run one closed-loop simulation.
 
@@ -123,6 +126,10 @@ def simulate(
         plant: the simulated plant's nominal parameters (default: the controller's).
         force_limit: saturation of the applied force, N (``sampled`` mode only).
         report_applied: tell the controller the applied force (``sampled`` mode).
+        sensor: maps the true (x1, x3) to what the controller measures (``sampled``
+            mode), e.g. an encoder's quantisation; default: exact.
+        actuator: maps the (limited) commanded force to the applied one (``sampled``
+            mode), e.g. a drive's current resolution; default: exact.
 
     Returns:
         The recorded :class:`SimResult`.
@@ -136,6 +143,8 @@ def simulate(
             f"controller dt = {controller.dt} s differs from control_period ="
             f" {control_period} s; build the controller with dt = control_period"
         )
+    if mode != "sampled" and (sensor is not None or actuator is not None):
+        raise ValueError("sensor and actuator models need mode 'sampled'")
     if force_limit is not None and (mode != "sampled" or not force_limit > 0):
         raise ValueError(
             f"force_limit = {force_limit!r}: needs mode 'sampled' and a value > 0 N"
@@ -208,16 +217,20 @@ def simulate(
         use_td = controller.velocity is VelocitySource.TD
         nan = math.nan
 
+        sense = sensor if sensor is not None else (lambda th, xc: (th, xc))
+
         def measure(s: list[float]) -> Measurement:
-            return Measurement(s[0], s[2], nan, nan) if use_td else Measurement(
-                s[0], s[2], s[1], s[3]
+            th, xc = sense(s[0], s[2])
+            return Measurement(th, xc, nan, nan) if use_td else Measurement(
+                th, xc, s[1], s[3]
             )
 
         lim = force_limit if force_limit is not None else math.inf
+        act = actuator if actuator is not None else (lambda u: u)
 
         def control(s: list[float]) -> tuple[Command, float]:
             c = controller.update(measure(s))
-            applied = min(lim, max(-lim, c.u))
+            applied = act(min(lim, max(-lim, c.u)))
             if report_applied:
                 controller.report_applied(applied)
             return c, applied

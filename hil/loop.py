@@ -36,7 +36,7 @@ from controller.base import ControllerBase
 from controller.contract import Command, Measurement
 from controller.observer import TanhGains, TanhTD
 from drivers.busload import frame_bits
-from drivers.calibration import RigCalibration
+from drivers.calibration import RigCalibration, amps_to_mA
 from drivers.codec import EncoderFrame, EstopFrame
 from drivers.drive import DriveAdapter
 from drivers.e2e import LinkHealth
@@ -383,6 +383,8 @@ class Bridge:
                 if d.use_controller and cmd is not None:
                     i_req = drive_cal.current_for_force(cmd.u)
                     i_out, limited = limiter.apply(i_req, d.current_limit)
+                    # the wire carries whole mA: report the force of what is really sent
+                    i_out = amps_to_mA(i_out)[0] / 1000.0
                     u_force = drive_cal.force_for_current(i_out)
                     controller.report_applied(u_force)
                     f_req = cmd.u
@@ -446,10 +448,10 @@ class Bridge:
                             on_event(ev)
                     sup.events.clear()
                 # ---- timing bookkeeping -------------------------------------------------
+                last_overrun = tick.missed > 0 or (realtime and perf() > tick.deadline + period)
+                overruns += last_overrun
                 if realtime:
                     jitter.append(t_wake - tick.deadline)
-                    last_overrun = perf() > tick.deadline + period or tick.missed > 0
-                    overruns += last_overrun
                     if encoder_ok:
                         enc_cmd.append(t_write - t_enc)
                 wakes.append(t_wake)
