@@ -203,6 +203,7 @@ class Bridge:
         self._bits = 0
         self._drive_mode_enabled = False
         self._t_ns0 = 0
+        self._k_last = -1
 
     # -- logging helpers ----------------------------------------------------------------
     def _log_tx(self, msg: can.Message) -> None:
@@ -332,9 +333,12 @@ class Bridge:
                         continue
                     if msg.arbitration_id == ENCODER_ID:
                         assert isinstance(f, EncoderFrame)
-                        if f.cycle == cyc and enc is None:
+                        if f.cycle == cyc:
                             enc = f
                             t_enc = perf()
+                            # what comes after it is read next cycle (at most one period
+                            # later): the answer is what this cycle waits for
+                            break
                         # an answer to an older SYNC is late: ignore it
                     elif isinstance(f, EstopFrame):
                         estop_reason = f.reason
@@ -461,6 +465,7 @@ class Bridge:
                 missed_total += tick.missed
                 prev = d
                 cycles += 1
+                self._k_last = k
                 if on_status is not None and cycles % status_every == 0:
                     on_status({"state": d.state.value, "theta": theta, "x": x, "current": i_out,
                                "jitter_us": jitter[-1] * 1e6 if jitter else 0.0,
@@ -479,6 +484,7 @@ class Bridge:
                    on_event: Callable[[Event], None] | None = None) -> None:
         """Zero current and the drive disabled, whatever happened; never raises."""
         t = self.clock.now() - self.clock.time_of(0)
+        before = self.sup.state
         try:
             if error is not None and self.sup.state is not State.ESTOP:
                 self.sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}",
@@ -498,6 +504,10 @@ class Bridge:
                 self.peer.service()
         except Exception:
             pass
+        if self.log is not None and self.sup.state is not before:
+            reason = self.sup.events[-1].message if self.sup.events else ""
+            self.log.put("/supervisor/state", self._now_ns(),
+                         (self.sup.state.value, before.value, reason, -1))
         for ev in self.sup.events:
             if self.log is not None:
                 self.log.put("/supervisor/log", self._now_ns(),

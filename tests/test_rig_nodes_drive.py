@@ -359,3 +359,22 @@ def test_drive_status_reports_the_measured_current(session: LockstepSession) -> 
     assert status is not None
     assert status.current_mA == round(session.rig.plant.actuator.current * 1000)
     assert 1150 <= status.current_mA <= 1200
+
+
+def test_a_disabled_drive_does_not_trip_its_watchdog_when_the_host_pauses(
+    session: LockstepSession,
+) -> None:
+    # commands arm the watchdog, but the drive stays disabled: a pause of 30 periods (a
+    # host starting up on a slow machine) must not latch a fault it cannot need
+    for _ in range(5):
+        session.cycle(0)
+    for _ in range(30):
+        session.cycle(command=False)
+    assert session.rig.drive.faults == DriveFault(0)
+    assert _state(session) != S.FAULT
+    # once enabled, the same pause trips it
+    _enable(session)
+    session.cycle(200, enable=True)
+    for _ in range(12):
+        session.cycle(command=False)
+    assert session.rig.drive.faults & DriveFault.WATCHDOG

@@ -24,9 +24,11 @@ the drive demands zero.
 
 Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero current):
 
-* WATCHDOG: armed by the first valid CURRENT_CMD; trips when ``watchdog_periods``
-  control periods passed since the last valid, fresh one. Rejected frames (bad CRC,
-  wrong DLC, repeated or jumping counter) do not feed it.
+* WATCHDOG: armed by the first valid CURRENT_CMD; while the drive can make force
+  (OPERATION_ENABLED or QUICK_STOP_ACTIVE) it trips when ``watchdog_periods`` control
+  periods passed since the last valid, fresh one. Rejected frames (bad CRC, wrong DLC,
+  repeated or jumping counter) do not feed it. A disabled drive makes no force, so a
+  host that pauses before arming (start-up, a slow machine) leaves it as it is.
 * ESTOP: any valid ESTOP_HOST / ESTOP_BUTTON frame (an unknown REASON still stops).
   Its cause stays present until no e-stop frame arrived for ``estop_hold`` s.
 * OVERCURRENT: a valid command in OPERATION_ENABLED asking for more than
@@ -76,6 +78,7 @@ _S = DriveState
 _ENABLED = _S.OPERATION_ENABLED
 _FAULT = _S.FAULT
 _QUICK_STOP = _S.QUICK_STOP_ACTIVE
+_POWERED = frozenset({_ENABLED, _QUICK_STOP})  # states that can make force
 # Fault bits as plain ints: IntFlag arithmetic costs a microsecond per operation.
 _WATCHDOG = int(DriveFault.WATCHDOG)
 _ESTOP = int(DriveFault.ESTOP)
@@ -260,7 +263,8 @@ class DriveNode(Node):
     def causes(self, t: float) -> DriveFault:
         """The fault causes present at rig time ``t`` (what a reset cannot clear)."""
         present = self._forced
-        if self._armed and t - self._last_valid >= self.watchdog_timeout - TIME_EPS:
+        if (self._armed and self.state in _POWERED
+                and t - self._last_valid >= self.watchdog_timeout - TIME_EPS):
             present |= _WATCHDOG
         if t - self._last_estop < self.params.estop_hold - TIME_EPS:
             present |= _ESTOP
@@ -296,6 +300,7 @@ class DriveNode(Node):
         """Watchdog, measured overcurrent, end stop, and the DRIVE_STATUS schedule."""
         if (
             self._armed
+            and self.state in _POWERED
             and not self._faults & _WATCHDOG
             and t - self._last_valid >= self.watchdog_timeout - TIME_EPS
         ):
@@ -320,7 +325,7 @@ class DriveNode(Node):
         due = self._status_k * self.params.status_period
         if self._event_pending:
             due = min(due, self._event_sent + self._period)
-        if self._armed and not self._faults & _WATCHDOG:
+        if self._armed and self.state in _POWERED and not self._faults & _WATCHDOG:
             due = min(due, self._last_valid + self.watchdog_timeout)
         return due
 

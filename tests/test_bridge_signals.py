@@ -1,0 +1,76 @@
+"""Ctrl-C and SIGTERM end a real-time ``hil sim`` with a controlled stop: zero current,
+the drive disabled, the log closed (a subprocess, so real signals reach a real run)."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from drivers.codec import decode_current_cmd
+from drivers.protocol import CURRENT_CMD_ID
+from hil.config import profile_path
+from hil.runread import read_run
+
+
+def start_sim(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
+    log = tmp_path / "run.mcap"
+    # The sim profile, with overrun trips out of reach: this test is about signals, and a
+    # loaded CI machine must not turn it into an overrun trip first.
+    text = re.sub(r"(?m)^overrun_(streak|window_max) = .*$", "", profile_path("sim").read_text())
+    text = text.replace("[supervisor]\n",
+                        "[supervisor]\noverrun_streak = 100000\noverrun_window_max = 1000\n")
+    prof = tmp_path / "sim-signals.toml"
+    prof.write_text(text)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "sim", "--profile", str(prof), "--duration", "0",
+         "--log", str(log),
+         "--channel", f"sig-{uuid.uuid4().hex}", "--ignore-can-config"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    return p, log
+
+
+def wait_for(p: subprocess.Popen[str], needle: str, timeout: float = 60.0) -> list[str]:
+    assert p.stderr is not None
+    lines = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = p.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if needle in line:
+            return lines
+    p.kill()
+    raise AssertionError(f"never saw {needle!r}: {''.join(lines)}")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_is_a_controlled_stop_and_the_log_is_complete(tmp_path: Path, sig: int) -> None:
+    p, log = start_sim(tmp_path)
+    wait_for(p, "RUNNING")
+    time.sleep(0.3)  # let it balance for a moment
+    p.send_signal(sig)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert "STOPPED: controlled stop" in err
+    assert "Run summary" in out and str(log) in out
+    data = read_run(log)
+    assert not data.truncated
+    cmds = [decode_current_cmd(bytes.fromhex(m["data"])) for _, m in data.channels["/can/tx"]
+            if m["arbitration_id"] == CURRENT_CMD_ID]
+    assert any(c is not None and c.enable and c.current_mA != 0 for c in cmds)  # it ran
+    last = cmds[-1]
+    assert last is not None and not last.enable and last.current_mA == 0
+    states = [m["state"] for _, m in data.channels["/supervisor/state"]]
+    assert states[-1] == "STOPPED" and "RUNNING" in states
+    assert "stats" in data.metadata and int(data.metadata["stats"]["cycles"]) > 300
