@@ -169,7 +169,8 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
         bridge = Bridge(bus, clock, controller, cfg.calibration, drive_factory,
                         Supervisor(cfg.supervisor), CommandLimiter(cfg.limits.slew_rate, period),
                         log=log, peer=rig,
-                        truth=_truth_source(rig) if rig is not None else None, health=health)
+                        truth=_truth_source(rig) if rig is not None else None, health=health,
+                        read_timeout=cfg.run.read_timeout or None)
     except BaseException:
         if log is not None:
             log.close()

@@ -54,6 +54,8 @@ class RunSection:
         clock: ``realtime`` or ``lockstep`` (lockstep needs ``target = virtual``).
         period: control period, s.
         duration: run length, s; 0 runs until stopped.
+        read_timeout: how long a cycle waits for the ENCODER frame in real time, s
+            (0: half a period).
     """
 
     profile: str = "custom"
@@ -61,12 +63,17 @@ class RunSection:
     clock: str = "realtime"
     period: float = 1e-3
     duration: float = 10.0
+    read_timeout: float = 0.0
 
     def __post_init__(self) -> None:
         _choice("run", "target", self.target, ("virtual", "external"))
         _choice("run", "clock", self.clock, ("lockstep", "realtime"))
         _positive("run", "period", self.period)
         _positive("run", "duration", self.duration, zero_ok=True)
+        _positive("run", "read_timeout", self.read_timeout, zero_ok=True)
+        if self.read_timeout >= self.period:
+            raise ValueError(f"[run] read_timeout = {self.read_timeout!r}: must be shorter than"
+                             f" the period ({self.period} s), or 0 for half a period")
         if self.clock == "lockstep" and self.target != "virtual":
             raise ValueError("[run] clock = 'lockstep' needs target = 'virtual': a real rig"
                              " (or another process) does not wait for us")

@@ -32,7 +32,7 @@ from typing import Any, TextIO
 
 import can
 
-from drivers.protocol import DriveState
+from drivers.protocol import CONTROL_PERIOD_S, DriveState
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults.schedule import FaultSchedule, ScheduleError, load_schedule
 from virtual_rig.profiles import ProfileError, load_profile
@@ -66,6 +66,8 @@ class RigRunConfig:
         idle_timeout: stop after this many wall s without a received frame, or None.
         hold: the operator's hand holds the pole at ``theta0`` until the drive first
             applies a non-zero current.
+        period: the host's SYNC period, s (lockstep integrates this much per SYNC; the
+            drive's watchdog counts in these periods).
         bus_options: more keyword arguments for ``can.Bus``.
     """
 
@@ -81,6 +83,7 @@ class RigRunConfig:
     x0: float = 0.0
     scenario: int | None = None
     hold: bool = False
+    period: float = CONTROL_PERIOD_S
     idle_timeout: float | None = None
     bus_options: Mapping[str, Any] = field(default_factory=dict)
 
@@ -178,6 +181,7 @@ def run(
             scenario=scenario,
             own_bus=True,
             hold=config.hold,
+            period=config.period,
         )
         if config.truth_log:
             log = TruthLog(
@@ -273,6 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--theta0", type=float, default=0.0, help="initial angle, rad")
     parser.add_argument("--x0", type=float, default=0.0, help="initial cart position, m")
     parser.add_argument("--scenario", type=int, choices=(1, 2), help="paper's disturbance")
+    parser.add_argument("--period", type=float, default=CONTROL_PERIOD_S, metavar="S",
+                        help="the host's SYNC period in s (default: 0.001)")
     parser.add_argument("--hold", action="store_true",
                         help="hold the pole at --theta0 until the drive first pushes")
     parser.add_argument(
@@ -306,6 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenario=args.scenario,
         idle_timeout=args.idle_timeout,
         hold=args.hold,
+        period=args.period,
         bus_options=dict(args.bus_option),
     )
     try:
