@@ -1,10 +1,14 @@
 """Read a run log back: channels, attachments and metadata, also of a truncated file.
 
-A run that was killed has no summary and no footer; its data section still holds every
-chunk that was flushed. :func:`read_run` checks for a valid footer first and reads with
+A run whose writer process was killed has no summary and no footer; its data section
+still holds every chunk that was flushed. (A run whose own process was killed is finished
+by the writer: complete, with ``end = parent-eof`` in its ``runlog`` record; see
+:attr:`RunData.end`.) :func:`read_run` checks for a valid footer first and reads with
 :class:`mcap.reader.SeekingReader` when there is one; otherwise it scans linearly with
 :class:`mcap.reader.NonSeekingReader` and stops at the end of the last complete record,
-reporting ``truncated=True``.
+reporting ``truncated=True`` (a record the writer did not finish, e.g. one it was killed
+in the middle of writing, is ignored; see :func:`complete_prefix`). Chunk CRCs are
+checked, so damaged data is an error, not garbage.
 """
 
 from __future__ import annotations
@@ -77,6 +81,16 @@ class RunData:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False
 
+    @property
+    def end(self) -> str:
+        """How the run's log ended: ``"close"`` (closed by the run), ``"parent-eof"`` (the
+        run's process died and the writer process finished the file), ``"truncated"`` (no
+        footer: the writer itself died), or ``"unknown"`` (a complete file without a
+        ``runlog`` record, e.g. from another writer)."""
+        if self.truncated:
+            return "truncated"
+        return self.metadata.get("runlog", {}).get("end") or "unknown"
+
     def messages(self, topic: str) -> list[dict[str, Any]]:
         """The messages of one topic without their times ([] if the topic is absent)."""
         return [m for _, m in self.channels.get(topic, [])]
@@ -105,14 +119,50 @@ def has_valid_footer(stream: IO[bytes]) -> bool:
     return True
 
 
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+
+
+def complete_prefix(stream: IO[bytes]) -> int:
+    """The size of the stream's leading complete records (magic, then whole records).
+
+    A writer killed in the middle of a write leaves a file that ends inside a record;
+    reading stops at its start. Leaves the stream position undefined.
+    """
+    size = stream.seek(0, io.SEEK_END)
+    pos = len(MCAP_MAGIC)
+    while pos + _RECORD_HEAD.size <= size:
+        stream.seek(pos)
+        _op, length = _RECORD_HEAD.unpack(stream.read(_RECORD_HEAD.size))
+        end = pos + _RECORD_HEAD.size + length
+        if end > size:
+            break
+        pos = end
+    return min(pos, size)
+
+
+class _Prefix:
+    """The first ``size`` bytes of a stream, as the readable the MCAP readers take."""
+
+    def __init__(self, stream: IO[bytes], size: int) -> None:
+        self._stream = stream
+        self._left = size
+        stream.seek(0)
+
+    def read(self, n: int = -1) -> bytes:
+        n = self._left if n < 0 else min(n, self._left)
+        data = self._stream.read(n)
+        self._left -= len(data)
+        return data
+
+
 def _linear(stream: IO[bytes]) -> NonSeekingReader:
-    stream.seek(0)
-    return NonSeekingReader(stream)
+    return NonSeekingReader(_Prefix(stream, complete_prefix(stream)),  # type: ignore[arg-type]
+                            validate_crcs=True)
 
 
 def _seeking(stream: IO[bytes]) -> SeekingReader:
     stream.seek(0)
-    return SeekingReader(stream)
+    return SeekingReader(stream, validate_crcs=True)
 
 
 def _until_eof(it: Iterator[Any], truncated: bool) -> Iterator[Any]:
