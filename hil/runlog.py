@@ -1,34 +1,63 @@
-"""The MCAP run logger: one file per run, written off the control thread.
+"""The MCAP run logger: one file per run, encoded and written by a process of its own.
 
 The control loop hands each record over with :meth:`RunLog.put`, which appends a tuple to
-a ``collections.deque`` and returns; no encoding, no I/O, no lock, no wake-up call. A
-writer thread polls the queue, turns records into JSON messages by the channel table of
-:mod:`hil.schemas`, and writes MCAP.
+a ``collections.deque`` and returns: no encoding, no I/O, no lock, no wake-up call. A
+**shipper thread** in the loop's process wakes every ``poll_interval_s`` (10 ms), pops
+everything queued, pickles it in batches and writes them to a pipe. A **writer process**
+(:mod:`hil.runlog_writer`, started with ``forkserver``, else ``spawn``; never ``fork``
+of a threaded process) reads the pipe, encodes JSON by the channel table
+(:mod:`hil.schemas`, a generated encoder per channel) and writes MCAP
+(:mod:`hil.runlog_mcap`).
 
 Why it is shaped like this:
 
-* **No wake-up from the loop.** Notifying a condition costs a lock round trip on the
-  control thread; the writer instead wakes every ``poll_interval_s`` (10 ms), so a record
-  waits at most that long before it is encoded.
-* **Short batches, then a real sleep.** The writer holds the GIL while it encodes. A
-  control thread waking from its deadline sleep (or spinning on ``time.sleep(0)``, which
-  hands the GIL over) must take it back; if the writer never lets go, that happens only
-  when the 5 ms switch interval forces it. So the writer encodes for at most
-  ``batch_budget_s`` (100 µs, about 5 records), then sleeps ``batch_pause_s`` (100 µs)
-  if more are queued; ``time.sleep(0)`` would not do, the writer could take the GIL
-  straight back. A control thread thus waits at most about one batch for the GIL.
+* **The loop's GIL does only the hand-off.** Encoding JSON and writing MCAP cost a few µs
+  per message; in a thread of the loop's process that CPU time holds the GIL the control
+  loop and an in-process virtual rig need (at ~10 messages per 1 ms cycle, 100+ µs of every
+  cycle, and several hundred µs of wake-up jitter at p99). In a process of its own it runs
+  on the other core under its own GIL. What stays in the loop's process is ``put``
+  (~0.2 µs) and the shipper's pickling and pipe writes (~0.3 µs per record, in batches
+  every 10 ms, each GIL hold bounded by ``ship_batch`` records).
+* **Plain tuples are the fast path.** A record should be a plain ``tuple`` of builtins
+  (float, int, bool, str, bytes, None) in the channel's field order: pickling one costs
+  ~0.2 µs, and the writer's generated encoder takes it as it is. Other records (a
+  NamedTuple such as :class:`~controller.contract.Command`, a python-can ``Message``, a
+  mapping, any object with the fields as attributes) are converted to that tuple by the
+  shipper (cheaper than pickling them: ~1 µs for a NamedTuple, ~1.8 µs for a
+  ``can.Message``). Values of classes defined in ``__main__`` (which the writer process
+  cannot import) are turned into JSON-ready builtins field by field, at a higher cost.
 * **Bounded queue, newest dropped.** ``put`` never blocks: when ``max_queue`` records are
-  waiting it drops the record and counts it per topic (:attr:`RunStats.dropped`). The
-  writer also records the queue's high-water mark (sampled at every batch). Dropping the
-  newest keeps what is logged contiguous up to the overload and costs the loop nothing.
-* **Chunks closed by time.** Every ``flush_interval_s`` (50 ms) the open chunk is closed
-  and the file object flushed (``mcap.writer.Writer.flush()``, mcap >= 1.6), so a killed
-  process loses at most ``flush_interval_s + poll_interval_s`` plus one batch of data,
-  and the file stays readable with ``NonSeekingReader``. The kernel keeps flushed data
-  across a SIGKILL; ``os.fsync`` (every ``fsync_interval_s``, 1 s) is for power loss.
-  Chunks also close when they exceed ``chunk_size``. With an mcap that has no
-  ``Writer.flush`` (< 1.6) chunks close by size only, and the chunk size is cut to 4 KiB
-  so that a loop at 1 kHz still closes one every few ms.
+  queued (waiting in the deque plus shipped and not yet written by the writer process) it
+  drops the record and counts it per topic (:attr:`RunStats.dropped`). The bound is
+  generous (2 M) because a lockstep run produces records faster than one core encodes
+  them: the writer lags and drains at close. Dropping the newest keeps what is logged
+  contiguous up to the overload and costs the loop nothing. The shipper records the
+  high-water mark (sampled at every wake-up). The shipper may block on a full pipe; the
+  control thread never does (the writer reads the pipe eagerly and keeps the backlog, as
+  pickles, in its own memory).
+* **Chunks closed by time.** Every ``flush_interval_s`` (50 ms) with new data the writer
+  closes the open chunk and flushes the file, so it stays readable with
+  ``NonSeekingReader``; ``os.fsync`` every ``fsync_interval_s`` (1 s) guards against power
+  loss (the kernel keeps flushed data across a SIGKILL).
+* **Compression: zstd level 1.** On this project's data it costs ~0.3 µs per message in
+  the writer, the same as lz4, for a third of lz4's size (zstd's default level 3 costs
+  twice as much for the same ratio); none would save 0.3 µs and write 3× the bytes.
+
+What a SIGKILL loses:
+
+* **of the loop's process** (the parent): the writer sees end of file on its pipe, writes
+  everything it had received, a ``runlog`` metadata record with ``end = parent-eof`` and
+  the footer: the file is complete (``read_run(...).truncated`` is False). Lost are the
+  records not yet shipped: at most the last ``poll_interval_s`` (10 ms) plus a batch being
+  pickled, and the ``stats`` record (close never ran).
+* **of the writer process**: the file keeps every chunk flushed before, i.e. all but the
+  last ``poll_interval_s + flush_interval_s`` (60 ms), has no footer and is read with
+  ``NonSeekingReader`` (``truncated`` is True). The loop's process carries on: from then on
+  :meth:`RunLog.put` drops (counted), and :meth:`RunLog.close` reports the death in
+  :attr:`RunStats.writer_error` with the messages known to be in the file.
+
+Ctrl-C and SIGTERM to the process group do not stop the writer (it ignores both): the
+loop's process closes the log, or dies and the writer finishes the file.
 
 Time: every message's ``log_time`` and ``publish_time`` are Unix epoch ns, computed as
 ``t_ns + epoch_offset_ns`` where ``t_ns`` is the time the caller passes, on the loop's
@@ -45,27 +74,43 @@ from __future__ import annotations
 import atexit
 import collections
 import contextlib
+import dataclasses
 import datetime as _dt
-import importlib.metadata
+import io
 import logging
 import math
 import os
+import pickle
 import platform
 import re
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from pathlib import Path
 from types import TracebackType
-from typing import IO
+from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from controller.contract import Command
+from hil.runlog_mcap import McapLogWriter
+from hil.runlog_writer import (
+    BOOT,
+    COUNT_HEADER,
+    SLOT_CHANNELS,
+    SLOT_CONSUMED,
+    ParentCounts,
+    RunStats,
+    WriterConfig,
+    shared_counters,
+    str_map,
+    versions,
+)
 from hil.runread import RunAttachment, RunData, RunFileError, read_run
 from hil.schemas import CHANNELS, ChannelCodec, ChannelSpec, channel_table, foxglove_level
 
@@ -90,35 +135,17 @@ _log = logging.getLogger(__name__)
 TOML_MEDIA_TYPE = "application/toml"
 DBC_MEDIA_TYPE = "text/x-dbc"
 
-_FALLBACK_CHUNK_SIZE = 4096
+#: close() with no timeout gives up when the writer has made no progress for this long, s.
+CLOSE_STALL_S = 30.0
 
+_COMPRESSION_NAMES = {CompressionType.ZSTD: "zstd", CompressionType.LZ4: "lz4",
+                      CompressionType.NONE: ""}
 
-def _chunk_closer(w: Writer) -> Callable[[], None] | None:
-    """``w.flush`` (close the open chunk, write it, flush the stream) if this mcap has it."""
-    fn = getattr(w, "flush", None)
-    return fn if callable(fn) else None
-
-
-def _finisher(w: Writer) -> Callable[[], None]:
-    # mcap's ``finish`` is unannotated; give it a type once instead of at each call.
-    fn: Callable[[], None] = w.finish
-    return fn
-_Item = tuple[str | None, int, object]
+_Item = tuple[str | None, Any, Any]
 
 
 class RunLogError(RuntimeError):
     """The run log cannot be opened or used (the message says why and what to do)."""
-
-
-def versions() -> dict[str, str]:
-    """Versions of the software a run depends on, for the ``versions`` metadata record."""
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for dist in ("pendulum-hil", "python-can", "mcap", "numpy", "cantools"):
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
 
 
 def _safe_profile(profile: str) -> str:
@@ -157,87 +184,75 @@ def unique_path(path: str | os.PathLike[str]) -> Path:
     raise RunLogError(f"{p}: 10000 runs of that name already exist; choose another path")
 
 
-def _open_exclusive(path: Path) -> tuple[Path, IO[bytes]]:
-    """Create and open the first free variant of ``path``; never truncates a file."""
+def _create_exclusive(path: Path) -> Path:
+    """Create the first free variant of ``path`` (empty); never truncates a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     for _ in range(100):
         p = unique_path(path)
         try:
-            return p, open(p, "xb")
+            with open(p, "xb"):
+                return p
         except FileExistsError:  # created between the check and the open: try the next
             continue
     raise RunLogError(f"{path}: could not create a new file next to it")
 
 
-@dataclass(frozen=True)
-class RunStats:
-    """What the logger did, as known at :meth:`RunLog.close`.
+def _read_attachment(src: str | os.PathLike[str], media: str) -> tuple[int, int, str, str,
+                                                                        bytes]:
+    sp = Path(src)
+    try:
+        data = sp.read_bytes()
+        mtime = sp.stat().st_mtime_ns
+    except OSError as e:
+        raise RunLogError(f"{sp}: cannot read it to attach to the run log: {e}") from e
+    return (mtime, time.time_ns(), sp.name, media, data)
 
-    Attributes:
-        path: the file.
-        messages: topic → messages written.
-        dropped: topic → records dropped because the queue was full or the log closed.
-        high_water: the most records seen waiting in the queue (sampled per batch).
-        capacity: the queue bound (``max_queue``).
-        encode_errors: records that did not fit their channel (or named no channel).
-        first_encode_error: the first such error, or None.
-        writer_error: why the writer thread died or the file could not be finished, or None.
-        flushes: chunk flushes (time- or close-triggered).
-        writer_cpu_us_per_message: the writer thread's CPU time per message written, µs
-            (encoding, MCAP records, compression, flushes).
-        complete: True when the footer and summary were written.
+
+def _writer_cpus(requested: Iterable[int] | None) -> tuple[int, ...] | None:
+    """The writer's CPUs: as requested, else those the calling thread is not pinned to."""
+    if requested is not None:
+        return tuple(sorted(set(requested)))
+    try:
+        mine = os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        return None
+    rest = set(range(os.cpu_count() or 1)) - mine
+    return tuple(sorted(rest)) if rest else None
+
+
+def _enlarge_pipe(fd: int) -> None:
+    """Ask for a 1 MiB pipe buffer (Linux), so the shipper rarely waits on a write."""
+    import fcntl
+
+    setsz = getattr(fcntl, "F_SETPIPE_SZ", None)
+    if setsz is not None:
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(fd, setsz, 1 << 20)
+
+
+class _PortablePickler(pickle.Pickler):
+    """Refuses values of classes defined in ``__main__``: the writer cannot import them.
+
+    ``reducer_override`` is not called for None, bools and exact ints, floats, bytes,
+    strs, tuples and lists, so plain records pay nothing for the check.
     """
 
-    path: Path
-    messages: dict[str, int]
-    dropped: dict[str, int]
-    high_water: int
-    capacity: int
-    encode_errors: int
-    first_encode_error: str | None
-    writer_error: str | None
-    flushes: int
-    writer_cpu_us_per_message: float
-    complete: bool
-
-    @property
-    def total_messages(self) -> int:
-        """Messages written over all topics."""
-        return sum(self.messages.values())
-
-    @property
-    def total_dropped(self) -> int:
-        """Records dropped over all topics."""
-        return sum(self.dropped.values())
-
-    def as_metadata(self) -> dict[str, str]:
-        """A str → str map for the ``runlog`` metadata record."""
-        out = {
-            "messages": str(self.total_messages),
-            "dropped": str(self.total_dropped),
-            "queue_high_water": str(self.high_water),
-            "queue_capacity": str(self.capacity),
-            "encode_errors": str(self.encode_errors),
-            "flushes": str(self.flushes),
-            "writer_cpu_us_per_message": f"{self.writer_cpu_us_per_message:.3f}",
-        }
-        if self.first_encode_error:
-            out["first_encode_error"] = self.first_encode_error
-        if self.writer_error:
-            out["writer_error"] = self.writer_error
-        for topic, n in sorted(self.messages.items()):
-            out[f"messages{topic}"] = str(n)
-        for topic, n in sorted(self.dropped.items()):
-            out[f"dropped{topic}"] = str(n)
-        return out
+    def reducer_override(self, obj: Any) -> Any:
+        if type(obj).__module__ == "__main__":
+            raise pickle.PicklingError(f"{type(obj).__qualname__} is defined in __main__")
+        return NotImplemented
 
 
-def _str_map(m: Mapping[str, object]) -> dict[str, str]:
-    return {str(k): str(v) for k, v in m.items()}
+def _dumps(count: int, obj: object) -> memoryview:
+    """The count header and the pickle of ``obj``, as one buffer for ``send_bytes``."""
+    f = io.BytesIO()
+    f.write(COUNT_HEADER.pack(count))
+    _PortablePickler(f, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+    return f.getbuffer()
 
 
 class RunLog:
-    """One MCAP file per run, written by a background thread.
+    """One MCAP file per run, encoded and written by a writer process.
 
     Args:
         path: the file; default :func:`default_run_path` of ``directory`` and ``profile``.
@@ -254,19 +269,28 @@ class RunLog:
         now_ns: the loop's time base in ns (see the module docstring).
         epoch_offset_ns: ns to add to ``t_ns`` for Unix epoch ns; default sampled now as
             ``time.time_ns() - now_ns()``.
-        max_queue: the queue bound; records beyond it are dropped and counted.
+        max_queue: the queue bound, records (queued plus shipped and not yet written);
+            records beyond it are dropped and counted.
         flush_interval_s: longest time between chunk flushes while data arrives, s.
-        poll_interval_s: the writer's wake-up period when the queue is empty, s.
-        batch_budget_s: how long the writer encodes before it pauses, s (>= 1 record).
-        batch_pause_s: the pause between batches when more are queued, s (lets the
-            control thread take the GIL).
+        poll_interval_s: the shipper's wake-up period, s: a record waits at most this long
+            in the loop's process.
         chunk_size: a chunk is also closed when it grows past this many bytes.
-        compression: chunk compression (zstd by default; lz4 or none).
+        compression: chunk compression, ``CompressionType`` or ``"zstd"``/``"lz4"``/``""``
+            (zstd level 1 by default).
         fsync_interval_s: longest time between ``os.fsync`` calls, s; None never syncs
             (a SIGKILL loses nothing flushed either way; fsync guards against power loss).
+        startup_timeout_s: how long to wait for the writer process to open the file, s.
+        writer_nice: added to the writer process's nice value, so that under CPU overload
+            the loop's process wins (the writer also drops a SCHED_FIFO policy it would
+            inherit from a real-time thread).
+        writer_cpus: the CPUs the writer may use; default those the calling thread is not
+            pinned to (all, if it is not pinned).
+        ship_batch: records per pickled batch; bounds how long one shipper step holds the
+            loop process's GIL (~0.3 µs per record).
 
     Raises:
-        RunLogError: if the file cannot be created.
+        RunLogError: if the file cannot be created or the writer process cannot start.
+        ValueError: for a bad parameter.
     """
 
     def __init__(
@@ -281,75 +305,184 @@ class RunLog:
         parameters: Mapping[str, object] | None = None,
         now_ns: Callable[[], int] = time.perf_counter_ns,
         epoch_offset_ns: int | None = None,
-        max_queue: int = 100_000,
+        max_queue: int = 2_000_000,
         flush_interval_s: float = 0.05,
         poll_interval_s: float = 0.01,
-        batch_budget_s: float = 100e-6,
-        batch_pause_s: float = 100e-6,
         chunk_size: int = 256 * 1024,
-        compression: CompressionType = CompressionType.ZSTD,
+        compression: CompressionType | str = CompressionType.ZSTD,
         fsync_interval_s: float | None = 1.0,
+        startup_timeout_s: float = 60.0,
+        writer_nice: int = 5,
+        writer_cpus: Iterable[int] | None = None,
+        ship_batch: int = 1000,
     ) -> None:
         for name, v in (("flush_interval_s", flush_interval_s),
-                        ("poll_interval_s", poll_interval_s)):
+                        ("poll_interval_s", poll_interval_s),
+                        ("startup_timeout_s", startup_timeout_s)):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RunLog {name} = {v!r}: must be a finite number of s > 0")
         if max_queue < 1:
             raise ValueError(f"RunLog max_queue = {max_queue!r}: must be >= 1")
+        if ship_batch < 1:
+            raise ValueError(f"RunLog ship_batch = {ship_batch!r}: must be >= 1")
+        comp = (_COMPRESSION_NAMES[compression] if isinstance(compression, CompressionType)
+                else compression)
+        if comp not in ("zstd", "lz4", ""):
+            raise ValueError(f"RunLog compression = {compression!r}: zstd, lz4 or none")
         self._specs = channel_table(tuple(channels))
         self._now_ns = now_ns
         self.epoch_offset_ns = (
             time.time_ns() - now_ns() if epoch_offset_ns is None else int(epoch_offset_ns)
         )
+        attachments = tuple(_read_attachment(src, media) for src, media in
+                            ((config, TOML_MEDIA_TYPE), (dbc, DBC_MEDIA_TYPE))
+                            if src is not None)
         target = Path(path) if path is not None else default_run_path(directory, profile)
         try:
-            self.path, self._stream = _open_exclusive(target)
+            self.path = _create_exclusive(target)
         except OSError as e:
             raise RunLogError(f"{target}: cannot create the run log: {e}") from e
 
-        self._has_flush = callable(getattr(Writer, "flush", None))
-        self._writer = Writer(
-            self._stream,
-            chunk_size=chunk_size if self._has_flush else min(chunk_size, _FALLBACK_CHUNK_SIZE),
-            compression=compression,
-        )
-        self._close_chunk = _chunk_closer(self._writer)
         self._q: collections.deque[_Item] = collections.deque()
-        self._cap = max_queue
         self._capacity = max_queue
-        self._dropped: dict[str, int] = {}
+        self._cap = max_queue
+        self._dropped: dict[str, int] = {}  # by put() on the control thread
+        self._lost: dict[str, int] = {}  # by the shipper (writer dead, log closing)
         self._high_water = 0
-        self._flush_interval = flush_interval_s
         self._poll = poll_interval_s
-        self._budget = batch_budget_s
-        self._pause = batch_pause_s
-        self._fsync_interval = fsync_interval_s
-        self._last_fsync = time.monotonic()
-        self._registered: dict[str, tuple[int, ChannelCodec]] = {}
-        self._counts: dict[str, int] = {}
-        self._bad_topics: set[str] = set()
+        self._ship_batch = ship_batch
+        self._codecs: dict[str, ChannelCodec | None] = {}
+        self._warned: set[str] = set()
         self._encode_errors = 0
         self._first_encode_error: str | None = None
-        self._flushes = 0
-        self._writer_cpu_ns = 0
-        self._error: BaseException | None = None
+        self._shipped = 0
+        self._shipper_cpu_ns = 0
+        self._dead: str | None = None
+        self._final: RunStats | None = None
+        self._abort = False
         self._stop = threading.Event()
         self._close_lock = threading.RLock()
         self._closing = False
+        self._close_stats: dict[str, str] | None = None
         self._result: RunStats | None = None
 
-        try:
-            self._write_preamble(profile, config, dbc, parameters)
-        except Exception as e:
-            self._stream.close()
-            raise RunLogError(f"{self.path}: cannot write the run log header: {e}") from e
-        self._thread = threading.Thread(
-            target=self._run, name=f"runlog-writer:{self.path.name}", daemon=True
+        meta: list[tuple[str, dict[str, str]]] = [
+            ("run", {
+                "profile": profile,
+                "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"),
+                "file": self.path.name,
+                "host": platform.node(),
+            }),
+            ("clock", {
+                "log_time": "Unix epoch ns = t_ns (loop time base) + epoch_offset_ns",
+                "time_base": getattr(now_ns, "__qualname__", repr(now_ns)),
+                "epoch_offset_ns": str(self.epoch_offset_ns),
+            }),
+        ]
+        if parameters is not None:
+            meta.append(("parameters", str_map(parameters)))
+        meta.append(("runlog_config", {
+            "writer": "own process",
+            "flush_interval_s": str(flush_interval_s),
+            "poll_interval_s": str(poll_interval_s),
+            "max_queue": str(max_queue),
+            "compression": "zstd level 1" if comp == "zstd" else comp or "none",
+            "chunk_flush": "time and size (hil.runlog_mcap)",
+        }))
+        cfg = WriterConfig(
+            path=str(self.path), specs=tuple(self._specs.values()),
+            epoch_offset_ns=self.epoch_offset_ns, metadata=tuple(meta),
+            attachments=attachments, compression=comp, chunk_size=chunk_size,
+            flush_interval_s=flush_interval_s, fsync_interval_s=fsync_interval_s,
+            nice=writer_nice, cpus=_writer_cpus(writer_cpus), sys_path=tuple(sys.path),
         )
-        self._thread.start()
+        self._shared: memoryview | None = None
+        self._counts_at_release: list[int] = []
+        try:
+            self._start_writer(cfg, startup_timeout_s)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                self.path.unlink()
+            raise
+        self._shipper = threading.Thread(
+            target=self._ship_main, name=f"runlog-shipper:{self.path.name}", daemon=True
+        )
+        self._shipper.start()
         # A run that forgets close() still ends with a footer at interpreter exit (atexit
         # runs before daemon threads are stopped).
         atexit.register(self.close)
+
+    def _start_writer(self, cfg: WriterConfig, timeout_s: float) -> None:
+        """Start the writer process, send it its configuration, wait until it has opened
+        the file (see :mod:`hil.runlog_writer` for why not ``multiprocessing``)."""
+        slots = SLOT_CHANNELS + len(self._specs)
+        shm = tempfile.TemporaryFile()  # noqa: SIM115 - kept open with the mapping
+        shm.truncate(8 * slots)
+        data_r, data_w = os.pipe()
+        status_r, status_w = os.pipe()
+        _enlarge_pipe(data_w)
+        root = str(Path(__file__).resolve().parent.parent)  # where this hil is imported from
+        args = [root, str(data_r), str(status_w), str(shm.fileno()), str(slots)]
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-c", BOOT, *args],
+                pass_fds=(data_r, status_w, shm.fileno()), stdin=subprocess.DEVNULL,
+            )
+        except OSError as e:
+            os.close(data_w)  # data_r and status_w are closed below
+            os.close(status_r)
+            shm.close()
+            raise RunLogError(f"{self.path}: cannot start the run log's writer process "
+                              f"({sys.executable}): {e}") from e
+        finally:
+            with contextlib.suppress(OSError):
+                os.close(data_r)
+            with contextlib.suppress(OSError):
+                os.close(status_w)
+        self._proc = proc
+        self._data = Connection(data_w, readable=False)
+        self._status = Connection(status_r, writable=False)
+        self._shm_file = shm
+        self._shm, self._shared = shared_counters(shm.fileno(), slots)
+        try:
+            self._data.send_bytes(pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL))
+            reply = self._status.recv() if self._status.poll(timeout_s) else None
+        except (EOFError, OSError):
+            reply = ("died",)
+        except BaseException:  # e.g. Ctrl-C while waiting: no writer may be left behind
+            proc.kill()
+            proc.wait()
+            self._release()
+            raise
+        if reply is not None and reply[0] == "opened":
+            return
+        if reply is None or reply[0] != "died":
+            proc.kill()
+        try:
+            code = proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            code = proc.wait()
+        self._release()
+        if reply is None:
+            raise RunLogError(f"{self.path}: the writer process did not open the file within "
+                              f"{timeout_s} s")
+        if reply[0] == "error":
+            raise RunLogError(str(reply[1]))
+        raise RunLogError(f"{self.path}: the run log's writer process exited with code {code} "
+                          "before opening the file (see its stderr)")
+
+    def _release(self) -> None:
+        """Close the pipes and the shared counters (the counters are copied first)."""
+        for conn in (self._data, self._status):
+            with contextlib.suppress(OSError):
+                conn.close()
+        if self._shared is not None:
+            self._counts_at_release = list(self._shared)
+            self._shared.release()
+            self._shared = None
+            self._shm.close()
+            self._shm_file.close()
 
     # --- the control thread's side ------------------------------------------------------
 
@@ -358,13 +491,14 @@ class RunLog:
 
         Args:
             topic: a channel topic of the table (e.g. ``"/timing"``). An unknown topic is
-                counted as an encode error by the writer, not raised here.
+                counted as an encode error, not raised here.
             t_ns: the record's time on the loop's time base, integer ns (see the module
                 docstring), e.g. ``int(tick.deadline * 1e9)`` or ``time.perf_counter_ns()``.
-            record: a tuple/NamedTuple in the channel's field order, a mapping, or an object
-                with the fields as attributes; values plain floats/ints/strs/bools (bytes
-                for hex fields). It is encoded later on the writer thread: do not mutate it
-                afterwards (pass ``bytes``, not a reused ``bytearray``).
+            record: best a plain tuple in the channel's field order with builtin values
+                (float, int, bool, str, bytes, None); also a NamedTuple, a mapping, or an
+                object with the fields as attributes (converted by the shipper thread).
+                It is read later on the shipper thread: do not mutate it afterwards (pass
+                ``bytes``, not a reused ``bytearray``).
 
         Any thread may call it (``deque.append`` is atomic); the drop counter is exact
         for one producer and may miss a count when several drop at the same instant.
@@ -384,32 +518,30 @@ class RunLog:
         return t_ns + self.epoch_offset_ns
 
     def attach(self, name: str, data: bytes, media_type: str, create_time_ns: int = 0) -> None:
-        """Add an attachment (written by the writer thread, never dropped).
+        """Add an attachment (written by the writer process, never dropped).
 
         Args:
             name: its name in the file, e.g. ``"config.toml"``.
             data: its bytes.
             media_type: e.g. ``"application/toml"``.
             create_time_ns: when the source was created/modified, Unix epoch ns (0 unknown).
+
+        Raises:
+            RunLogError: after :meth:`close`.
         """
         self._check_open("attach")
-        log_time = time.time_ns()
-        blob = bytes(data)
-
-        def op(w: Writer) -> None:
-            w.add_attachment(create_time_ns, log_time, name, media_type, blob)
-
-        self._q.append((None, 0, op))
+        self._q.append((None, "attach",
+                        (int(create_time_ns), time.time_ns(), str(name), str(media_type),
+                         bytes(data))))
 
     def add_metadata(self, name: str, data: Mapping[str, object]) -> None:
-        """Add a metadata record (values written with ``str``; never dropped)."""
+        """Add a metadata record (values written with ``str``; never dropped).
+
+        Raises:
+            RunLogError: after :meth:`close`.
+        """
         self._check_open("add_metadata")
-        m = _str_map(data)
-
-        def op(w: Writer) -> None:
-            w.add_metadata(name, m)
-
-        self._q.append((None, 0, op))
+        self._q.append((None, "metadata", (str(name), str_map(data))))
 
     def _check_open(self, what: str) -> None:
         if self._closing:
@@ -417,214 +549,298 @@ class RunLog:
 
     @property
     def error(self) -> BaseException | None:
-        """The exception that stopped the writer thread, or None while it is healthy."""
-        return self._error
+        """Why the writer process stopped (a :class:`RunLogError`), or None while it runs."""
+        return RunLogError(self._dead) if self._dead is not None else None
 
     @property
     def closed(self) -> bool:
         """Whether :meth:`close` has finished."""
         return self._result is not None
 
-    # --- the writer thread --------------------------------------------------------------
+    @property
+    def writer_pid(self) -> int | None:
+        """The writer process's pid."""
+        pid: int | None = self._proc.pid
+        return pid
 
-    def _write_preamble(
-        self,
-        profile: str,
-        config: str | os.PathLike[str] | None,
-        dbc: str | os.PathLike[str] | None,
-        parameters: Mapping[str, object] | None,
-    ) -> None:
-        """Header, metadata and attachments known at open (before the thread starts)."""
-        w = self._writer
-        vers = versions()
-        w.start(profile="", library=f"pendulum-hil/{vers['pendulum-hil']}")
-        w.add_metadata("run", {
-            "profile": profile,
-            "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"),
-            "file": self.path.name,
-            "host": platform.node(),
-        })
-        w.add_metadata("versions", vers)
-        w.add_metadata("clock", {
-            "log_time": "Unix epoch ns = t_ns (loop time base) + epoch_offset_ns",
-            "time_base": getattr(self._now_ns, "__qualname__", repr(self._now_ns)),
-            "epoch_offset_ns": str(self.epoch_offset_ns),
-        })
-        if parameters is not None:
-            w.add_metadata("parameters", _str_map(parameters))
-        w.add_metadata("runlog_config", {
-            "flush_interval_s": str(self._flush_interval),
-            "poll_interval_s": str(self._poll),
-            "max_queue": str(self._capacity),
-            "chunk_flush": "mcap Writer.flush" if self._has_flush else "size only (old mcap)",
-        })
-        for src, media in ((config, TOML_MEDIA_TYPE), (dbc, DBC_MEDIA_TYPE)):
-            if src is None:
-                continue
-            sp = Path(src)
-            try:
-                data = sp.read_bytes()
-                mtime = sp.stat().st_mtime_ns
-            except OSError as e:
-                raise RunLogError(f"{sp}: cannot read it to attach to the run log: {e}") from e
-            w.add_attachment(mtime, time.time_ns(), sp.name, media, data)
-        self._stream.flush()
+    # --- the shipper thread -------------------------------------------------------------
 
-    def _run(self) -> None:
-        cpu0 = time.thread_time_ns()
+    def _ship_main(self) -> None:
+        self._shipper_cpu0 = cpu0 = time.thread_time_ns()
         try:
-            self._loop()
-        except BaseException as e:  # the thread must end with a record of why
-            self._error = e
+            while not self._stop.wait(self._poll):
+                self._poll_status()
+                self._ship()
             self._cap = 0
-            _log.error("run log %s: writer thread died (%r); nothing more is logged, "
-                       "the file keeps what was flushed", self.path, e)
+            self._poll_status()
+            self._ship()
+            self._send_close()
+        except Exception as e:  # the shipper must end with a record of why
+            self._writer_gone(f"the shipper thread failed: {e!r}")
         finally:
-            self._writer_cpu_ns = time.thread_time_ns() - cpu0
+            self._shipper_cpu_ns = time.thread_time_ns() - cpu0
 
-    def _loop(self) -> None:
+    def _ship(self) -> None:
+        """Move everything queued to the writer process (or count it lost)."""
         q = self._q
-        pop = q.popleft
-        write = self._write_item
-        budget, pause, poll = self._budget, self._pause, self._poll
-        clock = time.perf_counter
-        last_flush = time.monotonic()
-        dirty = False
-        while True:
-            stopping = self._stop.is_set()
-            n = len(q)
-            if n > self._high_water:
-                self._high_water = n
-            if q:
-                # One batch: encode until the time budget is spent, then let go of the GIL.
-                end = clock() + budget
-                write(pop())
-                while q and clock() < end:
-                    write(pop())
-                dirty = True
-            now = time.monotonic()
-            if dirty and ((stopping and not q) or now - last_flush >= self._flush_interval):
-                self._flush(now)
-                last_flush = now
-                dirty = False
-            if stopping and not q:
-                return
-            if q:
-                if not stopping:
-                    time.sleep(pause)
-            else:
-                self._stop.wait(poll)
+        n = len(q)
+        consumed = self._counter(SLOT_CONSUMED)
+        queued = n + self._shipped - consumed
+        if queued > self._high_water:
+            self._high_water = queued
+        if n:
+            pop = q.popleft
+            items = [pop() for _ in range(n)]
+            step = self._ship_batch
+            for lo in range(0, n, step):
+                if self._dead is not None:
+                    self._count_lost(items[lo:])
+                    break
+                self._send_items(items[lo:lo + step])
+        if not self._closing and self._dead is None:
+            self._cap = max(0, self._capacity - (self._shipped - self._counter(SLOT_CONSUMED)))
 
-    def _write_item(self, item: _Item) -> None:
-        topic, t_ns, record = item
-        if topic is None:
-            assert callable(record)
-            record(self._writer)
-            return
-        reg = self._registered.get(topic)
-        if reg is None:
-            reg = self._register(topic)
-            if reg is None:
+    def _send_items(self, part: list[_Item]) -> None:
+        bad = False
+        for i, item in enumerate(part):
+            if type(item[2]) is not tuple and item[0] is not None:
+                plain = self._plain_item(item)
+                if plain is None:
+                    bad = True
+                else:
+                    part[i] = plain
+        if bad:  # records that could not be converted (counted as encode errors)
+            part = [it for it in part if it[0] is None or type(it[2]) is tuple]
+            if not part:
                 return
-        channel_id, codec = reg
         try:
-            log_time = int(t_ns) + self.epoch_offset_ns
-            if log_time < 0:
-                raise ValueError(f"t_ns = {t_ns!r} maps to a log time before 1970")
-            data = codec.encode(log_time, record)
-        except Exception as e:  # a bad record must not stop the log
-            self._encode_error(topic, f"{topic}: {type(e).__name__}: {e}")
+            buf = _dumps(len(part), ("batch", part))
+        except Exception:  # some value cannot be pickled as it is: convert record by record
+            part = self._portable(part)
+            buf = _dumps(len(part), ("batch", part))
+        try:
+            self._data.send_bytes(buf)
+        except OSError as e:
+            self._writer_gone(f"the writer process is gone ({e.__class__.__name__})")
+            self._count_lost(part)
             return
-        seq = self._counts[topic]
-        self._writer.add_message(channel_id, log_time, data, log_time, seq)
-        self._counts[topic] = seq + 1
+        self._shipped += len(part)
 
-    def _register(self, topic: str) -> tuple[int, ChannelCodec] | None:
-        spec = self._specs.get(topic)
-        if spec is None:
-            self._encode_error(topic, f"{topic}: no such channel in the channel table")
+    def _codec(self, topic: str) -> ChannelCodec | None:
+        try:
+            return self._codecs[topic]
+        except KeyError:
+            spec = self._specs.get(topic)
+            c = self._codecs[topic] = ChannelCodec(spec) if spec is not None else None
+            return c
+
+    def _plain_item(self, item: _Item) -> _Item | None:
+        topic, t, rec = item
+        codec = self._codec(str(topic))
+        if codec is None:
+            self._encode_error(str(topic), f"{topic}: no such channel in the channel table")
             return None
-        sid = self._writer.register_schema(spec.schema_name, "jsonschema", spec.schema_bytes())
-        cid = self._writer.register_channel(topic, "json", sid)
-        reg = (cid, ChannelCodec(spec))
-        self._registered[topic] = reg
-        self._counts[topic] = 0
-        return reg
+        try:
+            return (topic, t, codec.values(rec))
+        except Exception as e:
+            self._encode_error(str(topic), f"{topic}: {type(e).__name__}: {e}")
+            return None
+
+    def _portable(self, part: list[_Item]) -> list[_Item]:
+        out = []
+        for item in part:
+            try:
+                _dumps(1, item)
+                out.append(item)
+                continue
+            except Exception as e:
+                first = e
+            topic, t, rec = item
+            codec = self._codec(str(topic)) if topic is not None else None
+            try:
+                assert codec is not None, "a control item that cannot be pickled"
+                plain = (topic, t, codec.plain(rec))
+                _dumps(1, plain)
+                out.append(plain)
+            except Exception as e:
+                self._encode_error(str(topic), f"{topic}: cannot hand the record to the "
+                                   f"writer process ({type(first).__name__}: {first}; {e})")
+        return out
 
     def _encode_error(self, topic: str, text: str) -> None:
         self._encode_errors += 1
         if self._first_encode_error is None:
             self._first_encode_error = text
-        if topic not in self._bad_topics:
-            self._bad_topics.add(topic)
+        if topic not in self._warned:
+            self._warned.add(topic)
             _log.warning("run log %s: record not logged (%s); further errors on %s are "
                          "only counted", self.path.name, text, topic)
 
-    def _flush(self, now: float) -> None:
-        if self._close_chunk is not None:
-            self._close_chunk()
-        else:
-            self._stream.flush()
-        self._flushes += 1
-        if self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval:
-            os.fsync(self._stream.fileno())
-            self._last_fsync = now
+    def _count_lost(self, items: Iterable[_Item]) -> None:
+        lost = self._lost
+        for topic, _, _ in items:
+            if topic is not None:
+                lost[topic] = lost.get(topic, 0) + 1
+
+    def _poll_status(self) -> None:
+        st = self._status
+        try:
+            while st.poll(0):
+                self._on_status(st.recv())
+        except (EOFError, OSError):
+            self._writer_gone(None)
+
+    def _on_status(self, msg: tuple[Any, ...]) -> None:
+        kind = msg[0]
+        if kind == "warning":
+            _log.warning("run log %s: %s", self.path.name, msg[1])
+        elif kind == "failed":
+            self._writer_gone(f"the writer process failed: {msg[1]}")
+        elif kind == "closed":
+            self._final = msg[1]
+        else:  # pragma: no cover - the writer sends no other kind
+            _log.error("run log %s: unexpected message from the writer: %r", self.path, msg)
+
+    def _writer_gone(self, why: str | None) -> None:
+        """The writer process died or failed: from now on everything is dropped."""
+        self._cap = 0
+        if self._dead is not None:
+            return
+        if why is None:
+            try:
+                code = self._proc.wait(1.0)
+            except subprocess.TimeoutExpired:
+                code = None
+            why = ("the writer process died" if code is None
+                   else f"the writer process died (exit code {code})")
+        self._dead = why
+        _log.error("run log %s: %s; nothing more is logged, the file keeps what was flushed",
+                   self.path, why)
+
+    def _send_close(self) -> None:
+        if self._dead is None:
+            counts = ParentCounts(
+                dropped=self._merged_drops(), high_water=self._high_water,
+                capacity=self._capacity, encode_errors=self._encode_errors,
+                first_encode_error=self._first_encode_error,
+                shipper_cpu_us_per_record=self._shipper_cpu_us(),
+            )
+            try:
+                self._data.send_bytes(_dumps(0, ("close", self._close_stats, counts)))
+            except OSError:
+                self._writer_gone(None)
+        while self._dead is None and self._final is None and not self._abort:
+            try:
+                if self._status.poll(0.05):
+                    self._on_status(self._status.recv())
+            except (EOFError, OSError):
+                self._writer_gone(None)
+        self._count_lost(self._pop_all())  # put() racing the close
+
+    def _pop_all(self) -> list[_Item]:
+        q = self._q
+        return [q.popleft() for _ in range(len(q))]
+
+    def _shipper_cpu_us(self) -> float:
+        cpu = self._shipper_cpu_ns
+        if not cpu and threading.current_thread() is self._shipper:  # still running
+            cpu = time.thread_time_ns() - self._shipper_cpu0
+        return cpu / self._shipped / 1000.0 if self._shipped else 0.0
+
+    def _merged_drops(self) -> dict[str, int]:
+        out = dict(self._dropped)
+        for t, n in self._lost.items():
+            out[t] = out.get(t, 0) + n
+        return out
 
     # --- closing ------------------------------------------------------------------------
 
+    def _counter(self, slot: int) -> int:
+        shared = self._shared
+        return int(shared[slot]) if shared is not None else self._counts_at_release[slot]
+
+    def _flushed_messages(self) -> dict[str, int]:
+        out = {}
+        for i, topic in enumerate(self._specs):
+            n = self._counter(SLOT_CHANNELS + i)
+            if n:
+                out[topic] = n
+        return out
+
     def _snapshot(self, complete: bool, error: str | None) -> RunStats:
-        n = sum(self._counts.values())
         return RunStats(
             path=self.path,
-            messages={t: c for t, c in self._counts.items() if c},
-            dropped=dict(self._dropped),
+            messages=self._flushed_messages(),
+            dropped=self._merged_drops(),
             high_water=self._high_water,
             capacity=self._capacity,
             encode_errors=self._encode_errors,
             first_encode_error=self._first_encode_error,
             writer_error=error,
-            flushes=self._flushes,
-            writer_cpu_us_per_message=self._writer_cpu_ns / n / 1000.0 if n else 0.0,
+            flushes=0,
+            writer_cpu_us_per_message=0.0,
             complete=complete,
+            shipper_cpu_us_per_record=self._shipper_cpu_us(),
         )
 
-    def _finish_file(self, stats: Mapping[str, object] | None) -> None:
-        """Drain what is left, write the end-of-run metadata, the summary and footer."""
-        while self._q:
-            self._write_item(self._q.popleft())
-        if stats is not None:
-            self._writer.add_metadata("stats", _str_map(stats))
-        self._writer.add_metadata("runlog", self._snapshot(True, None).as_metadata())
-        _finisher(self._writer)()
-        self._stream.flush()
-        if self._fsync_interval is not None:
-            os.fsync(self._stream.fileno())
+    def _wait_for_writer(self, timeout_s: float | None) -> str | None:
+        """Wait for the shipper to hand over everything and the writer to finish.
+
+        Returns:
+            None, or why the wait was given up (the writer is then killed).
+        """
+        start = time.monotonic()
+        last_progress, seen = start, -1
+        while self._shipper.is_alive():
+            self._shipper.join(0.1)
+            now = time.monotonic()
+            done = self._counter(SLOT_CONSUMED)
+            if done != seen:
+                seen, last_progress = done, now
+            if timeout_s is not None and now - start > timeout_s:
+                why = f"still busy after {timeout_s} s"
+            elif timeout_s is None and now - last_progress > CLOSE_STALL_S:
+                why = f"made no progress for {CLOSE_STALL_S} s"
+            else:
+                continue
+            self._abort = True
+            self._proc.kill()
+            self._shipper.join(10.0)
+            backlog = self._shipped - self._counter(SLOT_CONSUMED)
+            return (f"the writer process {why} with {backlog} records to write; killed, "
+                    "the file is left without a footer (readable up to its last flushed "
+                    "chunk)")
+        return None
 
     def close(self, stats: Mapping[str, object] | None = None,
-              timeout_s: float = 5.0) -> RunStats:
-        """Stop logging, drain the queue, write the end-of-run stats and the footer.
+              timeout_s: float | None = None) -> RunStats:
+        """Stop logging, let the writer drain, write the end-of-run stats and the footer.
 
         Idempotent: later calls return the first call's result. Safe from a ``finally``
         or a signal handler (a call that interrupts a running close returns the stats so
-        far at once). Never raises for a failed writer: a writer thread that died is
+        far at once). Never raises for a failed writer: a writer process that died is
         reported in :attr:`RunStats.writer_error` (and logged); the file then keeps what
         was flushed and has no footer, like a killed run.
 
         Args:
             stats: the end-of-run statistics (values written with ``str``) for the
                 ``stats`` metadata record, written before the summary.
-            timeout_s: how long to wait for the writer to drain, s. A full default queue
-                (100 000 records at ~15 µs) drains in about 1.5 s. If the writer is
-                still busy after it, the file is left without a footer.
+            timeout_s: the longest wait for the writer to drain and finish, s. The
+                default, None, waits as long as the writer makes progress (a lockstep run
+                may leave a backlog of many seconds: ~3-5 µs per record) and gives up after
+                :data:`CLOSE_STALL_S` (30 s) without any. A writer given up on is killed and
+                the file is left without a footer.
 
         Returns:
-            The logger's own statistics.
+            The logger's statistics: the writer's counts (messages per topic, encode
+            errors, flushes, CPU per message) and the loop side's (drops, high water,
+            shipper CPU per record).
 
         Raises:
-            RunLogError: if called from the writer thread itself.
+            RunLogError: if called from the shipper thread itself.
         """
-        if threading.current_thread() is getattr(self, "_thread", None):
-            raise RunLogError("RunLog.close() called from its own writer thread")
+        if threading.current_thread() is getattr(self, "_shipper", None):
+            raise RunLogError("RunLog.close() called from its own shipper thread")
         with self._close_lock:
             if self._result is not None:
                 return self._result
@@ -632,29 +848,30 @@ class RunLog:
                 return self._snapshot(False, "close() interrupted while closing")
             self._closing = True
             self._cap = 0  # from now on put() drops
+            self._close_stats = str_map(stats) if stats is not None else None
             self._stop.set()
-            self._thread.join(timeout_s)
-            error: str | None = None
-            complete = False
-            if self._thread.is_alive():
-                error = (f"writer thread still busy after {timeout_s} s; the file is left "
-                         "without a footer (readable up to its last flushed chunk)")
-            elif self._error is not None:
-                error = f"writer thread died: {self._error!r}"
+            gave_up = self._wait_for_writer(timeout_s)
+            final = self._final
+            if final is not None and gave_up is None:
+                late = self._merged_drops()  # also what put() dropped while closing
+                result = dataclasses.replace(final, path=self.path, dropped=late)
             else:
-                try:
-                    self._finish_file(stats)
-                    complete = True
-                except Exception as e:
-                    error = f"finishing the file failed: {e!r}"
-            if not self._thread.is_alive():
-                with contextlib.suppress(OSError):
-                    self._stream.close()
-            if error:
+                error = gave_up or self._dead or "the writer process did not finish the file"
                 _log.error("run log %s: %s", self.path, error)
-            self._result = self._snapshot(complete, error)
+                result = self._snapshot(False, error)
+            # End of file on its pipe ends a writer that never got the close message
+            # (the shipper died): it then finishes the file by itself.
+            with contextlib.suppress(OSError):
+                self._data.close()
+            try:
+                self._proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(10.0)
+            self._release()
+            self._result = result
             atexit.unregister(self.close)
-            return self._result
+            return result
 
     def __enter__(self) -> RunLog:
         return self
@@ -703,125 +920,206 @@ class RunLogHandler(logging.Handler):
 # --- benchmark --------------------------------------------------------------------------
 
 
-def _median_p90(samples: list[float]) -> tuple[float, float]:
+def _median_p(samples: list[float], q: float) -> tuple[float, float]:
     s = sorted(samples)
-    return statistics.median(s), s[min(len(s) - 1, math.ceil(0.9 * len(s)) - 1)]
+    return statistics.median(s), s[min(len(s) - 1, math.ceil(q * len(s)) - 1)]
 
 
-_BENCH_CMD = Command(1.5, 0.01, -0.02, 0.3, -0.4, 0.05, 1.0, -0.5, 0.2, 0.001, -0.002,
-                     0.6, -0.7, 12.5, False)
+def _bench_cycles(n: int, seed: int = 1) -> list[list[tuple[str, Any]]]:
+    """``n`` distinct control cycles of the loop's channels, with full-precision values:
+    /timing, /measurement (NaN rates, as when not measured), /controller (a Command),
+    /command and four CAN frames, plus the virtual rig's two truth channels."""
+    import random
+
+    rnd = random.Random(seed)
+    g = rnd.gauss
+    out = []
+    for k in range(n):
+        frame_t = 1_700_000_000.0 + k * 1e-3 + g(0, 1e-5)
+        cmd = Command._make([*(g(0, 1) for _ in range(14)), False])
+        out.append([
+            ("/timing", (k, 1000.0 + g(0, 5), abs(g(0, 10)), 40 + g(0, 3), 25 + g(0, 3),
+                         30 + g(0, 3), False, 0)),
+            ("/measurement", (g(0, 0.01), math.nan, g(0, 0.05), math.nan, k % 4096,
+                              -(k % 977), 0, k % 16, k, True, False)),
+            ("/controller", cmd),
+            ("/command", (g(0, 5), g(0, 5), g(0, 1), g(0, 1), False, 20.0, 2.5)),
+            *[(topic, (frame_t, 0x100 + i, False, 8, bytes(rnd.randrange(256) for _ in
+                                                             range(8)), False, False))
+              for i, topic in enumerate(("/can/tx", "/can/rx", "/can/tx", "/can/rx"))],
+            ("/truth/state", (g(0, 0.01), g(0, 0.1), g(0, 0.05), g(0, 0.1), g(0, 5))),
+            ("/truth/disturbance", (g(0, 0.1), g(0, 0.1), 0.0, 0.0)),
+        ])
+    return out
+
+
+def _drain_run(d: Path, cycles: list[list[tuple[str, Any]]], n: int,
+               compression: str = "zstd") -> tuple[RunStats, float]:
+    """Put ``n`` cycles as fast as possible (a lockstep burst), close; the stats and the
+    wall time from the first put to the end of close, s (≈ the writer's busy time)."""
+    log = RunLog(unique_path(d / "drain.mcap"), compression=compression,
+                 fsync_interval_s=None)
+    put = log.put
+    m = len(cycles)
+    t0 = time.perf_counter()
+    for k in range(n):
+        for topic, rec in cycles[k % m]:
+            put(topic, k, rec)
+    st = log.close()
+    return st, time.perf_counter() - t0
 
 
 def bench_handoff(quick: bool = False) -> dict[str, float]:
-    """Costs of logging, µs (medians over batches; the machine is noisy).
+    """Costs of logging, µs, and what the writer sustains (medians; the machine is noisy).
 
     Keys:
-        ``put_us``, ``put_p90_us``: one :meth:`RunLog.put` of a controller Command on the
-            control thread, with the writer running.
-        ``encode_us``: one record → JSON bytes on the writer thread.
-        ``writer_us_per_msg``: encode + MCAP ``add_message`` + chunk compression, per
-            message, timed on this thread (what the writer spends per message).
-        ``writer_cpu_us_per_msg``: the writer thread's CPU time per message in the
-            ``put`` run (includes polling and flushes).
-        ``cycle_us_8msgs``: 8 messages per cycle (the loop's channels), hand-off plus
-            writer: the total CPU budget logging takes per control cycle.
-        ``lateness_med_us``, ``lateness_p99_us``: wake lateness of a 1 kHz deadline
-            loop that logs 8 records per cycle; ``lateness_base_p99_us`` without logging.
+        ``put_us``, ``put_p90_us``: one :meth:`RunLog.put` of a plain tuple on the control
+            thread, with the shipper and the writer running.
+        ``put_namedtuple_us``: the same for a controller ``Command`` (a NamedTuple).
+        ``ship_us_per_record``: the shipper thread's CPU per record in the loop's process
+            (conversion of non-tuple records, pickling, pipe writes), for a lockstep burst
+            of the loop's channels (10 messages a cycle, one a Command, i.e. converted).
+        ``pickle_plain_us``, ``pickle_namedtuple_us``, ``pickle_can_message_us``: pickling
+            one record in a batch (``pickle.dumps`` of a list), for the record forms.
+        ``encode_us_per_msg``: the generated encoder alone, mean over the cycle's channels.
+        ``mcap_add_us``: :meth:`hil.runlog_mcap.McapLogWriter.add_message` alone.
+        ``writer_us_per_msg``: the writer process's CPU per message (unpickling, encoding,
+            MCAP records, zstd level 1, flushes), over that burst.
+        ``writer_msgs_per_s``: messages per second the writer sustains (the burst's
+            messages over the time from the first put to the end of ``close``).
+        ``writer_us_per_msg_lz4``, ``writer_us_per_msg_none``: the same with lz4 and no
+            compression (not in ``quick``).
+        ``bytes_per_msg_zstd`` (and ``_lz4``, ``_none``): file bytes per message.
+        ``lateness_med_us``, ``lateness_p99_us``: wake lateness of a 1 kHz sleep-then-spin
+            deadline loop that logs the cycle's 10 records; ``lateness_base_med_us``,
+            ``lateness_base_p99_us``: the same loop without logging.
     """
+    import pickle as _pickle
+
+    import can
+
     calls, batches = (1000, 9) if quick else (2000, 31)
-    with tempfile.TemporaryDirectory() as d:
-        log = RunLog(Path(d) / "bench.mcap", max_queue=calls * batches + 10,
-                     fsync_interval_s=None)
+    cycles = _bench_cycles(500)
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as dname:
+        d = Path(dname)
+        # put(): the control thread's whole share of logging.
+        log = RunLog(d / "put.mcap", fsync_interval_s=None)
         put = log.put
-        cmd = _BENCH_CMD
-        samples = []
+        rec = cycles[0][0][1]
+        cmd = cycles[0][2][1]  # a Command
+        samples, nt_samples = [], []
         for _ in range(batches):
             t0 = time.perf_counter_ns()
             for i in range(calls):
-                put("/controller", i, cmd)
+                put("/timing", i, rec)
             samples.append((time.perf_counter_ns() - t0) / calls / 1000.0)
-        st = log.close(timeout_s=120.0)  # the backlog is far beyond a run's
-        put_med, put_p90 = _median_p90(samples)
+            t0 = time.perf_counter_ns()
+            for i in range(calls):
+                put("/controller", i, cmd)
+            nt_samples.append((time.perf_counter_ns() - t0) / calls / 1000.0)
+            time.sleep(0.02)  # let the shipper and the writer keep up
+        log.close()
+        out["put_us"], out["put_p90_us"] = _median_p(samples, 0.9)
+        out["put_namedtuple_us"] = statistics.median(nt_samples)
 
-        codec = ChannelCodec(channel_table()["/controller"])
+        # Pickling one record in a batch, by form (distinct records: no memo hits).
+        forms = {
+            "pickle_plain_us": [tuple(c[2][1]) for c in cycles],
+            "pickle_namedtuple_us": [c[2][1] for c in cycles],
+            "pickle_can_message_us": [can.Message(timestamp=c[4][1][0], arbitration_id=0x181,
+                                                  data=c[4][1][4]) for c in cycles],
+        }
+        for key, recs in forms.items():
+            batch = [("/x", 1_000_000 + i, r) for i, r in enumerate(recs)]
+            best = []
+            for _ in range(batches):
+                t0 = time.perf_counter_ns()
+                _pickle.dumps(batch, protocol=_pickle.HIGHEST_PROTOCOL)
+                best.append((time.perf_counter_ns() - t0) / len(batch) / 1000.0)
+            out[key] = statistics.median(best)
+
+        # The writer's pieces, timed on this thread.
+        specs = channel_table()
+        codecs = {t: ChannelCodec(specs[t]) for t, _ in cycles[0]}
+        plain = [[(t, codecs[t].values(r)) for t, r in c] for c in cycles]
         enc = []
         for _ in range(batches):
             t0 = time.perf_counter_ns()
-            for i in range(calls // 4):
-                codec.encode(i, cmd)
-            enc.append((time.perf_counter_ns() - t0) / (calls // 4) / 1000.0)
+            n = 0
+            for c in plain[:100]:
+                for t, v in c:
+                    codecs[t].encode_values(v, 1_700_000_000_000_000_000)
+                    n += 1
+            enc.append((time.perf_counter_ns() - t0) / n / 1000.0)
+        out["encode_us_per_msg"] = statistics.median(enc)
 
-        wsamples = []
-        with open(Path(d) / "w.mcap", "wb") as f:
-            w = Writer(f, chunk_size=256 * 1024)
+
+        with open(d / "w.mcap", "wb") as f:
+            w = McapLogWriter(f, chunk_size=1 << 30)
             w.start()
-            spec = channel_table()["/controller"]
-            cid = w.register_channel("/controller", "json",
-                                     w.register_schema(spec.schema_name, "jsonschema",
-                                                       spec.schema_bytes()))
+            cid = w.register_channel("/x", "json", w.register_schema("x", "jsonschema", b"{}"))
+            data = codecs["/controller"].encode_values(plain[0][2][1], 0)
+            adds = []
             for _ in range(batches):
                 t0 = time.perf_counter_ns()
-                for i in range(calls // 4):
-                    w.add_message(cid, i, codec.encode(i, cmd), i)
-                close_chunk = _chunk_closer(w)
-                if close_chunk is not None:
-                    close_chunk()
-                wsamples.append((time.perf_counter_ns() - t0) / (calls // 4) / 1000.0)
-            _finisher(w)()
+                for i in range(calls):
+                    w.add_message(cid, i, data, i)
+                adds.append((time.perf_counter_ns() - t0) / calls / 1000.0)
+                w.flush()
+            w.finish()
+        out["mcap_add_us"] = statistics.median(adds)
 
-        lat = _loop_lateness(Path(d), 0.3 if quick else 1.0, True)
-        base = _loop_lateness(Path(d), 0.3 if quick else 1.0, False)
-    writer_med = statistics.median(wsamples)
-    return {
-        "put_us": put_med,
-        "put_p90_us": put_p90,
-        "encode_us": statistics.median(enc),
-        "writer_us_per_msg": writer_med,
-        "writer_cpu_us_per_msg": st.writer_cpu_us_per_message,
-        "cycle_us_8msgs": 8 * (put_med + writer_med),
-        "lateness_med_us": lat[0],
-        "lateness_p99_us": lat[1],
-        "lateness_base_p99_us": base[1],
-    }
+        # The writer process draining a lockstep burst.
+        n_cycles = 3000 if quick else 20_000
+        msgs = n_cycles * len(cycles[0])
+        for comp, suffix in (("zstd", ""), ("lz4", "_lz4"), ("", "_none")):
+            if quick and comp != "zstd":
+                continue
+            st, wall = _drain_run(d, cycles, n_cycles, comp)
+            assert st.complete and st.total_messages == msgs, st
+            out[f"writer_us_per_msg{suffix}"] = st.writer_cpu_us_per_message
+            out[f"bytes_per_msg_{comp or 'none'}"] = st.path.stat().st_size / msgs
+            if comp == "zstd":
+                out["ship_us_per_record"] = st.shipper_cpu_us_per_record
+                out["writer_msgs_per_s"] = msgs / wall
+
+        seconds = 0.5 if quick else 3.0
+        out["lateness_med_us"], out["lateness_p99_us"] = _loop_lateness(d, seconds, cycles)
+        out["lateness_base_med_us"], out["lateness_base_p99_us"] = _loop_lateness(
+            d, seconds, None)
+    return out
 
 
-def _loop_lateness(d: Path, seconds: float, logging_on: bool) -> tuple[float, float]:
-    """Median and p99 wake lateness (µs) of a 1 kHz sleep-then-spin deadline loop."""
-    period = 1e-3
-    n = int(seconds / period)
-    log = RunLog(unique_path(d / "lat.mcap"), fsync_interval_s=None) if logging_on else None
+def _loop_lateness(d: Path, seconds: float,
+                   cycles: list[list[tuple[str, Any]]] | None) -> tuple[float, float]:
+    """Median and p99 wake lateness (µs) of a 1 kHz :class:`hil.clock.RealTimeClock` loop
+    (sleep, then spin on ``time.sleep(0)``) that logs one cycle's records per period (none
+    if ``cycles`` is None)."""
+    from hil.clock import RealTimeClock
+
+    n = int(seconds / 1e-3)
+    log = RunLog(unique_path(d / "lat.mcap"), fsync_interval_s=None) if cycles else None
+    clock = RealTimeClock(1e-3)
+    clock.start()
+    clock.wait()  # tick 0 returns at once
     late = []
-    t0 = time.perf_counter() + 0.01
-    rec_t = (0, 1000.0, 3.0, 40.0, 25.0, 30.0, False, 0)
-    rec_m = (0.01, float("nan"), 0.02, float("nan"), 10, -20, 0, 1, 2, True, False)
-    frame = (0.0, 0x101, False, 8, b"\x01\x02\x03\x04\x05\x06\x07\x08", False, False)
     for k in range(n):
-        deadline = t0 + k * period
-        rest = deadline - time.perf_counter() - 200e-6
-        if rest > 0:
-            time.sleep(rest)
-        while time.perf_counter() < deadline:
-            time.sleep(0)
-        woke = time.perf_counter()
-        late.append((woke - deadline) * 1e6)
-        if log is not None:
+        tick = clock.wait()
+        late.append(tick.jitter * 1e6)
+        if log is not None and cycles is not None:
             t = time.perf_counter_ns()
-            log.put("/timing", t, rec_t)
-            log.put("/measurement", t, rec_m)
-            log.put("/controller", t, _BENCH_CMD)
-            log.put("/command", t, (1.0, 1.0, 0.5, 0.5, False, 10.0, 5.0))
-            for topic in ("/can/tx", "/can/rx", "/can/tx", "/can/rx"):
-                log.put(topic, t, frame)
+            for topic, rec in cycles[k % len(cycles)]:
+                log.put(topic, t, rec)
     if log is not None:
         log.close()
-    s = sorted(late)
-    return statistics.median(s), s[min(len(s) - 1, int(0.99 * len(s)))]
+    return _median_p(late, 0.99)
 
 
 def _main(argv: list[str]) -> int:  # pragma: no cover - manual use
     quick = "--quick" in argv
     for k, v in bench_handoff(quick).items():
-        print(f"{k:24s} {v:9.3f}")
+        print(f"{k:28s} {v:10.3f}")
     return 0
 
 

@@ -8,6 +8,7 @@ import logging
 import math
 import os
 import re
+import resource
 import signal
 import threading
 import time
@@ -17,6 +18,7 @@ from typing import Any
 
 import can
 import pytest
+from mcap.reader import SeekingReader
 from mcap.writer import Writer
 
 from controller.contract import Command
@@ -412,10 +414,10 @@ def test_close_from_a_signal_handler(tmp_path: Path) -> None:
 class _InterruptedClose(RunLog):
     """Delivers a signal to itself in the middle of close(), as Ctrl-C might."""
 
-    def _finish_file(self, stats: Any) -> None:
+    def _wait_for_writer(self, timeout_s: float | None) -> str | None:
         os.kill(os.getpid(), signal.SIGUSR1)
         time.sleep(0)  # the handler runs here, re-entering close()
-        super()._finish_file(stats)
+        return super()._wait_for_writer(timeout_s)
 
 
 def test_signal_during_close_does_not_deadlock(tmp_path: Path) -> None:
@@ -433,11 +435,6 @@ def test_signal_during_close_does_not_deadlock(tmp_path: Path) -> None:
     assert not read_run(log.path).truncated
 
 
-class _DiskFull(RunLog):
-    def _flush(self, now: float) -> None:
-        raise OSError(28, "No space left on device (test)")
-
-
 def _wait_for(cond: Any, what: str, limit_s: float = 30.0) -> None:
     """Liveness wait (not a timing assertion): poll until cond() or give up."""
     end = time.monotonic() + limit_s
@@ -446,65 +443,111 @@ def _wait_for(cond: Any, what: str, limit_s: float = 30.0) -> None:
         time.sleep(0.005)
 
 
-def test_dead_writer_is_reported_and_close_does_not_hang(tmp_path: Path) -> None:
-    log = _DiskFull(tmp_path / "full.mcap", flush_interval_s=0.01)
+def _stopped(pid: int) -> bool:
+    """Whether a process is in the stopped state (Linux /proc)."""
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return stat.rsplit(")", 1)[1].split()[0] in ("T", "t")
+
+
+needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+
+
+def test_killed_writer_is_reported_and_close_does_not_hang(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "killed.mcap", flush_interval_s=0.01)
     write_samples(log)
-    _wait_for(lambda: log.error is not None, "the writer to die")
+    _wait_for(lambda: log._counter(1) == 3 * len(SAMPLES), "the samples to be flushed")
+    assert log.writer_pid is not None
+    os.kill(log.writer_pid, signal.SIGKILL)
+    _wait_for(lambda: log.error is not None, "the shipper to notice the dead writer")
     for k in range(1000):  # must neither block nor raise
         log.put("/timing", k, (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
     st = log.close({"cycles": 1})
-    assert not st.complete
-    assert st.writer_error is not None and "No space left" in st.writer_error
-    assert st.dropped.get("/timing", 0) == 1000
+    assert not st.complete and st.end == ""
+    assert st.writer_error is not None and "died (exit code -9)" in st.writer_error
+    assert st.dropped == {"/timing": 1000}
+    # What the writer had flushed is known to the parent and is what the file holds.
+    assert st.messages == {t: 3 for t in {t for t, _, _ in SAMPLES}}
     assert log.close() is st
+    run = read_run(log.path)
+    assert run.truncated and run.end == "truncated"
+    assert {t: len(v) for t, v in run.channels.items()} == st.messages
+
+
+@pytest.mark.skipif(not hasattr(resource, "prlimit"), reason="needs resource.prlimit (Linux)")
+def test_failed_writer_is_reported(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "full.mcap", flush_interval_s=0.01)
+    assert log.writer_pid is not None
+    # A file size limit just above what the file holds: the next chunk cannot be written.
+    size = log.path.stat().st_size
+    resource.prlimit(log.writer_pid, resource.RLIMIT_FSIZE, (size + 64, size + 64))
+    for k in range(2000):
+        log.put("/controller", k, CMD)
+    _wait_for(lambda: log.error is not None, "the writer to fail")
+    log.put("/timing", 1, (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    st = log.close()
+    assert not st.complete
+    assert st.writer_error is not None and "File too large" in st.writer_error
+    assert st.dropped.get("/timing") == 1
     assert read_run(log.path).truncated
 
 
 # --- queue policy -----------------------------------------------------------------------
 
 
-class _GatedLog(RunLog):
-    """A writer that stops at its first record until the gate opens (a slowed writer)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self.gate = threading.Event()
-        super().__init__(*args, **kwargs)
-
-    def _write_item(self, item: Any) -> None:
-        self.gate.wait()
-        super()._write_item(item)
-
-
+@needs_proc
 def test_full_queue_drops_newest_and_never_blocks(tmp_path: Path) -> None:
     cap, n = 100, 5000
-    log = _GatedLog(tmp_path / "slow.mcap", max_queue=cap)
-    done = threading.Event()
+    log = RunLog(tmp_path / "slow.mcap", max_queue=cap)
+    pid = log.writer_pid
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)  # a writer that makes no progress at all
+    try:
+        _wait_for(lambda: _stopped(pid), "the writer to stop")
+        done = threading.Event()
 
-    def producer() -> None:
-        for k in range(n):
-            log.put("/timing" if k % 2 else "/measurement", k,
-                    (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0) if k % 2 else
-                    (0.0, 0.0, 0.0, 0.0, k, 0, 0, 0, 0, True, False))
-        done.set()
+        def producer() -> None:
+            for k in range(n):
+                log.put("/timing" if k % 2 else "/measurement", k,
+                        (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0) if k % 2 else
+                        (0.0, 0.0, 0.0, 0.0, k, 0, 0, 0, 0, True, False))
+            done.set()
 
-    th = threading.Thread(target=producer)
-    th.start()
-    th.join(30.0)  # liveness: a blocking put would never get here
-    assert done.is_set(), "put() blocked behind a stalled writer"
-    dropped_while_stalled = sum(log._dropped.values())
-    # The stalled writer holds at most one record; the queue holds cap.
-    assert n - cap - 1 <= dropped_while_stalled <= n - cap
-    log.gate.set()
+        th = threading.Thread(target=producer)
+        th.start()
+        th.join(30.0)  # liveness: a blocking put would never get here
+        assert done.is_set(), "put() blocked behind a stalled writer"
+        # Queued plus shipped-and-unwritten never exceeds the bound: exactly cap accepted.
+        assert sum(log._dropped.values()) == n - cap
+        _wait_for(lambda: log._high_water == cap, "the shipper to see the full queue")
+    finally:
+        os.kill(pid, signal.SIGCONT)
     st = log.close()
-    assert st.total_dropped == dropped_while_stalled
-    assert st.total_messages + st.total_dropped == n
-    assert set(st.dropped) <= {"/timing", "/measurement"}
+    assert st.total_dropped == n - cap
+    assert st.total_messages == cap
+    assert set(st.dropped) == {"/timing", "/measurement"}
     assert st.high_water == cap and st.capacity == cap
     run = read_run(log.path)
     # What was kept is the start of the run, contiguous: the newest records were dropped.
     cycles = [m["cycle"] for m in run.messages("/timing")]
     assert cycles == list(range(1, 2 * len(cycles), 2))
     assert run.metadata["runlog"]["queue_high_water"] == str(cap)
+
+
+@needs_proc
+def test_close_timeout_gives_up_on_a_stuck_writer(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "stuck.mcap")
+    write_samples(log)
+    pid = log.writer_pid
+    assert pid is not None
+    _wait_for(lambda: log._counter(0) == 3 * len(SAMPLES), "the samples to be consumed")
+    os.kill(pid, signal.SIGSTOP)
+    _wait_for(lambda: _stopped(pid), "the writer to stop")
+    log.put("/timing", 7, (7, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    st = log.close(timeout_s=0.5)
+    assert not st.complete
+    assert st.writer_error is not None and "still busy after 0.5 s" in st.writer_error
+    assert log._proc.poll() is not None, "the stuck writer was killed"
+    assert read_run(log.path).truncated
 
 
 def test_writer_keeps_up_without_drops_at_loop_rates(tmp_path: Path) -> None:
@@ -515,16 +558,61 @@ def test_writer_keeps_up_without_drops_at_loop_rates(tmp_path: Path) -> None:
     st = log.close()
     assert st.total_dropped == 0 and st.messages == {"/controller": 5000, "/can/rx": 5000}
     assert st.high_water <= 10_000
+    assert st.writer_cpu_us_per_message > 0 and st.shipper_cpu_us_per_record > 0
 
 
-def test_without_writer_flush_chunks_close_by_size(tmp_path: Path,
-                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.delattr(Writer, "flush")
-    with RunLog(tmp_path / "old.mcap") as log:
-        expected = write_samples(log)
+def test_close_drains_a_large_backlog(tmp_path: Path) -> None:
+    # A lockstep-like burst: far more records than the writer encodes in the time it
+    # takes to put them; close() waits for all of them (it gives up only on no progress).
+    n = 60_000
+    log = RunLog(tmp_path / "backlog.mcap")
+    rec = (0.01, 0.2, -0.1, 0.05, 3.5)
+    for k in range(n):
+        log.put("/truth/state", k, rec)
+    st = log.close()
+    assert st.complete and st.messages == {"/truth/state": n} and st.total_dropped == 0
+    assert len(read_run(log.path).messages("/truth/state")) == n
+
+
+# --- what the shipper converts ----------------------------------------------------------
+
+
+class Mode(Enum):
+    """An Enum of an importable module: pickled by reference, imported by the writer."""
+
+    IDLE = "idle"
+    BALANCING = "balancing"
+
+
+class _LocalRecord:
+    def __init__(self, k: int) -> None:
+        self.cycle, self.period_us, self.jitter_us = k, 1000.0, 1.5
+        self.read_us = self.compute_us = self.write_us = 2.0
+        self.overrun, self.missed = False, 0
+
+
+def test_records_of_every_form_and_odd_values(tmp_path: Path) -> None:
+    import numpy as np
+
+    class Local(Enum):  # cannot be pickled at all: converted field by field
+        ARMED = 1
+
+    with RunLog(tmp_path / "forms.mcap") as log:
+        log.put("/supervisor/state", 1, (Mode.BALANCING, Mode.IDLE, "start", 1))
+        log.put("/supervisor/state", 2, (Local.ARMED, State.RUNNING, "local", 2))
+        log.put("/timing", 3, _LocalRecord(3))
+        log.put("/truth/state", 4, {"theta": np.float64(0.5), "theta_dot": np.float32(2.0),
+                                    "x": 1, "x_dot": None, "force": np.nan})
+        log.put("/can/tx", 5, can.Message(arbitration_id=0x10, data=bytearray(b"\x01\x02")))
+    st = log.close()
+    assert st.encode_errors == 0 and st.total_messages == 5, st
     run = read_run(log.path)
-    assert sum(len(v) for v in run.channels.values()) == len(expected)
-    assert run.metadata["runlog_config"]["chunk_flush"] == "size only (old mcap)"
+    assert [(m["state"], m["previous"]) for m in run.messages("/supervisor/state")] == [
+        ("BALANCING", "IDLE"), ("ARMED", "RUNNING")]
+    assert run.messages("/timing")[0]["cycle"] == 3
+    assert run.messages("/truth/state") == [
+        {"theta": 0.5, "theta_dot": 2.0, "x": 1, "x_dot": None, "force": None}]
+    assert run.messages("/can/tx")[0]["data"] == "0102"
 
 
 # --- reading foreign and broken files ---------------------------------------------------
@@ -557,8 +645,11 @@ def test_read_run_rejects_broken_data(tmp_path: Path) -> None:
         for k in range(2000):
             log.put("/controller", k, CMD)
     data = bytearray(log.path.read_bytes())
-    mid = len(data) // 2
-    data[mid:mid + 4096] = os.urandom(4096)
+    with open(log.path, "rb") as f:
+        chunks = SeekingReader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
+    c = chunks[len(chunks) // 2]
+    mid = c.chunk_start_offset + c.chunk_length // 2  # inside a chunk's compressed records
+    data[mid:mid + 64] = os.urandom(64)
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(bytes(data))
     with pytest.raises(ValueError, match=r"broken\.mcap"):
