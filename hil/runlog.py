@@ -244,10 +244,17 @@ class _PortablePickler(pickle.Pickler):
 
 
 def _dumps(count: int, obj: object) -> memoryview:
-    """The count header and the pickle of ``obj``, as one buffer for ``send_bytes``."""
+    """The count header and the pickle of ``obj``, as one buffer for ``send_bytes``.
+
+    The pickler runs in fast mode (no memo): a third cheaper on batches of records, which
+    hold no shared or self-referencing objects worth the memo (a self-referencing value
+    fails, and its record is then converted to plain values; see ``_portable``).
+    """
     f = io.BytesIO()
     f.write(COUNT_HEADER.pack(count))
-    _PortablePickler(f, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+    p = _PortablePickler(f, protocol=pickle.HIGHEST_PROTOCOL)
+    p.fast = True
+    p.dump(obj)
     return f.getbuffer()
 
 
@@ -357,6 +364,10 @@ class RunLog:
         self._first_encode_error: str | None = None
         self._shipped = 0
         self._shipper_cpu_ns = 0
+        # How long each shipper step held the GIL (pop, convert, pickle), s: what logging
+        # can add to a wake-up of the loop thread. The last 10 000 steps.
+        self._holds: collections.deque[float] = collections.deque(maxlen=10_000)
+        self._hold_start = 0.0
         self._dead: str | None = None
         self._final: RunStats | None = None
         self._abort = False
@@ -589,6 +600,7 @@ class RunLog:
         if queued > self._high_water:
             self._high_water = queued
         if n:
+            self._hold_start = time.perf_counter()
             pop = q.popleft
             items = [pop() for _ in range(n)]
             step = self._ship_batch
@@ -601,6 +613,7 @@ class RunLog:
             self._cap = max(0, self._capacity - (self._shipped - self._counter(SLOT_CONSUMED)))
 
     def _send_items(self, part: list[_Item]) -> None:
+        start = self._hold_start
         bad = False
         for i, item in enumerate(part):
             if type(item[2]) is not tuple and item[0] is not None:
@@ -618,6 +631,8 @@ class RunLog:
         except Exception:  # some value cannot be pickled as it is: convert record by record
             part = self._portable(part)
             buf = _dumps(len(part), ("batch", part))
+        now = time.perf_counter()
+        self._holds.append(now - start)  # the GIL is released in the write
         try:
             self._data.send_bytes(buf)
         except OSError as e:
@@ -625,6 +640,7 @@ class RunLog:
             self._count_lost(part)
             return
         self._shipped += len(part)
+        self._hold_start = time.perf_counter()
 
     def _codec(self, topic: str) -> ChannelCodec | None:
         try:
@@ -724,6 +740,7 @@ class RunLog:
                 capacity=self._capacity, encode_errors=self._encode_errors,
                 first_encode_error=self._first_encode_error,
                 shipper_cpu_us_per_record=self._shipper_cpu_us(),
+                shipper_hold_us=self._hold_stats(),
             )
             try:
                 self._data.send_bytes(_dumps(0, ("close", self._close_stats, counts)))
@@ -746,6 +763,13 @@ class RunLog:
         if not cpu and threading.current_thread() is self._shipper:  # still running
             cpu = time.thread_time_ns() - self._shipper_cpu0
         return cpu / self._shipped / 1000.0 if self._shipped else 0.0
+
+    def _hold_stats(self) -> tuple[float, float]:
+        holds = sorted(self._holds)
+        if not holds:
+            return (0.0, 0.0)
+        return (holds[min(len(holds) - 1, math.ceil(0.99 * len(holds)) - 1)] * 1e6,
+                holds[-1] * 1e6)
 
     def _merged_drops(self) -> dict[str, int]:
         out = dict(self._dropped)
@@ -781,6 +805,8 @@ class RunLog:
             writer_cpu_us_per_message=0.0,
             complete=complete,
             shipper_cpu_us_per_record=self._shipper_cpu_us(),
+            shipper_hold_p99_us=self._hold_stats()[0],
+            shipper_hold_max_us=self._hold_stats()[1],
         )
 
     def _wait_for_writer(self, timeout_s: float | None) -> str | None:
@@ -990,9 +1016,14 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
         ``writer_us_per_msg_lz4``, ``writer_us_per_msg_none``: the same with lz4 and no
             compression (not in ``quick``).
         ``bytes_per_msg_zstd`` (and ``_lz4``, ``_none``): file bytes per message.
-        ``lateness_med_us``, ``lateness_p99_us``: wake lateness of a 1 kHz sleep-then-spin
-            deadline loop that logs the cycle's 10 records; ``lateness_base_med_us``,
-            ``lateness_base_p99_us``: the same loop without logging.
+        ``lateness_med_us``, ``lateness_p99_us``: wake lateness of a 1 kHz
+            :class:`hil.clock.RealTimeClock` loop that logs the cycle's 10 records, pooled
+            over interleaved rounds; ``lateness_base_med_us``, ``lateness_base_p99_us``:
+            the same loop without a log; ``lateness_p99_round_median_us`` and
+            ``lateness_base_p99_round_median_us``: the median of the rounds' p99s (less
+            swayed by one noisy second of the host).
+        ``shipper_hold_p99_us``, ``shipper_hold_max_us``: how long one shipper step held
+            the GIL in those runs (what logging can add to one wake-up).
     """
     import pickle as _pickle
 
@@ -1084,18 +1115,15 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
                 out["ship_us_per_record"] = st.shipper_cpu_us_per_record
                 out["writer_msgs_per_s"] = msgs / wall
 
-        seconds = 0.5 if quick else 3.0
-        out["lateness_med_us"], out["lateness_p99_us"] = _loop_lateness(d, seconds, cycles)
-        out["lateness_base_med_us"], out["lateness_base_p99_us"] = _loop_lateness(
-            d, seconds, None)
+        out.update(_lateness_ab(d, 2 if quick else 8, 0.5 if quick else 1.0, cycles))
     return out
 
 
-def _loop_lateness(d: Path, seconds: float,
-                   cycles: list[list[tuple[str, Any]]] | None) -> tuple[float, float]:
-    """Median and p99 wake lateness (µs) of a 1 kHz :class:`hil.clock.RealTimeClock` loop
-    (sleep, then spin on ``time.sleep(0)``) that logs one cycle's records per period (none
-    if ``cycles`` is None)."""
+def _loop_lateness(d: Path, seconds: float, cycles: list[list[tuple[str, Any]]] | None
+                   ) -> tuple[list[float], RunStats | None]:
+    """Wake lateness samples (µs) of a 1 kHz :class:`hil.clock.RealTimeClock` loop (sleep,
+    then spin on ``time.sleep(0)``) that logs one cycle's records per period (no log at
+    all if ``cycles`` is None), and the log's stats."""
     from hil.clock import RealTimeClock
 
     n = int(seconds / 1e-3)
@@ -1111,9 +1139,38 @@ def _loop_lateness(d: Path, seconds: float,
             t = time.perf_counter_ns()
             for topic, rec in cycles[k % len(cycles)]:
                 log.put(topic, t, rec)
-    if log is not None:
-        log.close()
-    return _median_p(late, 0.99)
+    return late, log.close() if log is not None else None
+
+
+def _lateness_ab(d: Path, rounds: int, seconds: float,
+                 cycles: list[list[tuple[str, Any]]]) -> dict[str, float]:
+    """Interleaved rounds without and with logging (the host's own jitter drifts over
+    seconds; interleaving compares like with like): pooled median and p99 of each, the
+    median over rounds of each round's p99, and the shipper's GIL holds."""
+    base: list[float] = []
+    logged: list[float] = []
+    base_p99: list[float] = []
+    logged_p99: list[float] = []
+    hold_p99: list[float] = []
+    hold_max = 0.0
+    for _ in range(rounds):
+        b, _ = _loop_lateness(d, seconds, None)
+        lg, st = _loop_lateness(d, seconds, cycles)
+        assert st is not None
+        base += b
+        logged += lg
+        base_p99.append(_median_p(b, 0.99)[1])
+        logged_p99.append(_median_p(lg, 0.99)[1])
+        hold_p99.append(st.shipper_hold_p99_us)
+        hold_max = max(hold_max, st.shipper_hold_max_us)
+    out = {}
+    out["lateness_med_us"], out["lateness_p99_us"] = _median_p(logged, 0.99)
+    out["lateness_base_med_us"], out["lateness_base_p99_us"] = _median_p(base, 0.99)
+    out["lateness_p99_round_median_us"] = statistics.median(logged_p99)
+    out["lateness_base_p99_round_median_us"] = statistics.median(base_p99)
+    out["shipper_hold_p99_us"] = statistics.median(hold_p99)
+    out["shipper_hold_max_us"] = hold_max
+    return out
 
 
 def _main(argv: list[str]) -> int:  # pragma: no cover - manual use

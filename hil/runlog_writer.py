@@ -107,6 +107,10 @@ class RunStats:
         complete: True when the footer and summary were written.
         shipper_cpu_us_per_record: CPU time of the shipper thread in the loop's process
             per record shipped, µs (conversion, pickling, pipe writes).
+        shipper_hold_p99_us, shipper_hold_max_us: how long one shipper step held the loop
+            process's GIL (popping, converting and pickling one batch), p99 and maximum
+            over the last 10 000 steps, µs: what logging can add to a wake-up of the loop
+            thread (the OS descheduling the shipper in a step counts too).
         end: how the file ended: ``"close"`` (:meth:`~hil.runlog.RunLog.close`),
             ``"parent-eof"`` (the writer finished it after its parent died; the parent's
             counts, drops and high water, are then unknown and 0), or ``""`` (not
@@ -126,6 +130,8 @@ class RunStats:
     complete: bool
     shipper_cpu_us_per_record: float = 0.0
     end: str = ""
+    shipper_hold_p99_us: float = 0.0
+    shipper_hold_max_us: float = 0.0
 
     @property
     def total_messages(self) -> int:
@@ -149,6 +155,8 @@ class RunStats:
             "flushes": str(self.flushes),
             "writer_cpu_us_per_message": f"{self.writer_cpu_us_per_message:.3f}",
             "shipper_cpu_us_per_record": f"{self.shipper_cpu_us_per_record:.3f}",
+            "shipper_hold_p99_us": f"{self.shipper_hold_p99_us:.1f}",
+            "shipper_hold_max_us": f"{self.shipper_hold_max_us:.1f}",
         }
         if self.first_encode_error:
             out["first_encode_error"] = self.first_encode_error
@@ -171,6 +179,7 @@ class ParentCounts:
     encode_errors: int = 0
     first_encode_error: str | None = None
     shipper_cpu_us_per_record: float = 0.0
+    shipper_hold_us: tuple[float, float] = (0.0, 0.0)  # p99, max
 
 
 @dataclass(frozen=True)
@@ -393,6 +402,8 @@ class _Writer:
             complete=True,
             shipper_cpu_us_per_record=p.shipper_cpu_us_per_record,
             end=end,
+            shipper_hold_p99_us=p.shipper_hold_us[0],
+            shipper_hold_max_us=p.shipper_hold_us[1],
         )
         self.w.add_metadata("runlog", result.as_metadata())
         self.w.finish()
