@@ -1,60 +1,76 @@
 """The MCAP run logger: one file per run, encoded and written by a process of its own.
 
 The control loop hands each record over with :meth:`RunLog.put`, which appends a tuple to
-a ``collections.deque`` and returns: no encoding, no I/O, no lock, no wake-up call. A
-**shipper thread** in the loop's process wakes every ``poll_interval_s`` (10 ms), pops
-everything queued, pickles it in batches and writes them to a pipe. A **writer process**
-(:mod:`hil.runlog_writer`, started with ``forkserver``, else ``spawn``; never ``fork``
-of a threaded process) reads the pipe, encodes JSON by the channel table
+a ``collections.deque`` and returns: no encoding, no I/O, no lock, no wake-up call
+(~0.15 µs). A **shipper thread** in the loop's process wakes every ``poll_interval_s``
+(10 ms), pops everything queued, pickles it and writes it to a pipe. A **writer process**
+(:mod:`hil.runlog_writer`) reads the pipe, encodes JSON by the channel table
 (:mod:`hil.schemas`, a generated encoder per channel) and writes MCAP
-(:mod:`hil.runlog_mcap`).
+(:mod:`hil.runlog_mcap`). It is a fresh interpreter (``subprocess``, fork+exec, safe in a
+threaded process) that imports only its own module: ``multiprocessing``'s ``spawn`` and
+``forkserver`` would re-run the loop script's ``__main__`` in it, which for a HIL script
+without a main guard means its bus and drive code. It starts in :class:`RunLog`'s
+constructor (~0.15 s), which returns once the writer has opened the file.
 
 Why it is shaped like this:
 
-* **The loop's GIL does only the hand-off.** Encoding JSON and writing MCAP cost a few µs
-  per message; in a thread of the loop's process that CPU time holds the GIL the control
-  loop and an in-process virtual rig need (at ~10 messages per 1 ms cycle, 100+ µs of every
-  cycle, and several hundred µs of wake-up jitter at p99). In a process of its own it runs
-  on the other core under its own GIL. What stays in the loop's process is ``put``
-  (~0.2 µs) and the shipper's pickling and pipe writes (~0.3 µs per record, in batches
-  every 10 ms, each GIL hold bounded by ``ship_batch`` records).
+* **The loop's GIL does only the hand-off.** Encoding JSON and writing MCAP cost ~4-5 µs
+  per message (most of it CPython's float repr); in a thread of the loop's process that
+  holds the GIL the control loop and an in-process virtual rig need. In a process of its
+  own it runs on the other core under its own GIL, at lower priority (``writer_nice``),
+  off the loop's CPUs if the loop is pinned, and never SCHED_FIFO. What stays in the
+  loop's process is ``put`` and the shipper: ~0.3-0.5 µs per record of GIL time (pickling
+  ~0.25 µs in fast mode, pipe writes release the GIL), in one step per wake-up.
+  :attr:`RunStats.shipper_hold_max_us` says how long one step held the GIL: what logging
+  can add to one wake-up of the loop (at 1 kHz ~100 records a step, ~50-150 µs here, much
+  of it the cold caches of a core that idled; a step that ends before the deadline is
+  absorbed by :class:`~hil.clock.RealTimeClock`'s 200 µs spin).
 * **Plain tuples are the fast path.** A record should be a plain ``tuple`` of builtins
   (float, int, bool, str, bytes, None) in the channel's field order: pickling one costs
-  ~0.2 µs, and the writer's generated encoder takes it as it is. Other records (a
-  NamedTuple such as :class:`~controller.contract.Command`, a python-can ``Message``, a
-  mapping, any object with the fields as attributes) are converted to that tuple by the
-  shipper (cheaper than pickling them: ~1 µs for a NamedTuple, ~1.8 µs for a
-  ``can.Message``). Values of classes defined in ``__main__`` (which the writer process
-  cannot import) are turned into JSON-ready builtins field by field, at a higher cost.
+  ~0.25 µs, the writer's generated encoder takes it as it is, and the garbage collector
+  untracks it at its first young collection. Other records (a NamedTuple such as
+  :class:`~controller.contract.Command`, a python-can ``Message``, a mapping, any object
+  with the fields as attributes) are converted to that tuple by the shipper, which is
+  cheaper than pickling them (~1 µs for a NamedTuple, ~1.7 µs for a ``can.Message``), but
+  while they wait in the queue they stay GC-tracked: in a lockstep run, with thousands
+  queued, full collections then cost the loop's process a few µs a cycle (``tuple(cmd)``
+  at the call site avoids that). Values of classes defined in ``__main__`` (which the
+  writer cannot import) are turned into JSON-ready builtins field by field, at a higher
+  cost; values of importable classes (Enums, numpy scalars) are unpickled by the writer,
+  which has the parent's ``sys.path``.
 * **Bounded queue, newest dropped.** ``put`` never blocks: when ``max_queue`` records are
-  queued (waiting in the deque plus shipped and not yet written by the writer process) it
-  drops the record and counts it per topic (:attr:`RunStats.dropped`). The bound is
-  generous (2 M) because a lockstep run produces records faster than one core encodes
-  them: the writer lags and drains at close. Dropping the newest keeps what is logged
-  contiguous up to the overload and costs the loop nothing. The shipper records the
-  high-water mark (sampled at every wake-up). The shipper may block on a full pipe; the
-  control thread never does (the writer reads the pipe eagerly and keeps the backlog, as
-  pickles, in its own memory).
+  queued (waiting in the deque plus shipped and not yet written by the writer, known from
+  a shared counter) it drops the record and counts it per topic (:attr:`RunStats.dropped`).
+  The bound is generous (2 M) because a lockstep run produces records faster than one
+  core encodes them (the writer sustains ~150-200 k messages/s here, i.e. 15-20 k cycles/s
+  of 10 messages): the writer lags and drains at close. Dropping the newest keeps what is
+  logged contiguous up to the overload and costs the loop nothing. The shipper records
+  the high-water mark at every wake-up. It may block on a full pipe; the control thread
+  never does. The writer reads the pipe eagerly and keeps the backlog as pickles (~70 B a
+  record) in its own memory, so that little of it is lost with the loop's process.
 * **Chunks closed by time.** Every ``flush_interval_s`` (50 ms) with new data the writer
   closes the open chunk and flushes the file, so it stays readable with
   ``NonSeekingReader``; ``os.fsync`` every ``fsync_interval_s`` (1 s) guards against power
   loss (the kernel keeps flushed data across a SIGKILL).
-* **Compression: zstd level 1.** On this project's data it costs ~0.3 µs per message in
-  the writer, the same as lz4, for a third of lz4's size (zstd's default level 3 costs
-  twice as much for the same ratio); none would save 0.3 µs and write 3× the bytes.
+* **Compression: zstd level 1.** ~0.3 µs per message in the writer, as fast as lz4 (and
+  no slower than no compression, which writes ~3.5× the bytes) for 64 B a message against
+  lz4's 108 and 234 uncompressed; zstd's default level 3 costs twice as much for the same
+  size.
 
 What a SIGKILL loses:
 
-* **of the loop's process** (the parent): the writer sees end of file on its pipe, writes
-  everything it had received, a ``runlog`` metadata record with ``end = parent-eof`` and
-  the footer: the file is complete (``read_run(...).truncated`` is False). Lost are the
-  records not yet shipped: at most the last ``poll_interval_s`` (10 ms) plus a batch being
-  pickled, and the ``stats`` record (close never ran).
+* **of the loop's process** (the parent): the writer sees end of file on its pipe,
+  writes everything it had received, a ``runlog`` metadata record with
+  ``end = parent-eof`` and the footer: the file is complete (``read_run(...).truncated``
+  is False, :attr:`~hil.runread.RunData.end` is ``"parent-eof"``). Lost are the records
+  not yet shipped (at most the last ``poll_interval_s``, 10 ms, plus a batch being
+  pickled) and the ``stats`` record (close never ran). Another process forked from the
+  loop's (``os.fork``) would hold the pipe open and delay this until it exits.
 * **of the writer process**: the file keeps every chunk flushed before, i.e. all but the
   last ``poll_interval_s + flush_interval_s`` (60 ms), has no footer and is read with
-  ``NonSeekingReader`` (``truncated`` is True). The loop's process carries on: from then on
-  :meth:`RunLog.put` drops (counted), and :meth:`RunLog.close` reports the death in
-  :attr:`RunStats.writer_error` with the messages known to be in the file.
+  ``NonSeekingReader`` (``truncated`` is True). The loop's process carries on: from then
+  on :meth:`RunLog.put` drops (counted), and :meth:`RunLog.close` reports the death in
+  :attr:`RunStats.writer_error`, with the messages known to be in the file.
 
 Ctrl-C and SIGTERM to the process group do not stop the writer (it ignores both): the
 loop's process closes the log, or dies and the writer finishes the file.
@@ -63,10 +79,10 @@ Time: every message's ``log_time`` and ``publish_time`` are Unix epoch ns, compu
 ``t_ns + epoch_offset_ns`` where ``t_ns`` is the time the caller passes, on the loop's
 time base (``now_ns``, by default ``time.perf_counter_ns``: CLOCK_MONOTONIC on Linux, the
 base of :class:`hil.clock.RealTimeClock`), and ``epoch_offset_ns`` is sampled once when
-the log opens (``time.time_ns() - now_ns()``). Log times are therefore monotonic and never
-jump with NTP. A lockstep run passes its virtual time (``now_ns`` returning virtual ns):
-the log then starts at the wall-clock start of the run and advances by virtual time. The
-mapping is written to the ``clock`` metadata record.
+the log opens (``time.time_ns() - now_ns()``); the writer adds it. Log times are
+therefore monotonic and never jump with NTP. A lockstep run passes its virtual time
+(``now_ns`` returning virtual ns): the log then starts at the wall-clock start of the run
+and advances by virtual time. The mapping is written to the ``clock`` metadata record.
 """
 
 from __future__ import annotations
@@ -1016,6 +1032,14 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
         ``writer_us_per_msg_lz4``, ``writer_us_per_msg_none``: the same with lz4 and no
             compression (not in ``quick``).
         ``bytes_per_msg_zstd`` (and ``_lz4``, ``_none``): file bytes per message.
+        ``lockstep_us_per_cycle_base``, ``lockstep_us_per_cycle_logging``: a lockstep-like
+            loop (~40 µs of Python work a cycle) without and with logging its 10 records;
+            ``lockstep_log_us_per_cycle``: the difference, logging's share of the loop's
+            process (puts, the shipper's GIL time, the garbage collector's extra work);
+            ``lockstep_log_us_per_cycle_plain``: the same with the Command handed over as
+            a plain tuple (no NamedTuple stays GC-tracked in the queue);
+            ``lockstep_close_drain_s``: how long close() then waited for the writer to
+            drain its backlog.
         ``lateness_med_us``, ``lateness_p99_us``: wake lateness of a 1 kHz
             :class:`hil.clock.RealTimeClock` loop that logs the cycle's 10 records, pooled
             over interleaved rounds; ``lateness_base_med_us``, ``lateness_base_p99_us``:
@@ -1115,6 +1139,16 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
                 out["ship_us_per_record"] = st.shipper_cpu_us_per_record
                 out["writer_msgs_per_s"] = msgs / wall
 
+        n_lock = 5000 if quick else 40_000
+        base_us, _ = _lockstep(d, n_lock, None)
+        log_us, drain_s = _lockstep(d, n_lock, cycles)
+        plain = [[(t, r if type(r) is tuple else tuple(r)) for t, r in c] for c in cycles]
+        plain_us, _ = _lockstep(d, n_lock, plain)
+        out["lockstep_us_per_cycle_base"] = base_us
+        out["lockstep_us_per_cycle_logging"] = log_us
+        out["lockstep_log_us_per_cycle"] = log_us - base_us
+        out["lockstep_log_us_per_cycle_plain"] = plain_us - base_us
+        out["lockstep_close_drain_s"] = drain_s
         out.update(_lateness_ab(d, 2 if quick else 8, 0.5 if quick else 1.0, cycles))
     return out
 
@@ -1140,6 +1174,26 @@ def _loop_lateness(d: Path, seconds: float, cycles: list[list[tuple[str, Any]]] 
             for topic, rec in cycles[k % len(cycles)]:
                 log.put(topic, t, rec)
     return late, log.close() if log is not None else None
+
+
+def _lockstep(d: Path, n: int, cycles: list[list[tuple[str, Any]]] | None
+              ) -> tuple[float, float]:
+    """A lockstep-like loop: ``n`` cycles of ~40 µs of Python work each, logging one
+    cycle's records per cycle (or not). Its µs per cycle, and the s close() then took."""
+    log = RunLog(unique_path(d / "lockstep.mcap"), fsync_interval_s=None) if cycles else None
+    x = 0.1
+    t0 = time.perf_counter()
+    for k in range(n):
+        for _ in range(330):  # ~40 µs: stands in for controller, codecs, supervisor, rig
+            x = math.sin(x) + 0.5 * math.cos(x) * 1e-3 + 0.1
+        if log is not None and cycles is not None:
+            for topic, rec in cycles[k % len(cycles)]:
+                log.put(topic, k * 1_000_000, rec)
+    t1 = time.perf_counter()
+    if log is not None:
+        st = log.close()
+        assert st.complete and st.total_dropped == 0, st
+    return (t1 - t0) / n * 1e6, time.perf_counter() - t1
 
 
 def _lateness_ab(d: Path, rounds: int, seconds: float,

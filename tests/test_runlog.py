@@ -10,6 +10,7 @@ import os
 import re
 import resource
 import signal
+import sys
 import threading
 import time
 from enum import Enum
@@ -25,6 +26,7 @@ from controller.contract import Command
 from hil.runlog import (
     RunFileError,
     RunLog,
+    RunLogError,
     RunLogHandler,
     RunStats,
     default_run_path,
@@ -326,6 +328,21 @@ def test_attachments_and_metadata_after_close(tmp_path: Path) -> None:
 def test_missing_config_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(Exception, match="cannot read it to attach"):
         RunLog(tmp_path / "x.mcap", config=tmp_path / "nope.toml")
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_file_that_cannot_be_created_is_a_clear_error(tmp_path: Path) -> None:
+    (tmp_path / "a-file").write_text("x")
+    with pytest.raises(RunLogError, match="cannot create the run log"):
+        RunLog(tmp_path / "a-file" / "run.mcap")
+
+
+def test_a_writer_that_cannot_start_is_a_clear_error(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sys, "executable", "/bin/false")  # exits at once, code 1
+    with pytest.raises(RunLogError, match="exited with code 1 before opening the file"):
+        RunLog(tmp_path / "nostart.mcap")
+    assert not (tmp_path / "nostart.mcap").exists(), "the empty file is removed again"
 
 
 # --- file naming ------------------------------------------------------------------------
