@@ -153,6 +153,8 @@ DBC_MEDIA_TYPE = "text/x-dbc"
 
 #: close() with no timeout gives up when the writer has made no progress for this long, s.
 CLOSE_STALL_S = 30.0
+#: A shipper wake-up that finds more records queued than this is at lockstep rates.
+_REALTIME_MAX = 1024
 
 _COMPRESSION_NAMES = {CompressionType.ZSTD: "zstd", CompressionType.LZ4: "lz4",
                       CompressionType.NONE: ""}
@@ -306,10 +308,16 @@ class RunLog:
         writer_nice: added to the writer process's nice value, so that under CPU overload
             the loop's process wins (the writer also drops a SCHED_FIFO policy it would
             inherit from a real-time thread).
+        writer_idle: run the writer under SCHED_IDLE (Linux; then ``writer_nice`` does not
+            apply): it gets only CPU time nothing else wants, so a waking loop never waits
+            for it. In a lockstep run that keeps both cores busy it lags (and drains at
+            close) rather than slowing the loop.
         writer_cpus: the CPUs the writer may use; default those the calling thread is not
             pinned to (all, if it is not pinned).
-        ship_batch: records per pickled batch; bounds how long one shipper step holds the
-            loop process's GIL (~0.3 µs per record).
+        ship_batch: records per pickle when a shipper wake-up finds at most 1024 queued
+            (real-time rates); bounds how long one step holds the loop process's GIL
+            (~0.3 µs a record, ~1 µs on a core that was idle). At lockstep rates a wake-up
+            ships everything in one pickle.
 
     Raises:
         RunLogError: if the file cannot be created or the writer process cannot start.
@@ -336,8 +344,9 @@ class RunLog:
         fsync_interval_s: float | None = 1.0,
         startup_timeout_s: float = 60.0,
         writer_nice: int = 5,
+        writer_idle: bool = True,
         writer_cpus: Iterable[int] | None = None,
-        ship_batch: int = 1000,
+        ship_batch: int = 32,
     ) -> None:
         for name, v in (("flush_interval_s", flush_interval_s),
                         ("poll_interval_s", poll_interval_s),
@@ -421,7 +430,8 @@ class RunLog:
             epoch_offset_ns=self.epoch_offset_ns, metadata=tuple(meta),
             attachments=attachments, compression=comp, chunk_size=chunk_size,
             flush_interval_s=flush_interval_s, fsync_interval_s=fsync_interval_s,
-            nice=writer_nice, cpus=_writer_cpus(writer_cpus), sys_path=tuple(sys.path),
+            nice=writer_nice, idle=writer_idle, cpus=_writer_cpus(writer_cpus),
+            sys_path=tuple(sys.path),
         )
         self._shared: memoryview | None = None
         self._counts_at_release: list[int] = []
@@ -619,7 +629,11 @@ class RunLog:
             self._hold_start = time.perf_counter()
             pop = q.popleft
             items = [pop() for _ in range(n)]
-            step = self._ship_batch
+            # At real-time rates small pickles, each written at once: the write releases
+            # the GIL, so one step holds it for ~ship_batch records. At lockstep rates one
+            # pickle and one write: there the loop thread wants the GIL back at once, and
+            # every release costs the shipper a switch interval (5 ms) to get it again.
+            step = self._ship_batch if n <= _REALTIME_MAX else n
             for lo in range(0, n, step):
                 if self._dead is not None:
                     self._count_lost(items[lo:])
@@ -659,6 +673,7 @@ class RunLog:
         self._hold_start = time.perf_counter()
 
     def _codec(self, topic: str) -> ChannelCodec | None:
+        # Only for ChannelCodec.values(): its encoders are never compiled in this process.
         try:
             return self._codecs[topic]
         except KeyError:
@@ -1098,13 +1113,14 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
         specs = channel_table()
         codecs = {t: ChannelCodec(specs[t]) for t, _ in cycles[0]}
         plain = [[(t, codecs[t].values(r)) for t, r in c] for c in cycles]
+        encs = {t: c.encoders()[0] for t, c in codecs.items()}
         enc = []
         for _ in range(batches):
             t0 = time.perf_counter_ns()
             n = 0
             for c in plain[:100]:
                 for t, v in c:
-                    codecs[t].encode_values(v, 1_700_000_000_000_000_000)
+                    encs[t](v, 1_700_000_000_000_000_000)
                     n += 1
             enc.append((time.perf_counter_ns() - t0) / n / 1000.0)
         out["encode_us_per_msg"] = statistics.median(enc)

@@ -203,6 +203,8 @@ class WriterConfig:
         idle_wait_s: how long the writer blocks on an empty pipe at most, s.
         slice_items: items encoded between looks at the pipe and the flush clock.
         nice: added to the writer's nice value (lower priority than the loop's process).
+        idle: run the writer under SCHED_IDLE (Linux): it uses only CPU time nothing else
+            wants, so the loop's wake-ups never wait for it.
         cpus: the CPUs the writer may run on; None: all (undoing a loop's pinning).
         sys_path: the parent's ``sys.path``, appended to the writer's, so that values of
             the parent's importable classes (Enums, numpy scalars) unpickle.
@@ -222,6 +224,7 @@ class WriterConfig:
     idle_wait_s: float = 0.05
     slice_items: int = 500
     nice: int = 0
+    idle: bool = False
     cpus: tuple[int, ...] | None = None
     sys_path: tuple[str, ...] = ()
 
@@ -235,7 +238,7 @@ class _Channel:
         self.topic = topic
         self.cid = cid
         self.codec = codec
-        self.encode = codec.encode_values
+        self.encode = codec.encoders()[0]
         self.index = index  # position in the channel table (shared counter slot)
         self.seq = 0
 
@@ -499,9 +502,12 @@ def _quiet_signals() -> None:
 def _leave_the_loop_alone(cfg: WriterConfig) -> None:
     """Undo what the writer inherited from a real-time loop thread: SCHED_FIFO and CPU
     pinning (the writer must not compete with the loop at its priority or on its core),
-    then lower the priority by ``cfg.nice``."""
+    then take SCHED_IDLE (``cfg.idle``: a waking loop always preempts the writer at once)
+    or lower the priority by ``cfg.nice``."""
     with contextlib.suppress(OSError, AttributeError):
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        if cfg.idle:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        elif os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     with contextlib.suppress(OSError, AttributeError, ValueError):
         cpus = set(cfg.cpus) if cfg.cpus is not None else set(range(os.cpu_count() or 1))

@@ -601,7 +601,21 @@ class ChannelCodec:
         self._const = dict(spec.constants)
         self._getter = operator.attrgetter(*self.names) if self.names else None
         self._positional: dict[type, bool] = {tuple: True}
-        self.encode_values, self._slow = compile_encoders(spec)
+        self._encoders: tuple[Callable[[tuple[Any, ...], int], bytes],
+                              Callable[[tuple[Any, ...], int], bytes]] | None = None
+
+    def encoders(self) -> tuple[Callable[[tuple[Any, ...], int], bytes],
+                                Callable[[tuple[Any, ...], int], bytes]]:
+        """The generated ``(fast, slow)`` encoders (:func:`compile_encoders`), compiled at
+        the first call (~1 ms; a codec used only for :meth:`values` never compiles)."""
+        if self._encoders is None:
+            self._encoders = compile_encoders(self.spec)
+        return self._encoders
+
+    def encode_values(self, values: tuple[Any, ...], log_time_ns: int) -> bytes:
+        """``values`` (the plain tuple of :meth:`values`) as compact UTF-8 JSON. A hot
+        loop should call ``encoders()[0]`` directly (one call less)."""
+        return self.encoders()[0](values, log_time_ns)
 
     def values(self, record: object) -> tuple[Any, ...]:
         """The record's field values as a tuple in field order.

@@ -172,7 +172,7 @@ def _reference(codec: ChannelCodec, t_ns: int, rec: tuple[Any, ...]) -> Any:
 
 def _check_generated(codec: ChannelCodec, t_ns: int, rec: tuple[Any, ...]) -> None:
     ref = _reference(codec, t_ns, rec)
-    for enc in (codec.encode_values, codec._slow):
+    for enc in codec.encoders():
         if isinstance(ref, type):
             with pytest.raises(Exception):  # noqa: B017 - the same records fail either way
                 enc(rec, t_ns)
@@ -198,20 +198,20 @@ def test_plain_records_take_the_fast_path() -> None:
     codec = ChannelCodec(channel_table()["/measurement"])
     rec = (0.01, NAN, -0.2, INF, 10, -20, 0, 1, 2, True, False)
     calls: list[object] = []
-    slow = codec._slow
+    fast, slow = codec.encoders()
 
     def spy(r: tuple[Any, ...], t: int) -> bytes:
         calls.append(r)
         return slow(r, t)
 
-    codec.encode_values.__globals__["slow"] = spy
+    fast.__globals__["slow"] = spy
     try:
         codec.encode_values(rec, 0)
         assert calls == [], "plain floats, ints and bools (and NaN) stay on the fast path"
         codec.encode_values((0.01, NAN, -0.2, INF, 10.0, -20, 0, 1, 2, True, False), 0)
         assert len(calls) == 1, "a float in an INTEGER field takes the slow path"
     finally:
-        codec.encode_values.__globals__["slow"] = slow
+        fast.__globals__["slow"] = slow
 
 
 def test_wrong_length_is_a_clear_error() -> None:
