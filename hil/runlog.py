@@ -14,17 +14,20 @@ constructor (~0.15 s), which returns once the writer has opened the file.
 
 Why it is shaped like this:
 
-* **The loop's GIL does only the hand-off.** Encoding JSON and writing MCAP cost ~4-5 µs
+* **The loop's GIL does only the hand-off.** Encoding JSON and writing MCAP cost ~4-6 µs
   per message (most of it CPython's float repr); in a thread of the loop's process that
   holds the GIL the control loop and an in-process virtual rig need. In a process of its
-  own it runs on the other core under its own GIL, at lower priority (``writer_nice``),
-  off the loop's CPUs if the loop is pinned, and never SCHED_FIFO. What stays in the
-  loop's process is ``put`` and the shipper: ~0.3-0.5 µs per record of GIL time (pickling
-  ~0.25 µs in fast mode, pipe writes release the GIL), in one step per wake-up.
-  :attr:`RunStats.shipper_hold_max_us` says how long one step held the GIL: what logging
-  can add to one wake-up of the loop (at 1 kHz ~100 records a step, ~50-150 µs here, much
-  of it the cold caches of a core that idled; a step that ends before the deadline is
-  absorbed by :class:`~hil.clock.RealTimeClock`'s 200 µs spin).
+  own it runs on the other core under its own GIL, under SCHED_IDLE (``writer_idle``: a
+  waking loop never waits for it; it is never SCHED_FIFO, and off the loop's CPUs if the
+  loop is pinned). What stays in the loop's process is ``put`` and the shipper: ~0.45 µs
+  per record of GIL time (pickling ~0.25-0.35 µs in fast mode; the pipe writes release
+  the GIL). At real-time rates the shipper pickles ``ship_batch`` (32) records at a time
+  and writes each pickle at once, so one step holds the GIL for ~20-80 µs (a core that
+  idled runs it ~3× slower than a warm one); :attr:`RunStats.shipper_hold_max_us` says
+  what logging can add to one wake-up of the loop, and a step that ends before the
+  deadline is absorbed by :class:`~hil.clock.RealTimeClock`'s 200 µs spin. At lockstep
+  rates (over 1024 records at a wake-up) it ships everything in one pickle and one
+  write: there every GIL release would cost it a switch interval (5 ms).
 * **Plain tuples are the fast path.** A record should be a plain ``tuple`` of builtins
   (float, int, bool, str, bytes, None) in the channel's field order: pickling one costs
   ~0.25 µs, the writer's generated encoder takes it as it is, and the garbage collector
@@ -310,8 +313,9 @@ class RunLog:
             inherit from a real-time thread).
         writer_idle: run the writer under SCHED_IDLE (Linux; then ``writer_nice`` does not
             apply): it gets only CPU time nothing else wants, so a waking loop never waits
-            for it. In a lockstep run that keeps both cores busy it lags (and drains at
-            close) rather than slowing the loop.
+            for it. On a machine whose cores other processes keep busy it starves: it lags,
+            the queue fills, and close() waits long for the drain (the test suite under two
+            CPU hogs: 150 s instead of 12). Pass False there (nice ``writer_nice``).
         writer_cpus: the CPUs the writer may use; default those the calling thread is not
             pinned to (all, if it is not pinned).
         ship_batch: records per pickle when a shipper wake-up finds at most 1024 queued
