@@ -158,6 +158,8 @@ DBC_MEDIA_TYPE = "text/x-dbc"
 CLOSE_STALL_S = 30.0
 #: A shipper wake-up that finds more records queued than this is at lockstep rates.
 _REALTIME_MAX = 1024
+#: A pipe write that took longer than this (s) had to wait for the GIL: lockstep rates.
+_CONTENDED_S = 0.5e-3
 
 _COMPRESSION_NAMES = {CompressionType.ZSTD: "zstd", CompressionType.LZ4: "lz4",
                       CompressionType.NONE: ""}
@@ -265,11 +267,13 @@ class _PortablePickler(pickle.Pickler):
 
 
 def _dumps(count: int, obj: object) -> memoryview:
-    """The count header and the pickle of ``obj``, as one buffer for ``send_bytes``.
+    """One data-pipe message: the count header and the pickle of ``obj``.
 
     The pickler runs in fast mode (no memo): a third cheaper on batches of records, which
     hold no shared or self-referencing objects worth the memo (a self-referencing value
-    fails, and its record is then converted to plain values; see ``_portable``).
+    fails, and its record is then converted to plain values; see ``_portable``). Not
+    ``marshal``, though faster still: it turns anything with the buffer protocol, numpy
+    scalars included, into bytes without a word.
     """
     f = io.BytesIO()
     f.write(COUNT_HEADER.pack(count))
@@ -635,18 +639,25 @@ class RunLog:
             items = [pop() for _ in range(n)]
             # At real-time rates small pickles, each written at once: the write releases
             # the GIL, so one step holds it for ~ship_batch records. At lockstep rates one
-            # pickle and one write: there the loop thread wants the GIL back at once, and
-            # every release costs the shipper a switch interval (5 ms) to get it again.
+            # pickle and one write: there the loop thread takes the GIL at each release and
+            # the shipper waits a switch interval (5 ms) to get it back. A write that took
+            # long says so: the rest of the wake-up then goes in one pickle.
             step = self._ship_batch if n <= _REALTIME_MAX else n
-            for lo in range(0, n, step):
+            lo = 0
+            while lo < n:
                 if self._dead is not None:
                     self._count_lost(items[lo:])
                     break
-                self._send_items(items[lo:lo + step])
+                hi = min(n, lo + step)
+                if self._send_items(items[lo:hi]) > _CONTENDED_S:
+                    step = n
+                lo = hi
         if not self._closing and self._dead is None:
             self._cap = max(0, self._capacity - (self._shipped - self._counter(SLOT_CONSUMED)))
 
-    def _send_items(self, part: list[_Item]) -> None:
+    def _send_items(self, part: list[_Item]) -> float:
+        """Convert, pickle and write one batch; returns the seconds the write took
+        (including getting the GIL back)."""
         start = self._hold_start
         bad = False
         for i, item in enumerate(part):
@@ -659,7 +670,7 @@ class RunLog:
         if bad:  # records that could not be converted (counted as encode errors)
             part = [it for it in part if it[0] is None or type(it[2]) is tuple]
             if not part:
-                return
+                return 0.0
         try:
             buf = _dumps(len(part), ("batch", part))
         except Exception:  # some value cannot be pickled as it is: convert record by record
@@ -672,9 +683,10 @@ class RunLog:
         except OSError as e:
             self._writer_gone(f"the writer process is gone ({e.__class__.__name__})")
             self._count_lost(part)
-            return
+            return 0.0
         self._shipped += len(part)
-        self._hold_start = time.perf_counter()
+        self._hold_start = done = time.perf_counter()
+        return done - now
 
     def _codec(self, topic: str) -> ChannelCodec | None:
         # Only for ChannelCodec.values(): its encoders are never compiled in this process.
