@@ -123,6 +123,7 @@ from hil.runlog_writer import (
     COUNT_HEADER,
     SLOT_CHANNELS,
     SLOT_CONSUMED,
+    SLOT_FLUSHED,
     ParentCounts,
     RunStats,
     WriterConfig,
@@ -930,6 +931,10 @@ class RunLog:
                 result = dataclasses.replace(final, path=self.path, dropped=late)
             else:
                 error = gave_up or self._dead or "the writer process did not finish the file"
+                unflushed = self._shipped - self._counter(SLOT_FLUSHED)
+                if unflushed > 0:  # shipped, not in the file, counted nowhere else
+                    error += (f"; about {unflushed} records handed to it before were not "
+                              "flushed to the file")
                 _log.error("run log %s: %s", self.path, error)
                 result = self._snapshot(False, error)
             # End of file on its pipe ends a writer that never got the close message
