@@ -22,8 +22,9 @@ Why it is shaped like this:
   loop is pinned). What stays in the loop's process is ``put`` and the shipper: ~0.45 µs
   per record of GIL time (pickling ~0.25-0.35 µs in fast mode; the pipe writes release
   the GIL). At real-time rates the shipper pickles ``ship_batch`` (32) records at a time
-  and writes each pickle at once, so one step holds the GIL for ~20-80 µs (a core that
-  idled runs it ~3× slower than a warm one); :attr:`RunStats.shipper_hold_max_us` says
+  and writes each pickle at once, so one step holds the GIL for ~25 µs (median; p90
+  ~80-100 µs: a core that idled runs it ~3× slower than a warm one, and in a VM the
+  host's steal time counts too); :attr:`RunStats.shipper_hold_max_us` says
   what logging can add to one wake-up of the loop, and a step that ends before the
   deadline is absorbed by :class:`~hil.clock.RealTimeClock`'s 200 µs spin. At lockstep
   rates (over 1024 records at a wake-up) it ships everything in one pickle and one
@@ -1069,13 +1070,14 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
             compression (not in ``quick``).
         ``bytes_per_msg_zstd`` (and ``_lz4``, ``_none``): file bytes per message.
         ``lockstep_us_per_cycle_base``, ``lockstep_us_per_cycle_logging``: a lockstep-like
-            loop (~40 µs of Python work a cycle) without and with logging its 10 records;
-            ``lockstep_log_us_per_cycle``: the difference, logging's share of the loop's
+            loop (~40 µs of Python work a cycle) without and with logging its 10 records,
+            medians of interleaved rounds of 5000 cycles;
+            ``lockstep_log_us_per_cycle``: the paired difference, logging's share of the loop's
             process (puts, the shipper's GIL time, the garbage collector's extra work);
             ``lockstep_log_us_per_cycle_plain``: the same with the Command handed over as
             a plain tuple (no NamedTuple stays GC-tracked in the queue);
             ``lockstep_close_drain_s``: how long close() then waited for the writer to
-            drain its backlog.
+            drain the round's backlog (5000 cycles).
         ``lateness_med_us``, ``lateness_p99_us``: wake lateness of a 1 kHz
             :class:`hil.clock.RealTimeClock` loop that logs the cycle's 10 records, pooled
             over interleaved rounds; ``lateness_base_med_us``, ``lateness_base_p99_us``:
@@ -1176,16 +1178,26 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
                 out["ship_us_per_record"] = st.shipper_cpu_us_per_record
                 out["writer_msgs_per_s"] = msgs / wall
 
-        n_lock = 5000 if quick else 40_000
-        base_us, _ = _lockstep(d, n_lock, None)
-        log_us, drain_s = _lockstep(d, n_lock, cycles)
+        # Interleaved rounds: the host's speed drifts by tens of % over seconds.
+        base_r: list[float] = []
+        log_r: list[float] = []
+        plain_r: list[float] = []
+        drain = []
         plain = [[(t, r if type(r) is tuple else tuple(r)) for t, r in c] for c in cycles]
-        plain_us, _ = _lockstep(d, n_lock, plain)
+        for _ in range(2 if quick else 8):
+            base_r.append(_lockstep(d, 5000, None)[0])
+            us, drain_s = _lockstep(d, 5000, cycles)
+            log_r.append(us)
+            drain.append(drain_s)
+            plain_r.append(_lockstep(d, 5000, plain)[0])
+        base_us = statistics.median(base_r)
         out["lockstep_us_per_cycle_base"] = base_us
-        out["lockstep_us_per_cycle_logging"] = log_us
-        out["lockstep_log_us_per_cycle"] = log_us - base_us
-        out["lockstep_log_us_per_cycle_plain"] = plain_us - base_us
-        out["lockstep_close_drain_s"] = drain_s
+        out["lockstep_us_per_cycle_logging"] = statistics.median(log_r)
+        out["lockstep_log_us_per_cycle"] = statistics.median(
+            [b - a for a, b in zip(base_r, log_r, strict=True)])
+        out["lockstep_log_us_per_cycle_plain"] = statistics.median(
+            [b - a for a, b in zip(base_r, plain_r, strict=True)])
+        out["lockstep_close_drain_s"] = statistics.median(drain)
         out.update(_lateness_ab(d, 2 if quick else 8, 0.5 if quick else 1.0, cycles))
     return out
 
