@@ -114,8 +114,130 @@ def bench_paper(quick: bool) -> list[BenchResult]:
     return [_summary("hil paper (all scenarios, controllers, figures)", samples, 10.0, 1, "s")]
 
 
+def bench_codecs(quick: bool) -> list[BenchResult]:
+    """drivers' hand codecs: every encode and decode (target <= 3 µs each)."""
+    from drivers.bench import codec_timings
+
+    t = codec_timings(batch=500 if quick else 2000, repeats=5 if quick else 15)
+    return [BenchResult(f"codec {k}", "us", v, v, 3.0, 0, 0) for k, v in t.items()]
+
+
+def bench_rig(quick: bool) -> list[BenchResult]:
+    """The virtual rig's work per period and a bare lockstep exchange over the bus."""
+    from virtual_rig.bench import exchange_timings, rig_timings
+
+    r = rig_timings(batches=8 if quick else 30)
+    e = exchange_timings(cycles=500 if quick else 3000, repeats=3 if quick else 7)
+    out = [
+        BenchResult("rig work per 1 ms period (off the stops)", "us", r["rig_period"],
+                    r["rig_period"], 20.0, 0, 0),
+        BenchResult("  of which physics (RK4 sub-steps)", "us", r["physics_only"],
+                    r["physics_only"], None, 0, 0),
+        BenchResult("bare lockstep exchange SYNC→ENCODER→CURRENT_CMD", "us",
+                    e["cycle_us"], e["cycle_us"], 50.0, 0, 0),
+        BenchResult("  = cycles/s (target >= 20000)", "/s", e["cycles_per_s"],
+                    e["cycles_per_s"], None, 0, 0),
+        BenchResult("  of which python-can virtual bus alone (3 sends, recvs)", "us",
+                    e["bus_only_cycle_us"], e["bus_only_cycle_us"], None, 0, 0),
+        BenchResult("  one VirtualBus.send (its deepcopy inside)", "us", e["bus_send_us"],
+                    e["bus_send_us"], None, 0, 0),
+    ]
+    return out
+
+
+def _session(profile: str, clock: str, log_dir: str | None) -> Any:
+    from hil import app
+    from hil.config import load_config
+
+    o: dict[str, dict[str, Any]] = {
+        "run": {"clock": clock, "duration": 0.0},
+        "bus": {"channel": f"bench-{os.getpid()}-{time.monotonic_ns()}", "ignore_config": True},
+        "log": {"enabled": log_dir is not None, "dir": log_dir or "runs"},
+    }
+    return app.build(load_config(profile, o))
+
+
+def bench_full_stack(quick: bool) -> list[BenchResult]:
+    """Lockstep full stack (bus, codecs, rig, controller, supervisor, logging hand-off),
+    end to end, with the per-stage costs measured alone beside it."""
+    from hil import app
+    from hil.supervisor import Observation, Supervisor, SupervisorConfig
+
+    seconds = 3.0 if quick else 10.0
+    with tempfile.TemporaryDirectory() as tmp:
+        s = _session("sim", "lockstep", tmp)
+        stats = app.run(s, duration=seconds)
+    out = [BenchResult("lockstep full stack, logging every channel", "/s",
+                       stats.cycles_per_s, stats.cycles_per_s, None, stats.cycles, 1),
+           BenchResult("  = µs per cycle (target <= 50, i.e. >= 20000 cycles/s)", "us",
+                       1e6 / stats.cycles_per_s, 1e6 / stats.cycles_per_s, 50.0, 0, 0),
+           BenchResult("  phase read (SYNC, rig service, ENCODER)", "us", stats.read_p50_us,
+                       stats.read_p50_us, None, 0, 0),
+           BenchResult("  phase compute (convert, control, supervise, limit)", "us",
+                       stats.compute_p50_us, stats.compute_p50_us, None, 0, 0),
+           BenchResult("  phase write (CURRENT_CMD) and log hand-off", "us",
+                       stats.write_p50_us, stats.write_p50_us, None, 0, 0)]
+    # the supervisor alone, on a running pendulum's observations
+    sup = Supervisor(SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
+                                      ramp_time=0.01, capture_window=0.3))
+    obs = [Observation(k * 1e-3, True, 0, 0.01, 0.0, 0.0, 0.0, 0, False, True, k > 50,
+                       False, None, True) for k in range(2000)]
+    for o in obs[:200]:
+        sup.step(o)
+
+    def run_sup() -> None:
+        for o in obs[200:]:
+            sup.step(o)
+
+    samples = time_batches(run_sup, len(obs) - 200, 5 if quick else 15)
+    out.append(_summary("  supervisor.step alone", samples, None, len(obs) - 200))
+    return out
+
+
+def bench_realtime(quick: bool) -> list[BenchResult]:
+    """``hil sim`` in real time at 1 kHz, logging, for 30 s (3 s quick)."""
+    from hil import app
+
+    seconds = 3.0 if quick else 30.0
+    with tempfile.TemporaryDirectory() as tmp:
+        s = _session("sim", "realtime", tmp)
+        st = app.run(s, duration=seconds)
+    ov = 100.0 * st.overruns / max(1, st.cycles)
+    return [
+        BenchResult(f"real time 1 kHz, {seconds:g} s: wake jitter p50", "us", st.jitter_p50_us,
+                    st.jitter_p50_us, None, st.cycles, 1),
+        BenchResult("  wake jitter p99 (max beside)", "us", st.jitter_p99_us,
+                    st.jitter_max_us, 100.0, 0, 0),
+        BenchResult("  ENCODER received → CURRENT_CMD sent p50", "us", st.enc_to_cmd_p50_us,
+                    st.enc_to_cmd_p50_us, None, 0, 0),
+        BenchResult("  ENCODER received → CURRENT_CMD sent p99 (max beside)", "us",
+                    st.enc_to_cmd_p99_us, st.enc_to_cmd_max_us, 100.0, 0, 0),
+        BenchResult("  overruns, % of cycles", "%", ov, ov, 0.1, 0, 0),
+        BenchResult("  period mean (std beside)", "us", st.period_mean_us, st.period_std_us,
+                    None, 0, 0),
+    ]
+
+
+def bench_logging(quick: bool) -> list[BenchResult]:
+    """The run log's costs on the loop's process and in its writer process."""
+    from hil.runlog import bench_handoff
+
+    r = bench_handoff(quick=True) if quick else bench_handoff()
+    keys = [("put_us", "log put (control thread)"),
+            ("ship_us_per_record", "log shipper per record (loop's process)"),
+            ("writer_us_per_msg", "log writer process per message"),
+            ("writer_msgs_per_s", "log writer sustained messages/s")]
+    return [BenchResult(label, "/s" if k.endswith("per_s") else "us", r[k], r[k], None, 0, 0)
+            for k, label in keys if k in r]
+
+
 BENCHES: dict[str, Callable[[bool], list[BenchResult]]] = {
     "controller": bench_controllers,
+    "codecs": bench_codecs,
+    "rig": bench_rig,
+    "logging": bench_logging,
+    "full_stack": bench_full_stack,
+    "realtime": bench_realtime,
     "paper": bench_paper,
 }
 
@@ -130,10 +252,15 @@ def machine() -> dict[str, Any]:
     }
 
 
-def main(as_json: bool = False, quick: bool = False) -> int:
-    """Run every benchmark and print a table (or JSON). Exit status 0 either way:
-    targets are reported, not enforced, because the machine is shared and noisy."""
-    results = [r for fn in BENCHES.values() for r in fn(quick)]
+def main(as_json: bool = False, quick: bool = False, only: list[str] | None = None) -> int:
+    """Run the benchmarks (all, or ``only`` those named) and print a table (or JSON).
+    Exit status 0 either way: targets are reported, not enforced, because the machine is
+    shared and noisy."""
+    names = only or list(BENCHES)
+    unknown = [n for n in names if n not in BENCHES]
+    if unknown:
+        raise ValueError(f"unknown benchmark(s) {unknown}; choose from {', '.join(BENCHES)}")
+    results = [r for n in names for r in BENCHES[n](quick)]
     if as_json:
         doc = {
             "machine": machine(),
@@ -145,10 +272,10 @@ def main(as_json: bool = False, quick: bool = False) -> int:
     m = machine()
     print(f"hil bench on {m['processor']}, {m['cpus']} CPUs, Python {m['python']}"
           + (" (quick)" if quick else ""))
-    print(f"  {'benchmark':<50} {'median':>10} {'p90':>10} {'target':>10}  ")
+    print(f"  {'benchmark':<62} {'median':>12} {'p90/max':>12} {'target':>10}  ")
     for r in results:
         tgt = f"<= {r.target:g}" if r.target is not None else "-"
         verdict = {True: "ok", False: "MISSED", None: ""}[r.ok]
-        print(f"  {r.name:<50} {r.median:8.2f}{r.unit:>2} {r.p90:8.2f}{r.unit:>2}"
+        print(f"  {r.name:<62} {r.median:10.2f}{r.unit:>2} {r.p90:10.2f}{r.unit:>2}"
               f" {tgt:>10}  {verdict}")
     return 0

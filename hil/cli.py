@@ -36,7 +36,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from hil.bench import main
 
-    return main(as_json=bool(args.json), quick=bool(args.quick))
+    return main(as_json=bool(args.json), quick=bool(args.quick), only=args.only)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     pb = sub.add_parser("bench", help="benchmarks: per-update timings of each component")
     pb.add_argument("--json", action="store_true", help="print machine-readable results")
     pb.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
+    pb.add_argument("--only", action="append", metavar="NAME",
+                    help="run only this benchmark (repeatable): controller, codecs, rig,"
+                         " logging, full_stack, realtime, paper")
     pb.set_defaults(func=_cmd_bench)
     return p
 

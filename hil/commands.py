@@ -182,9 +182,9 @@ def _operator_keys(session: Session, stream: TextIO, out: TextIO) -> threading.T
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``hil run``: the physical rig (or any rig on the bus), interactive arming."""
-    extra: dict[str, dict[str, Any]] = {"run": {"target": "external", "clock": "realtime"}}
-    if args.auto_arm:
-        extra["supervisor"] = {"auto_arm": True}
+    # interactive arming unless asked otherwise, whatever the profile says
+    extra: dict[str, dict[str, Any]] = {"run": {"target": "external", "clock": "realtime"},
+                                        "supervisor": {"auto_arm": bool(args.auto_arm)}}
     cfg = _load(args, **extra)
     out = sys.stderr
     out.write(f"hil run: profile {cfg.run.profile} on {cfg.bus.interface} {cfg.bus.channel},"

@@ -72,7 +72,8 @@ def relaxed_profile(tmp_path: Path) -> Path:
     """rig-sim for the VM: under user-mode Linux every system call (the clock read
     included: there is no vDSO) costs tens of µs and both processes share one CPU, so the
     loop runs at 100 Hz (10 ms, with 8 ms to wait for each answer; the controller
-    balances the rig at that rate too) and overrun and staleness trips are out of reach. On a real Linux host with vcan the shipped profile runs at 1 kHz."""
+    balances the rig at that rate too) and overrun and staleness trips are out of reach.
+    On a real Linux host with vcan the shipped profile runs at 1 kHz."""
     text = re.sub(r"(?m)^(overrun_(streak|window_max)|period) = .*$", "",
                   profile_path("rig-sim").read_text())
     text = re.sub(r"(?m)^stale_periods = .*$", "", text)
@@ -182,9 +183,8 @@ def test_a_killed_host_is_caught_by_the_drive_watchdog(tmp_path: Path) -> None:
     assert cmds, "the host never commanded"
     last_cmd = cmds[-1].timestamp
     trips = [m for m in frames if m.arbitration_id == ESTOP_DRIVE_ID and m.timestamp > last_cmd]
-    assert trips, ("the drive never tripped after the host died; frames after the last"
-                   f" command: {[decode_drive_status(m.data) for m in frames if m.timestamp > last_cmd][:5]}"
-                   f" last commands {[m.data.hex() for m in cmds[-5:]]}")
+    later = [decode_drive_status(m.data) for m in frames if m.timestamp > last_cmd]
+    assert trips, f"the drive never tripped after the host died; it reported {later[:5]}"
     est = decode_estop(trips[0].data)
     assert est is not None and est.reason == int(EstopReason.WATCHDOG)
     timeout = 10 * PERIOD  # the rig profile's watchdog: 10 periods

@@ -1,0 +1,132 @@
+"""``hil run``, ``hil check`` and ``hil sim`` from the command line, in this process, with
+a virtual rig on a background thread as the "external" rig on the same virtual bus."""
+
+from __future__ import annotations
+
+import io
+import itertools
+import math
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.cli import main
+from hil.config import profile_path
+from hil.runread import read_run
+from virtual_rig.disturbance import PaperScenario
+from virtual_rig.rig import VirtualRig
+
+_channels = itertools.count()
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"test-cli-{next(_channels)}"
+
+
+@pytest.fixture
+def rig(channel: str) -> Iterator[VirtualRig]:
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    r = VirtualRig(bus, "rig", clock="realtime", initial=(math.radians(3.0), 0.0, 0.0, 0.0),
+                   scenario=PaperScenario.scenario_1(), own_bus=True, hold=True)
+    r.start()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+@pytest.fixture
+def profile(tmp_path: Path) -> Path:
+    """rig-sim with room for a rig on a thread of this process (the GIL hand-over to it
+    takes a few hundred µs on a loaded machine): a 0.9 ms answer window, and overrun and
+    staleness trips out of reach (this is about the commands, not timing)."""
+    text = re.sub(r"(?m)^(overrun_(streak|window_max)|stale_periods) = .*$", "",
+                  profile_path("rig-sim").read_text())
+    text = text.replace("[supervisor]\n", "[supervisor]\noverrun_streak = 100000\n"
+                        "overrun_window_max = 1000\nstale_periods = 50\n")
+    text = text.replace("[run]\n", "[run]\nread_timeout = 0.0009\n")
+    p = tmp_path / "rig-sim-thread.toml"
+    p.write_text(text)
+    return p
+
+
+def test_hil_check_passes_and_never_enables(rig: VirtualRig, channel: str, profile: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    status = main(["check", "--profile", str(profile), "--interface", "virtual", "--channel",
+                   channel, "--ignore-can-config", "--external", "--timeout", "10"])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert "all checks passed" in out
+    assert rig.drive.commands > 0  # it talked to the drive (watchdog fed)...
+    assert rig.released_at is None  # ...but never pushed: the pole is still held
+
+
+def test_hil_check_fails_clearly_without_a_rig(channel: str, profile: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    status = main(["check", "--profile", str(profile), "--interface", "virtual", "--channel",
+                   channel, "--ignore-can-config", "--external", "--timeout", "0.5"])
+    out = capsys.readouterr().out
+    assert status == 1
+    assert "FAILED, waiting for the encoder to answer every SYNC" in out
+
+
+def test_hil_run_arms_on_the_operator_key_and_balances(
+    rig: VirtualRig, channel: str, profile: Path, tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setattr("sys.stdin", io.StringIO("a\n"))
+    log = tmp_path / "run.mcap"
+    status = main(["run", "--profile", str(profile), "--interface", "virtual", "--channel",
+                   channel, "--ignore-can-config", "--duration", "4", "--log", str(log)])
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    assert "press a + Enter to arm" in captured.err
+    assert "RUNNING" in captured.err and "STOPPED: controlled stop" in captured.err
+    assert rig.released_at is not None
+    assert abs(rig.truth().theta) < math.radians(10)
+    data = read_run(log)
+    assert [m["state"] for _, m in data.channels["/supervisor/state"]][-1] == "STOPPED"
+    assert "/truth/state" not in data.channels  # an external rig's truth is not ours
+
+
+def test_hil_run_without_the_key_never_arms(
+    rig: VirtualRig, channel: str, profile: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    status = main(["run", "--profile", str(profile), "--interface", "virtual", "--channel",
+                   channel, "--ignore-can-config", "--duration", "1.5", "--no-log"])
+    err = capsys.readouterr().err
+    assert status == 0
+    assert "ARMING" not in err and "checks passed; waiting for the operator" in err
+    assert rig.released_at is None
+
+
+def test_bad_profile_is_one_clear_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--profile", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "hil sim: error: unknown profile 'nope'" in err
+
+
+def test_hil_sim_lockstep_prints_the_summary_and_log_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    log = tmp_path / "sim.mcap"
+    status = main(["sim", "--lockstep", "--duration", "2", "--ignore-can-config",
+                   "--channel", f"test-cli-sim-{next(_channels)}", "--log", str(log)])
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    assert "Run summary" in captured.out and str(log) in captured.out
+    assert "RUNNING" in captured.err
+    data = read_run(log)
+    assert not data.truncated
+    for topic in ("/can/rx", "/can/tx", "/measurement", "/controller", "/command",
+                  "/supervisor/state", "/supervisor/log", "/timing", "/truth/state",
+                  "/truth/disturbance"):
+        assert data.channels.get(topic), topic
+    assert {a for a in data.attachments} >= {"sim.toml", "pendulum_rig.dbc"}
+    assert {"versions", "parameters", "stats"} <= set(data.metadata)
