@@ -215,9 +215,11 @@ def run(session: Session, duration: float | None = None,
     stats: LoopStats | None = None
     if session.bridge.clock.realtime:
         session.knobs = apply_knobs(rt.sched_fifo_priority, rt.cpu_affinity, rt.mlockall,
-                                    rt.switch_interval, rt.timer_slack_ns)
-        if session.log is not None:
-            session.log.add_metadata("realtime_knobs", session.knobs.results)
+                                    rt.switch_interval, rt.timer_slack_ns, rt.gc_freeze)
+    else:
+        session.knobs = apply_knobs(gc_freeze=rt.gc_freeze)
+    if session.log is not None:
+        session.log.add_metadata("realtime_knobs", session.knobs.results)
     try:
         with stop_on_signals(session.bridge.stop_event):
             stats = session.bridge.run(cfg.run.duration if duration is None else duration,

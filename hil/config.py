@@ -205,6 +205,9 @@ class RealtimeSection:
             OS sleep overshoots by up to a few hundred µs on a busy VM).
         timer_slack_ns: the process's timer slack (PR_SET_TIMERSLACK), ns; 0 = leave it
             (the Linux default of 50 µs makes every sleep that much later).
+        gc_freeze: collect and freeze what exists before the loop, and pause the cyclic
+            garbage collector while it runs (the loop makes no reference cycles; a full
+            collection can stall a cycle for milliseconds).
     """
 
     sched_fifo_priority: int = 0
@@ -213,6 +216,7 @@ class RealtimeSection:
     switch_interval: float = 0.0005
     spin: float = 0.0004
     timer_slack_ns: int = 1
+    gc_freeze: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.sched_fifo_priority <= 99:

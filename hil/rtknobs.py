@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import gc
 import os
 import sys
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ class KnobReport:
     _old_sched: tuple[int, int] | None = None
     _libc: ctypes.CDLL | None = None
     _old_slack: int | None = None
+    _gc_was_enabled: bool | None = None
     _libc_slack: ctypes.CDLL | None = None
 
     def restore(self) -> None:
@@ -44,6 +46,11 @@ class KnobReport:
         if self._libc is not None:
             self._libc.munlockall()
             self._libc = None
+        if self._gc_was_enabled is not None:
+            gc.unfreeze()
+            if self._gc_was_enabled:
+                gc.enable()
+            self._gc_was_enabled = None
         if self._libc_slack is not None and self._old_slack is not None:
             self._libc_slack.prctl(_PR_SET_TIMERSLACK, self._old_slack, 0, 0, 0)
             self._libc_slack = None
@@ -55,6 +62,7 @@ def apply_knobs(
     mlockall: bool = False,
     switch_interval: float | None = None,
     timer_slack_ns: int = 0,
+    gc_freeze: bool = False,
 ) -> KnobReport:
     """Apply the requested knobs; never raises for a refused one.
 
@@ -64,8 +72,16 @@ def apply_knobs(
         mlockall: lock all current and future pages.
         switch_interval: the GIL switch interval to use during the run, s, or None.
         timer_slack_ns: the thread's timer slack (``prctl(PR_SET_TIMERSLACK)``), ns, or 0.
+        gc_freeze: collect, freeze the survivors and disable the cyclic collector until
+            :meth:`KnobReport.restore`.
     """
     rep = KnobReport()
+    if gc_freeze:
+        gc.collect()
+        gc.freeze()
+        rep._gc_was_enabled = gc.isenabled()
+        gc.disable()
+        rep.results["gc"] = f"frozen {gc.get_freeze_count()} objects; collector paused"
     if timer_slack_ns:
         try:
             libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)

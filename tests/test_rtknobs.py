@@ -50,3 +50,17 @@ def test_timer_slack_is_applied_and_restored() -> None:
     finally:
         rep.restore()
     assert libc.prctl(30, 0, 0, 0, 0) == before
+
+
+def test_gc_freeze_pauses_the_collector_and_restores_it() -> None:
+    import gc
+
+    assert gc.isenabled()
+    rep = apply_knobs(gc_freeze=True)
+    try:
+        assert not gc.isenabled()
+        assert gc.get_freeze_count() > 0
+        assert rep.results["gc"].startswith("frozen")
+    finally:
+        rep.restore()
+    assert gc.isenabled() and gc.get_freeze_count() == 0
