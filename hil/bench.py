@@ -213,8 +213,8 @@ def bench_realtime(quick: bool) -> list[BenchResult]:
         BenchResult("  ENCODER received → CURRENT_CMD sent p99 (max beside)", "us",
                     st.enc_to_cmd_p99_us, st.enc_to_cmd_max_us, 100.0, 0, 0),
         BenchResult("  overruns, % of cycles", "%", ov, ov, 0.1, 0, 0),
-        BenchResult("  period mean (std beside)", "us", st.period_mean_us, st.period_std_us,
-                    None, 0, 0),
+        BenchResult("  period mean", "us", st.period_mean_us, st.period_mean_us, None, 0, 0),
+        BenchResult("  period std", "us", st.period_std_us, st.period_std_us, None, 0, 0),
     ]
 
 
