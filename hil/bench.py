@@ -128,21 +128,61 @@ def bench_rig(quick: bool) -> list[BenchResult]:
 
     r = rig_timings(batches=8 if quick else 30)
     e = exchange_timings(cycles=500 if quick else 3000, repeats=3 if quick else 7)
+    bare = sorted(bare_exchange(500 if quick else 3000) for _ in range(3 if quick else 7))
+    bare_us = statistics.median(bare)
     out = [
+        BenchResult("bare exchange SYNC→ENCODER→CURRENT_CMD, codecs, no physics", "us",
+                    bare_us, bare[-1], 50.0, 0, 0),
+        BenchResult("  = cycles/s (target >= 20000)", "/s", 1e6 / bare_us, 1e6 / bare[-1],
+                    None, 0, 0),
         BenchResult("rig work per 1 ms period (off the stops)", "us", r["rig_period"],
                     r["rig_period"], 20.0, 0, 0),
         BenchResult("  of which physics (RK4 sub-steps)", "us", r["physics_only"],
                     r["physics_only"], None, 0, 0),
-        BenchResult("bare lockstep exchange SYNC→ENCODER→CURRENT_CMD", "us",
-                    e["cycle_us"], e["cycle_us"], 50.0, 0, 0),
-        BenchResult("  = cycles/s (target >= 20000)", "/s", e["cycles_per_s"],
-                    e["cycles_per_s"], None, 0, 0),
+        BenchResult("lockstep exchange with the rig's whole work (physics too)", "us",
+                    e["cycle_us"], e["cycle_us"], None, 0, 0),
+        BenchResult("  = cycles/s", "/s", e["cycles_per_s"], e["cycles_per_s"], None, 0, 0),
         BenchResult("  of which python-can virtual bus alone (3 sends, recvs)", "us",
                     e["bus_only_cycle_us"], e["bus_only_cycle_us"], None, 0, 0),
         BenchResult("  one VirtualBus.send (its deepcopy inside)", "us", e["bus_send_us"],
                     e["bus_send_us"], None, 0, 0),
     ]
     return out
+
+
+def bare_exchange(cycles: int) -> float:
+    """µs per cycle of the bare protocol exchange over python-can's virtual bus: the host
+    encodes and sends SYNC; a responder (the sensor and drive nodes' protocol work, no
+    physics) receives and judges it, encodes and sends ENCODER; the host receives and
+    judges that, encodes and sends CURRENT_CMD; the responder receives and judges it."""
+    import can
+
+    from drivers.frames import FrameReceiver, FrameTransmitter
+
+    ch = f"bench-bare-{os.getpid()}-{time.monotonic_ns()}"
+    host = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+    node = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+    try:
+        htx, hrx = FrameTransmitter(), FrameReceiver(["ENCODER"])
+        ntx, nrx = FrameTransmitter(), FrameReceiver(["SYNC", "CURRENT_CMD"])
+        t0 = time.perf_counter_ns()
+        for k in range(cycles):
+            host.send(htx.sync(k & 0xFF))
+            msg = node.recv(0)
+            assert msg is not None
+            nrx.receive(msg)
+            node.send(ntx.encoder(0, k & 0xFF, 1234, -5678)[0])
+            msg = host.recv(0)
+            assert msg is not None
+            hrx.receive(msg)
+            host.send(htx.current_cmd(True, False, False, 100)[0])
+            msg = node.recv(0)
+            assert msg is not None
+            nrx.receive(msg)
+        return (time.perf_counter_ns() - t0) / cycles / 1000.0
+    finally:
+        host.shutdown()
+        node.shutdown()
 
 
 def _session(profile: str, clock: str, log_dir: str | None) -> Any:
