@@ -7,6 +7,7 @@ clock, the controller, the drive adapter, the supervisor, the limiter and the ru
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
@@ -28,12 +29,15 @@ from drivers.rig_drive import PROTOCOL_CURRENT_LIMIT_A, RigDriveAdapter
 from hil.clock import Clock, LockstepClock, RealTimeClock
 from hil.config import Config
 from hil.limits import CommandLimiter
-from hil.loop import Bridge, LoopStats, TxTap
+from hil.loop import Bridge, BusLike, LoopStats, Peer, Recorder, TruthSource, TxTap
 from hil.rtknobs import KnobReport, apply_knobs
 from hil.supervisor import Event, Supervisor
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults import load_schedule
 from virtual_rig.rig import VirtualRig
+
+#: The run log's attachment holding the effective configuration as JSON.
+EFFECTIVE_CONFIG = "effective-config.json"
 
 
 class HilError(RuntimeError):
@@ -82,6 +86,10 @@ class Session:
         if self.rig is not None:
             self.rig.stop()
         if self.log is not None:
+            # exact, so that a replay recomputes every deadline bit for bit
+            self.log.add_metadata("loop_clock", {"t0_s": repr(self.bridge.t0),
+                                                 "period_s": repr(self.bridge.period),
+                                                 "clock": self.bridge.clock.name})
             meta: dict[str, object] = dict(stats.as_flat()) if stats is not None else {}
             if self.knobs is not None:
                 meta.update({f"knob.{k}": v for k, v in self.knobs.results.items()})
@@ -104,6 +112,30 @@ def _truth_source(rig: VirtualRig) -> Callable[[], tuple[tuple[float, ...], tupl
         return (s.theta, s.omega, s.x, s.v, s.force), (s.n1, s.n2, nan, nan)
 
     return truth
+
+
+def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None = None,
+                peer: Peer | None = None, truth: TruthSource | None = None) -> Bridge:
+    """The bridge of a configuration on a bus and a clock: controller, drive adapter,
+    supervisor and limiter as the configuration says (``hil replay`` builds the same)."""
+    if cfg.calibration is None:
+        raise HilError(f"{cfg.source}: no [calibration] section; the bridge needs counts ↔ SI")
+    period = cfg.run.period
+    c = cfg.controller
+    plant = CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g)
+    controller = make_controller(c.name, plant, period, c.velocity,
+                                 td_gains=TanhGains(R=c.td_R))
+    health = LinkHealth()
+    limit = min(cfg.supervisor.current_limit, PROTOCOL_CURRENT_LIMIT_A)
+
+    def drive_factory(tap: TxTap) -> RigDriveAdapter:
+        return RigDriveAdapter(tap, current_limit_A=limit,  # type: ignore[arg-type]
+                               clock=clock.now, health=health)
+
+    return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
+                  Supervisor(cfg.supervisor), CommandLimiter(cfg.limits.slew_rate, period),
+                  log=log, peer=peer, truth=truth, health=health,
+                  read_timeout=cfg.run.read_timeout or None)
 
 
 def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | None = None,
@@ -143,17 +175,6 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
                              initial=(math.radians(cfg.rig.theta0_deg), 0.0, cfg.rig.x0, 0.0),
                              scenario=scenario, own_bus=True, hold=cfg.rig.hold_until_driven)
             closers.append(rig.close)
-        c = cfg.controller
-        plant = CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g)
-        controller = make_controller(c.name, plant, period, c.velocity,
-                                     td_gains=TanhGains(R=c.td_R))
-        health = LinkHealth()
-        limit = min(cfg.supervisor.current_limit, PROTOCOL_CURRENT_LIMIT_A)
-
-        def drive_factory(tap: TxTap) -> RigDriveAdapter:
-            return RigDriveAdapter(tap, current_limit_A=limit,  # type: ignore[arg-type]
-                                   clock=clock.now, health=health)
-
         if cfg.log.enabled:
             from hil.runlog import RunLog
 
@@ -161,16 +182,17 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
             source = Path(cfg.source)
             log = RunLog(path, profile=cfg.run.profile, directory=cfg.log.dir,
                          config=source if source.is_file() else None, dbc=dbc_path(),
-                         parameters={"controller": c.name, "clock": clock_name,
+                         parameters={"controller": cfg.controller.name, "clock": clock_name,
                                      "rig": cfg.rig.profile if use_rig else "external",
                                      "interface": cfg.bus.interface, "channel": cfg.bus.channel,
                                      "period_s": period},
                          now_ns=lambda: int(clock.now() * 1e9))
-        bridge = Bridge(bus, clock, controller, cfg.calibration, drive_factory,
-                        Supervisor(cfg.supervisor), CommandLimiter(cfg.limits.slew_rate, period),
-                        log=log, peer=rig,
-                        truth=_truth_source(rig) if rig is not None else None, health=health,
-                        read_timeout=cfg.run.read_timeout or None)
+            # the file as written, above; the effective config (CLI overrides included)
+            # here, so that `hil replay` rebuilds exactly what ran
+            log.attach(EFFECTIVE_CONFIG, json.dumps(cfg.to_mapping(), indent=1).encode(),
+                       "application/json")
+        bridge = make_bridge(cfg, bus, clock, log=log, peer=rig,
+                             truth=_truth_source(rig) if rig is not None else None)
     except BaseException:
         if log is not None:
             log.close()

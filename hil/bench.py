@@ -133,7 +133,7 @@ def bench_rig(quick: bool) -> list[BenchResult]:
     out = [
         BenchResult("bare exchange SYNC→ENCODER→CURRENT_CMD, codecs, no physics", "us",
                     bare_us, bare[-1], 50.0, 0, 0),
-        BenchResult("  = cycles/s (target >= 20000)", "/s", 1e6 / bare_us, 1e6 / bare[-1],
+        BenchResult("  = cycles/s (target >= 20000)", "/s", 1e6 / bare_us, 1e6 / bare_us,
                     None, 0, 0),
         BenchResult("rig work per 1 ms period (off the stops)", "us", r["rig_period"],
                     r["rig_period"], 20.0, 0, 0),

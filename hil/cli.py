@@ -33,6 +33,12 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from hil.replay import main
+
+    return main(args.run, as_json=bool(args.json))
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from hil.bench import main
 
@@ -97,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     prg = sub.add_parser("rig", help="a standalone virtual rig on a bus"
                          " (arguments as python -m virtual_rig --help)", add_help=False)
     prg.set_defaults(func=None)
+
+    prp = sub.add_parser("replay", help="feed a run's received frames through a fresh"
+                         " controller and supervisor; compare the commands")
+    prp.add_argument("run", metavar="RUN.mcap", help="a run log written by the bridge")
+    prp.add_argument("--json", action="store_true", help="print machine-readable results")
+    prp.set_defaults(func=_cmd_replay)
 
     pb = sub.add_parser("bench", help="benchmarks: per-update timings of each component")
     pb.add_argument("--json", action="store_true", help="print machine-readable results")

@@ -76,6 +76,11 @@ class Clock(ABC):
         """Scheduled start of cycle k, s."""
         return self._t0 + k * self.period
 
+    def overran(self, tick: Tick) -> bool:
+        """Whether the cycle of ``tick`` overran, asked when its work is done: periods were
+        skipped before it (and, in real time, it ended after the next deadline)."""
+        return tick.missed > 0
+
 
 class LockstepClock(Clock):
     """Virtual time: tick k is at ``k·period`` and ``wait`` never blocks."""
@@ -133,6 +138,10 @@ class RealTimeClock(Clock):
     def now(self) -> float:
         """Monotonic time, s."""
         return self._now()
+
+    def overran(self, tick: Tick) -> bool:
+        """Periods were skipped before this cycle, or it is past the next deadline now."""
+        return tick.missed > 0 or self._now() > tick.deadline + self.period
 
     def wait(self) -> Tick:
         """Sleep, then spin, until the next deadline; skip periods that are already past."""

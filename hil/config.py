@@ -18,7 +18,7 @@ import tomllib
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -248,6 +248,17 @@ class Config:
     #: where it came from, and its text (for the log's attachment)
     source: str = "<defaults>"
     text: str = ""
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Every section and key as plain TOML/JSON values: the effective configuration,
+        CLI overrides included; :func:`from_mapping` of it gives this config back."""
+        out: dict[str, Any] = {}
+        for name in _SECTIONS:
+            section = asdict(getattr(self, name))
+            out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in section.items()}
+        if self.calibration is not None:
+            out["calibration"] = asdict(self.calibration)
+        return out
 
 
 _SECTIONS: dict[str, type] = {

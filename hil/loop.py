@@ -46,8 +46,23 @@ from hil.clock import Clock
 from hil.limits import CommandLimiter
 from hil.supervisor import Decision, Event, Observation, State, Supervisor, Trip
 
+#: How an operator command is written to ``/supervisor/log`` (replay reads it back).
+OPERATOR_PREFIX = "operator: "
+
 #: The host's receive path listens to these (DRIVE_STATUS goes to the drive adapter).
 HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
+
+
+class BusLike(Protocol):
+    """What the loop needs of a bus: python-can's ``send`` and ``recv``."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send one frame."""
+        ...
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next received frame, or None after ``timeout`` s."""
+        ...
 
 
 class Peer(Protocol):
@@ -76,7 +91,7 @@ class TxTap:
 
     __slots__ = ("_bus", "on_tx")
 
-    def __init__(self, bus: can.BusABC) -> None:
+    def __init__(self, bus: BusLike) -> None:
         self._bus = bus
         self.on_tx: Callable[[can.Message], None] | None = None
 
@@ -159,7 +174,7 @@ class Bridge:
 
     def __init__(
         self,
-        bus: can.BusABC,
+        bus: BusLike,
         clock: Clock,
         controller: ControllerBase,
         calibration: RigCalibration,
@@ -203,13 +218,19 @@ class Bridge:
         self._bits = 0
         self._drive_mode_enabled = False
         self._t_ns0 = 0
+        self._t_ns_cycle = 0
         self._k_last = -1
+        #: the clock's time origin of the last run, s (deadline of cycle k = t0 + k·period)
+        self.t0 = 0.0
 
     # -- logging helpers ----------------------------------------------------------------
     def _log_tx(self, msg: can.Message) -> None:
         self._bits += frame_bits(len(msg.data))
         if self.log is not None:
-            self.log.put("/can/tx", self._now_ns(), _frame_tuple(msg))
+            # logged at its cycle's time (as /can/rx), with the send time in ``timestamp``
+            rec = (self.clock.now(), msg.arbitration_id, msg.is_extended_id, msg.dlc,
+                   bytes(msg.data), msg.is_error_frame, msg.is_remote_frame)
+            self.log.put("/can/tx", self._t_ns_cycle, rec)
 
     def _now_ns(self) -> int:
         return int(self.clock.now() * 1e9)
@@ -228,12 +249,15 @@ class Bridge:
         """Queue an operator command for the next cycle: ``arm``, ``stop``, ``reset``."""
         self.commands.put(what)
 
-    def _operator(self) -> None:
+    def _operator(self, t_ns: int) -> None:
         while True:
             try:
                 what = self.commands.get_nowait()
             except queue.Empty:
                 return
+            if self.log is not None:  # logged, so that a replay can repeat it
+                self.log.put("/supervisor/log", t_ns, (2, f"{OPERATOR_PREFIX}{what}",
+                                                       "operator", "hil/loop.py", 0))
             if what == "arm":
                 self.sup.request_arm()
             elif what == "stop":
@@ -288,6 +312,7 @@ class Bridge:
         error: BaseException | None = None
         clock.start()
         t_clock0 = clock.time_of(0)
+        self.t0 = t_clock0
         self._t_ns0 = int(t_clock0 * 1e9)
         try:
             while not self.stop_event.is_set():
@@ -298,7 +323,8 @@ class Bridge:
                 k = tick.k
                 t = tick.deadline - t_clock0
                 t_ns = int(tick.deadline * 1e9)
-                self._operator()
+                self._t_ns_cycle = t_ns
+                self._operator(t_ns)
                 # ---- read ------------------------------------------------------------
                 cyc = k & 0xFF
                 self._send(self.tx.sync(cyc))
@@ -417,13 +443,16 @@ class Bridge:
                 t_write = perf()
                 if peer is not None and realtime:
                     peer.service()  # the rig takes the command when it arrives
+                # the cycle's work is done: did it overrun (the clock decides)?
+                last_overrun = clock.overran(tick)
                 # ---- log -------------------------------------------------------------
                 if log is not None:
                     jit_us = (t_wake - tick.deadline) * 1e6 if realtime else 0.0
                     per_us = (t_wake - wakes[-1]) * 1e6 if (realtime and wakes) else period * 1e6
                     log.put("/timing", t_ns, (k, per_us, jit_us, (t_read - t_wake) * 1e6,
                                               (t_compute - t_read) * 1e6,
-                                              (t_write - t_compute) * 1e6, False, tick.missed))
+                                              (t_write - t_compute) * 1e6, last_overrun,
+                                              tick.missed))
                     log.put("/measurement", t_ns, (theta, theta_dot, x, x_dot, angle_counts,
                                                    cart_counts, status, counter, cyc,
                                                    encoder_ok, not encoder_ok))
@@ -452,7 +481,6 @@ class Bridge:
                             on_event(ev)
                     sup.events.clear()
                 # ---- timing bookkeeping -------------------------------------------------
-                last_overrun = tick.missed > 0 or (realtime and perf() > tick.deadline + period)
                 overruns += last_overrun
                 if realtime:
                     jitter.append(t_wake - tick.deadline)

@@ -8,6 +8,7 @@ import itertools
 import math
 import re
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -17,6 +18,7 @@ from hil.cli import main
 from hil.config import profile_path
 from hil.runread import read_run
 from virtual_rig.disturbance import PaperScenario
+from virtual_rig.profiles import load_profile
 from virtual_rig.rig import VirtualRig
 
 _channels = itertools.count()
@@ -30,7 +32,11 @@ def channel() -> str:
 @pytest.fixture
 def rig(channel: str) -> Iterator[VirtualRig]:
     bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    r = VirtualRig(bus, "rig", clock="realtime", initial=(math.radians(3.0), 0.0, 0.0, 0.0),
+    # a rig thread of this process waits for the GIL: a generous drive watchdog (1 s), so
+    # that a stall of the test process is not what these tests see
+    base = load_profile("rig")
+    profile = replace(base, nodes=replace(base.nodes, watchdog_periods=1000))
+    r = VirtualRig(bus, profile, clock="realtime", initial=(math.radians(3.0), 0.0, 0.0, 0.0),
                    scenario=PaperScenario.scenario_1(), own_bus=True, hold=True)
     r.start()
     try:
@@ -91,6 +97,13 @@ def test_hil_run_arms_on_the_operator_key_and_balances(
     data = read_run(log)
     assert [m["state"] for _, m in data.channels["/supervisor/state"]][-1] == "STOPPED"
     assert "/truth/state" not in data.channels  # an external rig's truth is not ours
+    # the operator's key is in the log, so a replay repeats it at the same cycle
+    assert any(m["message"] == "operator: arm" for _, m in data.channels["/supervisor/log"])
+    from hil.replay import replay
+
+    res = replay(log)
+    assert res.commands > 1000
+    assert res.identical or (res.first_mismatch is not None and res.notes), res
 
 
 def test_hil_run_without_the_key_never_arms(

@@ -100,3 +100,14 @@ def test_unknown_profile_lists_the_shipped_ones() -> None:
         load_config("bench")
     with pytest.raises(ConfigError, match="no such configuration file"):
         load_config("/nonexistent/x.toml")
+
+
+@pytest.mark.parametrize("name", ["sim", "rig-sim", "rig"])
+def test_the_effective_config_round_trips(name: str) -> None:
+    from hil.config import from_mapping
+
+    cfg = load_config(name, {"controller": {"name": "hsm"}, "run": {"duration": 1.5}})
+    again = from_mapping(cfg.to_mapping())
+    assert again.to_mapping() == cfg.to_mapping()
+    assert again.controller.name == "hsm" and again.run.duration == 1.5
+    assert again.supervisor == cfg.supervisor and again.calibration == cfg.calibration

@@ -1,0 +1,293 @@
+"""``hil replay RUN.mcap``: feed a run's received frames through a fresh bridge.
+
+The recorded ``/can/rx`` frames (ENCODER, DRIVE_STATUS, ESTOP_*: what the host received,
+cycle by cycle) go into the very :class:`hil.loop.Bridge` code path, built from the run's
+effective configuration (the ``effective-config.json`` attachment), on a replay bus and
+a replay clock that repeats the recorded cycles. Operator commands logged during the run
+are repeated at the same cycles. The commands that come out are compared with the
+recorded ones:
+
+* a lockstep run must replay **bit-identically** (every CURRENT_CMD byte, every logged
+  force and current);
+* a real-time run usually does too, but its cycle times come from the wall clock and the
+  log keeps them to the ns, and the drive status's age was judged against wall time;
+  any deviation is reported (the largest, where, and the recorded timing around it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+from collections import defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from drivers.codec import decode_current_cmd
+from drivers.protocol import CURRENT_CMD_ID, SYNC_ID
+from hil.app import EFFECTIVE_CONFIG, HilError, make_bridge
+from hil.clock import Clock, Tick
+from hil.config import from_mapping
+from hil.loop import OPERATOR_PREFIX
+from hil.runread import RunData, read_run
+
+
+class ReplayError(HilError):
+    """The run cannot be replayed (the message says why)."""
+
+
+class _Cycle:
+    __slots__ = ("deadline", "k", "missed", "overrun", "rx", "t_ns")
+
+    def __init__(self, t_ns: int, k: int, missed: int, overrun: bool) -> None:
+        self.t_ns = t_ns
+        self.k = k
+        self.missed = missed
+        self.overrun = overrun
+        self.rx: list[can.Message] = []
+        self.deadline = 0.0
+
+
+class ReplayClock(Clock):
+    """Repeats the recorded cycles: their indices, deadlines, skipped periods and overrun
+    flags, without waiting."""
+
+    name = "replay"
+    realtime = False
+
+    def __init__(self, period: float, cycles: list[_Cycle],
+                 operator: dict[int, list[str]], commands: queue.SimpleQueue[str],
+                 t0: float | None = None) -> None:
+        super().__init__(period)
+        self._t0_recorded = t0
+        self._cycles = cycles
+        self._i = -1
+        self._operator = operator
+        self._commands = commands
+        self._now = cycles[0].deadline if cycles else 0.0
+        self.current: _Cycle | None = None
+
+    def start(self) -> None:
+        """Begin at the first recorded cycle. With the run's exact time origin t0 every
+        deadline is recomputed as the live clock computed it, ``t0 + k·period``; without
+        it, from the ns the log kept."""
+        self._i = -1
+        first = self._cycles[0]
+        if self._t0_recorded is not None:
+            self._t0 = self._t0_recorded
+            for c in self._cycles:
+                c.deadline = self._t0 + c.k * self.period
+        else:
+            self._t0 = first.deadline - first.k * self.period
+        self._now = first.deadline
+
+    def now(self) -> float:
+        """The recorded deadline of the current cycle, s."""
+        return self._now
+
+    def wait(self) -> Tick:
+        """The next recorded cycle, with the operator commands logged at it."""
+        self._i += 1
+        if self._i >= len(self._cycles):
+            raise ReplayError("replay ran past the recorded cycles")
+        c = self._cycles[self._i]
+        self.current = c
+        self._now = c.deadline
+        for what in self._operator.get(c.t_ns, ()):
+            self._commands.put(what)
+        return Tick(c.k, c.deadline, c.deadline, c.missed)
+
+    def time_of(self, k: int) -> float:
+        """Recorded time origin plus k periods, s."""
+        return self._t0 + k * self.period
+
+    def overran(self, tick: Tick) -> bool:
+        """The recorded overrun flag of this cycle."""
+        return self.current.overrun if self.current is not None else False
+
+
+class ReplayBus:
+    """Hands the loop the frames recorded for each cycle; collects what it sends."""
+
+    def __init__(self, clock: ReplayClock) -> None:
+        self._clock = clock
+        self._pending: Iterator[can.Message] = iter(())
+        self.sent: dict[int, list[can.Message]] = defaultdict(list)
+        self._cycle_ns = -1
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Record a frame; a SYNC starts the recorded frames of the current cycle."""
+        c = self._clock.current
+        t_ns = c.t_ns if c is not None else -1
+        if msg.arbitration_id == SYNC_ID and c is not None:
+            self._pending = iter(c.rx)
+        self.sent[t_ns].append(msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame recorded in this cycle, or None."""
+        return next(self._pending, None)
+
+
+@dataclass
+class ReplayResult:
+    """What a replay found.
+
+    Attributes:
+        cycles: cycles replayed.
+        commands: CURRENT_CMD frames compared.
+        identical: every compared frame and value was equal.
+        frame_mismatches: cycles whose CURRENT_CMD bytes differ.
+        max_current_dev_mA: largest |replayed − recorded| current on the wire, mA.
+        max_force_dev_N: largest |replayed − recorded| logged force after limiting, N.
+        first_mismatch: (cycle, recorded, replayed) of the first difference, or None.
+        clock: the recorded run's clock (``lockstep``/``realtime``).
+        notes: explanations.
+    """
+
+    cycles: int = 0
+    commands: int = 0
+    identical: bool = True
+    frame_mismatches: int = 0
+    max_current_dev_mA: float = 0.0
+    max_force_dev_N: float = 0.0
+    first_mismatch: tuple[int, str, str] | None = None
+    clock: str = ""
+    notes: list[str] = field(default_factory=list)
+
+
+class _CommandTap:
+    """Collects the replayed /command records (the loop's own logging hook)."""
+
+    def __init__(self) -> None:
+        self.commands: list[tuple[Any, ...]] = []
+
+    def put(self, topic: str, t_ns: int, record: object) -> None:
+        if topic == "/command":  # one a cycle, in cycle order
+            assert isinstance(record, tuple)
+            self.commands.append(record)
+
+
+def _frame(m: dict[str, Any]) -> can.Message:
+    return can.Message(timestamp=m["timestamp"] or 0.0, arbitration_id=m["arbitration_id"],
+                       is_extended_id=bool(m["is_extended_id"]),
+                       is_error_frame=bool(m["is_error_frame"]),
+                       is_remote_frame=bool(m["is_remote_frame"]),
+                       data=bytes.fromhex(m["data"] or ""))
+
+
+def _cycles(data: RunData, epoch_offset: int) -> list[_Cycle]:
+    timing = data.channels.get("/timing", [])
+    if not timing:
+        raise ReplayError(f"{data.path}: no /timing records: not a bridge run log")
+    cycles: dict[int, _Cycle] = {}
+    for log_time, m in timing:
+        c = _Cycle(log_time, int(m["cycle"]), int(m["missed"] or 0), bool(m["overrun"]))
+        c.deadline = (log_time - epoch_offset) / 1e9
+        cycles[log_time] = c
+    for log_time, m in data.channels.get("/can/rx", []):
+        c2 = cycles.get(log_time)
+        if c2 is not None:
+            c2.rx.append(_frame(m))
+    return [cycles[t] for t in sorted(cycles)]
+
+
+def replay(path: str | Path) -> ReplayResult:
+    """Replay one run and compare its commands (see the module docstring).
+
+    Raises:
+        RunFileError: the file is not a readable run log.
+        ReplayError: it lacks what a replay needs (its effective configuration, timing).
+    """
+    data = read_run(path)
+    att = data.attachments.get(EFFECTIVE_CONFIG)
+    if att is None:
+        raise ReplayError(f"{path}: no {EFFECTIVE_CONFIG} attachment; it was written by an "
+                          "older bridge, which a replay cannot rebuild exactly")
+    cfg = from_mapping(json.loads(att.data), f"{path}:{EFFECTIVE_CONFIG}")
+    epoch_offset = int(data.metadata.get("clock", {}).get("epoch_offset_ns", "0"))
+    cycles = _cycles(data, epoch_offset)
+    operator: dict[int, list[str]] = defaultdict(list)
+    for t, m in data.channels.get("/supervisor/log", []):
+        msg = m.get("message") or ""
+        if m.get("name") == "operator" and msg.startswith(OPERATOR_PREFIX):
+            operator[t].append(msg[len(OPERATOR_PREFIX):])
+    commands: queue.SimpleQueue[str] = queue.SimpleQueue()
+    t0_text = data.metadata.get("loop_clock", {}).get("t0_s")
+    clock = ReplayClock(cfg.run.period, cycles, operator, commands,
+                        float(t0_text) if t0_text is not None else None)
+    bus = ReplayBus(clock)
+    tap = _CommandTap()
+    bridge = make_bridge(cfg, bus, clock, log=tap)
+    bridge.commands = commands
+    bridge.run(duration=len(cycles) * cfg.run.period)
+
+    res = ReplayResult(cycles=len(cycles), clock=cfg.run.clock)
+    recorded_tx: dict[int, list[bytes]] = defaultdict(list)
+    for t, m in data.channels.get("/can/tx", []):
+        if m["arbitration_id"] == CURRENT_CMD_ID:
+            recorded_tx[t].append(bytes.fromhex(m["data"]))
+    replayed_tx = {t: [bytes(x.data) for x in msgs if x.arbitration_id == CURRENT_CMD_ID]
+                   for t, msgs in bus.sent.items()}
+    for c in cycles:
+        rec, rep = recorded_tx.get(c.t_ns, []), replayed_tx.get(c.t_ns, [])
+        res.commands += len(rec)
+        if rec != rep:
+            res.identical = False
+            res.frame_mismatches += 1
+            if res.first_mismatch is None:
+                res.first_mismatch = (c.k, " ".join(b.hex() for b in rec),
+                                      " ".join(b.hex() for b in rep))
+        for a, b in zip(rec, rep, strict=False):
+            fa, fb = decode_current_cmd(a), decode_current_cmd(b)
+            if fa is not None and fb is not None:
+                res.max_current_dev_mA = max(res.max_current_dev_mA,
+                                             abs(fa.current_mA - fb.current_mA))
+    recorded_cmd = [m for _, m in data.channels.get("/command", [])]
+    if len(recorded_cmd) != len(tap.commands):
+        res.identical = False
+        res.notes.append(f"{len(recorded_cmd)} /command records recorded, "
+                         f"{len(tap.commands)} replayed")
+    for m, r in zip(recorded_cmd, tap.commands, strict=False):
+        f_rec = m["force"] if m["force"] is not None else math.nan
+        dev = abs(float(r[1]) - f_rec)
+        if dev > 0 or (math.isnan(f_rec) != math.isnan(float(r[1]))):
+            res.identical = False
+        if math.isfinite(dev):
+            res.max_force_dev_N = max(res.max_force_dev_N, dev)
+    if data.truncated:
+        res.notes.append("the file was cut short; the replay covers the cycles it holds")
+    if cfg.run.clock == "realtime" and not res.identical:
+        jit = [m["jitter_us"] for _, m in data.channels["/timing"] if m["jitter_us"]]
+        res.notes.append(
+            "a real-time run: the loop read the wall clock (the drive status's age, the "
+            "cycle times to the ns); its recorded wake jitter reached "
+            f"{max(jit) if jit else 0:.0f} µs and {sum(c.missed for c in cycles)} periods "
+            "were skipped")
+    return res
+
+
+def main(path: str, as_json: bool = False) -> int:
+    """Run a replay and print its verdict; exit 0 when identical (lockstep) or reported."""
+    res = replay(path)
+    if as_json:
+        print(json.dumps(res.__dict__, indent=2))
+    else:
+        print(f"replay of {path}: {res.cycles} cycles ({res.clock}), {res.commands} commands")
+        if res.identical:
+            print("  bit-identical: every CURRENT_CMD frame and every logged force matches")
+        else:
+            print(f"  NOT identical: {res.frame_mismatches} cycles differ; largest deviation "
+                  f"{res.max_current_dev_mA:.0f} mA on the wire, {res.max_force_dev_N:.3g} N "
+                  "in the logged force")
+            if res.first_mismatch is not None:
+                k, a, b = res.first_mismatch
+                print(f"  first at cycle {k}: recorded {a or '-'}, replayed {b or '-'}")
+        for n in res.notes:
+            print(f"  note: {n}")
+    if res.clock == "lockstep" and not res.identical:
+        return 1
+    return 0

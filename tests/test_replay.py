@@ -1,0 +1,106 @@
+"""``hil replay``: a run's received frames through a fresh bridge give its commands."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import pytest
+
+from hil import app
+from hil.cli import main
+from hil.config import load_config
+from hil.replay import ReplayError, replay
+from hil.runread import read_run
+
+_channels = itertools.count()
+
+
+def record(tmp_path: Path, profile: str, clock: str, seconds: float, **extra: dict) -> Path:
+    log = tmp_path / f"{profile}-{clock}.mcap"
+    o: dict = {"run": {"clock": clock, "duration": seconds},
+               "bus": {"channel": f"test-replay-{next(_channels)}", "ignore_config": True},
+               "log": {"path": str(log)}}
+    for k, v in extra.items():
+        o.setdefault(k, {}).update(v)
+    s = app.build(load_config(profile, o))
+    app.run(s)
+    assert log.exists()
+    return log
+
+
+@pytest.mark.parametrize("profile", ["sim", "rig-sim"])
+def test_a_lockstep_run_replays_bit_identically(tmp_path: Path, profile: str,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    log = record(tmp_path, profile, "lockstep", 3.0)
+    res = replay(log)
+    assert res.identical, res
+    assert res.cycles == 3000 and res.commands >= 3000
+    assert res.max_current_dev_mA == 0 and res.max_force_dev_N == 0
+    assert main(["replay", str(log)]) == 0
+    assert "bit-identical" in capsys.readouterr().out
+
+
+def test_a_run_with_faults_and_a_trip_replays_bit_identically(tmp_path: Path) -> None:
+    faults = tmp_path / "f.toml"
+    # random drops and corrupted status frames once it runs (CHECKING would, rightly,
+    # never pass with them), then an outage that trips it
+    faults.write_text('[[fault]]\nfault = "drop"\nmessage = "ENCODER"\nprobability = 0.2\n'
+                      'start_s = 0.6\n'
+                      '[[fault]]\nfault = "bit_flip"\nmessage = "DRIVE_STATUS"\n'
+                      'probability = 0.3\nstart_s = 0.6\n'
+                      '[[fault]]\nfault = "drop"\nmessage = "ENCODER"\nstart_s = 1.5\n'
+                      'duration = 0.01\n')
+    log = record(tmp_path, "sim", "lockstep", 2.5, rig={"faults": str(faults), "seed": 3},
+                 supervisor={"stale_periods": 4, "e2e_max_errors": 500})
+    data = read_run(log)
+    states = [m["state"] for _, m in data.channels["/supervisor/state"]]
+    assert "RUNNING" in states and "ESTOP" in states  # it ran, then the outage tripped it
+    res = replay(log)
+    assert res.identical, res
+
+
+def test_a_real_time_run_replays_and_reports(tmp_path: Path) -> None:
+    log = record(tmp_path, "sim", "realtime", 1.5)
+    res = replay(log)
+    assert res.clock == "realtime" and res.cycles > 1000 and res.commands > 1000
+    # usually identical (the loop's time origin is logged exactly); otherwise the result
+    # must say by how much and why
+    if not res.identical:
+        assert res.first_mismatch is not None and res.notes
+
+
+def test_a_replay_notices_a_different_controller(tmp_path: Path) -> None:
+    """The comparison is real: the same frames through HSM instead of DOSHFTSM differ."""
+    log = record(tmp_path, "sim", "lockstep", 2.0)
+    data = read_run(log)
+    eff = json.loads(data.attachments["effective-config.json"].data)
+    assert eff["controller"]["name"] == "doshftsm"
+    import hil.replay as rp
+
+    original = rp.from_mapping
+
+    def as_hsm(mapping: dict, *a: object, **k: object) -> object:
+        mapping = json.loads(json.dumps(mapping))
+        mapping["controller"]["name"] = "hsm"
+        return original(mapping, *a, **k)  # type: ignore[arg-type]
+
+    rp.from_mapping = as_hsm  # type: ignore[assignment]
+    try:
+        res = replay(log)
+    finally:
+        rp.from_mapping = original
+    assert not res.identical and res.frame_mismatches > 100
+    assert res.max_current_dev_mA > 0
+
+
+def test_a_log_without_what_a_replay_needs_is_a_clear_error(tmp_path: Path) -> None:
+    from hil.runlog import RunLog
+
+    p = tmp_path / "bare.mcap"
+    with RunLog(p, profile="x") as log:
+        log.put("/timing", 1000, (0, 1000.0, 0.0, 1.0, 1.0, 1.0, False, 0))
+    with pytest.raises(ReplayError, match=r"effective-config\.json"):
+        replay(p)
+    assert main(["replay", str(p)]) == 2
