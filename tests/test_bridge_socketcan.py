@@ -17,7 +17,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -25,7 +24,7 @@ from importlib import resources
 from pathlib import Path
 
 import can
-import pytest
+from socketcan_env import CHANNEL, MARKS
 
 from drivers.codec import decode_drive_status, decode_estop
 from drivers.protocol import (
@@ -39,31 +38,11 @@ from drivers.protocol import (
 from hil.config import load_config, profile_path
 from hil.runread import read_run
 
-CHANNEL = "vcan0"
-VCAN_TOOL = "../shared/tools/vcan-vm/run-in-vcan-vm"
 WAIT = 60.0  # s: upper bound for a child to start inside the VM (imports are slow there)
 PERIOD = 0.01  # s: the loop period inside the VM (see relaxed_profile)
 
 
-def _socketcan_unavailable() -> str | None:
-    family = getattr(socket, "AF_CAN", None)
-    if family is None:
-        return f"this Python has no socket.AF_CAN; run inside {VCAN_TOOL} -- ..."
-    try:
-        sock = socket.socket(family, socket.SOCK_RAW, socket.CAN_RAW)
-    except OSError as exc:
-        return f"SocketCAN unsupported here ({exc}); run inside {VCAN_TOOL} -- ..."
-    try:
-        sock.bind((CHANNEL,))
-    except OSError as exc:
-        return f"no {CHANNEL} interface ({exc}); {VCAN_TOOL} creates one"
-    finally:
-        sock.close()
-    return None
-
-
-_REASON = _socketcan_unavailable()
-pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(_REASON is not None, reason=_REASON or "")]
+pytestmark = MARKS
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 

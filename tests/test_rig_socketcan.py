@@ -18,7 +18,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,6 +27,7 @@ from typing import Any, cast
 
 import can
 import pytest
+from socketcan_env import CHANNEL, MARKS, REASON
 
 from drivers.e2e import data_id_seed, e2e_crc
 from drivers.protocol import (
@@ -43,33 +43,10 @@ from virtual_rig.nodes import profile_calibration
 from virtual_rig.probe import HostProbe
 from virtual_rig.profiles import load_profile
 
-CHANNEL = "vcan0"
-VCAN_TOOL = "/work/shared/tools/vcan-vm/run-in-vcan-vm"
 WAIT = 30.0  # s: upper bound for a child to start inside the VM (imports are slow there)
 
 
-def _socketcan_unavailable() -> str | None:
-    family = getattr(socket, "AF_CAN", None)
-    if family is None:
-        return f"this Python has no socket.AF_CAN; run inside {VCAN_TOOL} -- ..."
-    try:
-        sock = socket.socket(family, socket.SOCK_RAW, socket.CAN_RAW)
-    except OSError as exc:
-        return f"SocketCAN unsupported here ({exc}); run inside {VCAN_TOOL} -- ..."
-    try:
-        sock.bind((CHANNEL,))
-    except OSError as exc:
-        return f"no {CHANNEL} interface ({exc}); {VCAN_TOOL} creates one"
-    finally:
-        sock.close()
-    return None
-
-
-_REASON = _socketcan_unavailable()
-pytestmark = [
-    pytest.mark.socketcan,
-    pytest.mark.skipif(_REASON is not None, reason=_REASON or ""),
-]
+pytestmark = MARKS
 
 
 def _bus() -> can.BusABC:
@@ -290,4 +267,4 @@ def test_a_real_time_rig_process_answers_every_sync(host: HostProbe) -> None:
 def test_environment_marker() -> None:
     # Inside the VM the tool says so; a run there that skipped would be a setup error.
     if os.environ.get("VCAN_VM") == "1":
-        assert _REASON is None
+        assert REASON is None
