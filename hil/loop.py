@@ -209,6 +209,9 @@ class Bridge:
         self.rx = FrameReceiver(HOST_RX, health=self.health)
         self.tx = FrameTransmitter()
         gains = rate_gains if rate_gains is not None else controller.td_gains
+        # The supervisor's own rate estimates: they run from the first cycle (CHECKING,
+        # WAIT_CAPTURE need θ̇ and ẋ before any controller runs) and do not depend on the
+        # controller's internals; while it runs this repeats its two TD steps (~1.5 µs).
         self._rate_th = TanhTD(gains, self.period)
         self._rate_x = TanhTD(gains, self.period)
         self.commands: queue.SimpleQueue[str] = queue.SimpleQueue()
