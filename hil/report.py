@@ -172,8 +172,8 @@ class Run:
         if missing:
             if data.truncated and not data.channels:
                 raise RunFileError(
-                    f"{data.path}: the file was cut before its first complete chunk of data;"
-                    " there is nothing to report")
+                    f"{data.path}: no footer and no complete chunk of data (cut before its"
+                    " first chunk was written, or damaged); there is nothing to report")
             found = ", ".join(sorted(data.channels)) or "no channels"
             raise RunFileError(
                 f"{data.path}: not a pendulum-hil run log: no {', '.join(missing)} messages"
@@ -698,8 +698,11 @@ def main(paths: Sequence[str | Path], out: str | Path | None = None, as_json: bo
         except FileNotFoundError:
             se.write(f"hil report: error: {p}: no such file\n")
             return 2
-        except (RunFileError, OSError) as e:
+        except RunFileError as e:
             se.write(f"hil report: error: {e}\n")
+            return 2
+        except OSError as e:
+            se.write(f"hil report: error: {p}: cannot read it: {e.strerror or e}\n")
             return 2
     target = Path(out) if out is not None else default_out(paths)
     try:

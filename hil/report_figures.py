@@ -64,11 +64,11 @@ def theta_x(run: Run, s: dict[str, Any], path: Path) -> Path:
     meas = run.col("/measurement")
     lim = s["limits"]
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    axes[0].plot(meas.t, meas["theta"], "k", lw=0.9, label="θ (measured)")
+    axes[0].plot(meas.t, meas["theta"], "tab:blue", lw=0.9, label="θ (measured)")
     _hlines(axes[0], lim["theta_balance"], "tab:red", f"±theta_balance {lim['theta_balance']} rad")
     _hlines(axes[0], lim["capture_window"], "tab:purple",
             f"±capture_window {lim['capture_window']} rad", ls=":")
-    axes[1].plot(meas.t, meas["x"], "k", lw=0.9, label="x_c (measured)")
+    axes[1].plot(meas.t, meas["x"], "tab:blue", lw=0.9, label="x_c (measured)")
     _hlines(axes[1], lim["cart_soft_limit"], "tab:red",
             f"±cart_soft_limit {lim['cart_soft_limit']} m")
     missing = [k for k in ("theta_balance", "capture_window", "cart_soft_limit")
@@ -118,6 +118,8 @@ def phase(run: Run, s: dict[str, Any], path: Path) -> Path:
             ax.plot(meas[p][mask], meas[v][mask], "tab:blue", lw=0.8, label="RUNNING")
             ax.plot(meas[p][mask][:1], meas[v][mask][:1], "go", ms=5, label="start of RUNNING")
             ax.plot(meas[p][mask][-1:], meas[v][mask][-1:], "rs", ms=5, label="end")
+        else:
+            _note(ax, "the run never reached RUNNING\n(grey: the whole run)")
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
         ax.grid(True, alpha=0.3)
@@ -172,10 +174,14 @@ def dob(run: Run, s: dict[str, Any], path: Path) -> Path:
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for i, (ax, unit) in enumerate(zip(axes, ("rad/s²", "m/s²"), strict=True)):
         if len(truth):
-            ax.plot(truth.t, truth[f"n{i + 1}"], "k", lw=1.1, label=f"n{i + 1} (true)")
+            ax.plot(truth.t, truth[f"n{i + 1}"], "tab:red", lw=1.1, label=f"n{i + 1} (true)")
         if len(c):
             ax.plot(c.t, c[f"n{i + 1}_hat"], "tab:green", lw=0.9, ls="--",
                     label=f"n{i + 1}_hat (DOB)")
+            est = c[f"n{i + 1}_hat"]
+            if not np.any(np.isfinite(est) & (est != 0)):
+                _note(ax, f"n{i + 1}_hat is 0 throughout: {run.controller} has no"
+                          " disturbance observer", y=0.75)
         _shade_running(ax, run, s)
         ax.set_ylabel(f"n{i + 1} ({unit})")
         ax.grid(True, alpha=0.3)
