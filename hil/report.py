@@ -51,6 +51,7 @@ from drivers.protocol import (
     EstopReason,
     EstopSource,
 )
+from hil.app import EFFECTIVE_CONFIG
 from hil.runread import RunData, RunFileError, read_run
 from hil.schemas import LogLevel
 
@@ -237,36 +238,47 @@ class Run:
         return self.t_of(last)
 
     def limits(self) -> tuple[dict[str, float | None], list[str], str | None]:
-        """The ``[supervisor]`` limits of the attached TOML config.
+        """The supervisor's limits drawn into the θ and x figure.
+
+        Taken from the ``effective-config.json`` attachment (the configuration that ran,
+        overrides and defaults included) when the run has one, else from the ``[supervisor]``
+        section of the attached TOML config file (``application/toml``).
 
         Returns:
-            ``(limits, notes, attachment name)``: each of :data:`LIMIT_KEYS` as a float or
-            None when absent; notes say what was missing.
+            ``(limits, notes, attachment name)``: each of :data:`LIMIT_KEYS` as a float, or
+            None when absent; the notes say what was missing.
         """
         out: dict[str, float | None] = dict.fromkeys(LIMIT_KEYS)
-        tomls = [a for a in self.data.attachments.values() if a.media_type == "application/toml"]
-        if not tomls:
-            return out, ["no TOML config attached: soft limits and windows not drawn"], None
         notes: list[str] = []
-        for a in tomls:
+        sources: list[tuple[str, str]] = [
+            (a.name, "json") for a in self.data.attachments.values()
+            if a.name == EFFECTIVE_CONFIG and a.media_type == "application/json"]
+        sources += [(a.name, "toml") for a in self.data.attachments.values()
+                    if a.media_type == "application/toml"]
+        if not sources:
+            return out, ["no config attached: soft limits and windows not drawn"], None
+        for name, kind in sources:
+            text = self.data.attachments[name].text
             try:
-                cfg = tomllib.loads(a.text)
-            except tomllib.TOMLDecodeError as e:
-                notes.append(f"attached config {a.name} is not valid TOML ({e})")
+                cfg = json.loads(text) if kind == "json" else tomllib.loads(text)
+            except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+                notes.append(f"attached config {name} cannot be parsed ({e})")
                 continue
-            sup = cfg.get("supervisor")
+            sup = cfg.get("supervisor") if isinstance(cfg, dict) else None
             if not isinstance(sup, dict):
-                notes.append(f"attached config {a.name} has no [supervisor] section")
+                notes.append(f"attached config {name} has no [supervisor] section")
                 continue
             for k in LIMIT_KEYS:
                 v = sup.get(k)
-                out[k] = float(v) if isinstance(v, int | float) and not isinstance(v, bool) \
-                    else None
+                if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
+                    out[k] = float(v)
+                else:
+                    out[k] = None
             absent = [k for k in LIMIT_KEYS if out[k] is None]
             if absent:
-                notes.append(f"[supervisor] of {a.name} lacks {', '.join(absent)}: not drawn"
+                notes.append(f"[supervisor] of {name} lacks {', '.join(absent)}: not drawn"
                              " (the run used the default)")
-            return out, notes, a.name
+            return out, notes, name
         return out, [*notes, "soft limits and windows not drawn"], None
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from hil.loop import OPERATOR_PREFIX
 from hil.report import STATES, Run
 
 #: Files of one run's report, in the order they are written.
@@ -285,9 +286,22 @@ def supervisor(run: Run, s: dict[str, Any], path: Path) -> Path:
             ax.plot([f["first_s"]], [ys["ESTOP"] + 0.25], "v", color="darkred", ms=7)
             ax.annotate(f"{f['frame']} rx: {f['reason']}", (f["first_s"], ys["ESTOP"] + 0.25),
                         xytext=(6, 2), textcoords="offset points", fontsize=7, color="darkred")
+    warned = operated = False
     for t_ns, m in run.data.channels.get("/supervisor/log", []):
+        t = run.t_of(t_ns)
+        msg = str(m.get("message", ""))
         if m.get("level") == 3:  # foxglove WARNING
-            ax.plot([run.t_of(t_ns)], [-0.6], "|", color="tab:orange", ms=10)
+            ax.plot([t], [-0.6], "|", color="tab:orange", ms=10,
+                    label=None if warned else "warning")
+            warned = True
+        elif msg.startswith(OPERATOR_PREFIX):
+            ax.plot([t], [-0.6], "^", color="tab:purple", ms=6,
+                    label=None if operated else "operator command")
+            ax.annotate(msg[len(OPERATOR_PREFIX):], (t, -0.6), xytext=(4, 4),
+                        textcoords="offset points", fontsize=7, color="tab:purple")
+            operated = True
+    if warned or operated:
+        ax.legend(loc="lower right", fontsize=7)
     ax.set_yticks(range(len(STATES)), STATES)
     ax.set_ylim(-1.0, len(STATES) - 0.3)
     ax.set_xlim(min(0.0, changes[0][0]) if changes else 0.0, max(t_end, 1e-3) * 1.02)

@@ -25,8 +25,8 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from hil import cli
-from hil.config import profile_path
+from hil import app, cli
+from hil.config import load_config, profile_path
 from hil.report import DEFINITIONS, Run, format_comparison, load, main, report_one, summarize
 from hil.report_figures import COMPARE_FIGURES, RUN_FIGURES
 from hil.runread import RunAttachment, RunData, RunFileError, read_run
@@ -207,7 +207,7 @@ def test_report_writes_every_figure_and_a_summary_that_matches_the_log(
     assert s["link"]["ENCODER.good"] == int(stats["link.ENCODER.good"])
     assert s["loop_stats"]["cycles"] == s["cycles"] == len(data.channels["/timing"])
     assert s["limits"] == {"theta_balance": 1.2, "cart_soft_limit": 3.0,
-                           "capture_window": 0.62, "source": "sat.toml"}
+                           "capture_window": 0.62, "source": "effective-config.json"}
     assert set(m) == set(DEFINITIONS)
     # the table says which window the metrics use
     assert "RUNNING" in out and "τ from its start" in out and "truncated" in out
@@ -241,6 +241,40 @@ def test_estop_trip_and_frames_are_reported(runs: dict[str, Path], tmp_path: Pat
     assert frames["first_s"] == pytest.approx((host[0][0] - t0) * 1e-9)
     assert trip["t_s"] == pytest.approx(frames["first_s"])  # sent in the tripping cycle
     assert "CART_LIMIT" in out and "ESTOP_HOST" in out
+
+
+def test_a_button_estop_and_an_operator_reset_are_reported(tmp_path: Path) -> None:
+    log = tmp_path / "button.mcap"
+    cfg = load_config("sim", {"run": {"clock": "lockstep", "duration": 2.0},
+                              "bus": {"channel": _channel(), "ignore_config": True},
+                              "log": {"path": str(log)}})
+    s = app.build(cfg)
+    assert s.rig is not None
+    rig = s.rig
+    actions = [(1.2, rig.button.press), (1.4, rig.button.release),
+               (1.5, lambda: s.bridge.command("reset"))]
+
+    def hook(st: dict[str, Any]) -> None:
+        while actions and st["t"] >= actions[0][0] - 1e-9:
+            actions.pop(0)[1]()
+
+    s.bridge.run(duration=2.0, on_status=hook, status_every=1)
+    s.close(s.bridge.stats)
+    status, out, err = _report([log], tmp_path / "rep")
+    assert status == 0, err
+    rep = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    data = read_run(log)
+    _assert_matches_log(rep, data)
+    assert rep["window"]["ended_by"] == "ESTOP"
+    assert [e["trip"] for e in rep["estops"]] == ["ESTOP_FRAME"]
+    button = [f for f in rep["estop_frames"] if f["frame"] == "ESTOP_BUTTON"]
+    assert button and all(f["direction"] == "rx" and f["reason"] == "BUTTON" for f in button)
+    assert sum(f["count"] for f in button) == sum(
+        1 for _, m in data.channels["/can/rx"] if m["arbitration_id"] == 0x011)
+    assert 1.2 <= button[0]["first_s"] <= 1.21
+    assert any(m["message"] == "operator: reset" for m in data.messages("/supervisor/log"))
+    _assert_png(tmp_path / "rep" / "supervisor.png")
+    assert "ESTOP_BUTTON rx" in out
 
 
 # --- truncated files ------------------------------------------------------------------
@@ -414,19 +448,32 @@ def test_a_bad_second_file_fails_the_comparison(runs: dict[str, Path], tmp_path:
 # --- limits from the attached config, and a run that never ran -----------------------
 
 
-def test_limits_fall_back_to_no_lines_with_a_note(runs: dict[str, Path], tmp_path: Path) -> None:
-    data = read_run(runs["doshftsm"])
-    data.attachments = {k: v for k, v in data.attachments.items()
-                        if v.media_type != "application/toml"}
+def test_limits_come_from_the_effective_config_then_the_toml(runs: dict[str, Path]) -> None:
+    data = read_run(runs["trip"])
+    assert Run(data).limits()[0]["cart_soft_limit"] == 0.3
+    # the effective configuration wins over the file (it has the overrides)
+    eff = json.loads(data.attachments["effective-config.json"].text)
+    eff["supervisor"]["cart_soft_limit"] = 0.25
+    data.attachments["effective-config.json"] = RunAttachment(
+        "effective-config.json", "application/json", json.dumps(eff).encode(), 0, 0)
+    limits, _, source = Run(data).limits()
+    assert limits["cart_soft_limit"] == 0.25 and source == "effective-config.json"
+    # without it, the [supervisor] section of the attached TOML file
+    del data.attachments["effective-config.json"]
     s = summarize(Run(data))
-    assert s["limits"] == {"theta_balance": None, "cart_soft_limit": None,
-                           "capture_window": None, "source": None}
-    assert any("no TOML config attached" in n for n in s["notes"])
-    data.attachments["partial.toml"] = RunAttachment(
-        "partial.toml", "application/toml", b"[supervisor]\ntheta_balance = 0.3\n", 0, 0)
+    assert s["limits"] == {"theta_balance": 1.2, "cart_soft_limit": 0.3,
+                           "capture_window": 0.62, "source": "trip.toml"}
+    data.attachments = {"partial.toml": RunAttachment(
+        "partial.toml", "application/toml", b"[supervisor]\ntheta_balance = 0.3\n", 0, 0)}
     s = summarize(Run(data))
     assert s["limits"]["theta_balance"] == 0.3 and s["limits"]["cart_soft_limit"] is None
     assert any("lacks cart_soft_limit, capture_window" in n for n in s["notes"])
+    # and without any config: no lines, and a note (in the figure too)
+    data.attachments = {}
+    s = summarize(Run(data))
+    assert s["limits"] == {"theta_balance": None, "cart_soft_limit": None,
+                           "capture_window": None, "source": None}
+    assert any("no config attached" in n for n in s["notes"])
 
 
 def test_a_run_that_never_ran_still_gets_its_figures(runs: dict[str, Path],
