@@ -39,6 +39,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return main(args.run, as_json=bool(args.json))
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from hil.report import main
+
+    return main(args.runs, args.out, bool(args.json))
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from hil.bench import main
 
@@ -109,6 +115,16 @@ def build_parser() -> argparse.ArgumentParser:
     prp.add_argument("run", metavar="RUN.mcap", help="a run log written by the bridge")
     prp.add_argument("--json", action="store_true", help="print machine-readable results")
     prp.set_defaults(func=_cmd_replay)
+
+    prep = sub.add_parser("report", help="figures and a summary of a run log;"
+                          " two run logs: a comparison (B - A)")
+    prep.add_argument("runs", nargs="+", metavar="RUN.mcap",
+                      help="one run log, or two to compare (A B)")
+    prep.add_argument("--out", help="folder for the figures and JSON"
+                      " (default: ./report-<run> or ./report-<A>-vs-<B>)")
+    prep.add_argument("--json", action="store_true",
+                      help="print the summary (or the comparison) as JSON")
+    prep.set_defaults(func=_cmd_report)
 
     pb = sub.add_parser("bench", help="benchmarks: per-update timings of each component")
     pb.add_argument("--json", action="store_true", help="print machine-readable results")
