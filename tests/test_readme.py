@@ -34,27 +34,30 @@ def hil_commands() -> list[str]:
 
 
 COMMANDS = hil_commands()
+SUBCOMMANDS = {
+    name
+    for action in build_parser()._subparsers._group_actions  # type: ignore[union-attr]
+    for name in getattr(action, "choices", {})
+}
 
 
 def test_the_readme_shows_commands() -> None:
     assert len(COMMANDS) >= 10
     subs = {c.split()[0] for c in COMMANDS}
-    assert subs >= {"sim", "run", "check", "rig", "replay", "paper", "bench"}
+    assert subs >= {"sim", "run", "check", "rig", "replay", "report", "paper", "bench"}
+    assert subs <= SUBCOMMANDS
 
 
 @pytest.mark.parametrize("command", COMMANDS)
 def test_every_hil_command_in_the_readme_parses(command: str) -> None:
     argv = shlex.split(command)
-    if argv[0] == "rig" and len(argv) > 1:
+    assert argv[0] in SUBCOMMANDS, f"unknown hil sub-command in the README: {command}"
+    if len(argv) == 1:  # named, not invoked (``hil rig`` takes ...)
+        return
+    if argv[0] == "rig":  # forwarded to python -m virtual_rig
         rig_parser().parse_args(argv[1:])
-        return
-    if argv == ["rig"]:  # named, not invoked
-        assert "rig" in build_parser().format_help()
-        return
-    if argv[0] in {"sim", "run", "check", "replay", "paper", "bench"}:
+    else:
         build_parser().parse_args(argv)
-        return
-    raise AssertionError(f"unknown hil sub-command in the README: {command}")
 
 
 def test_the_two_setup_commands_are_what_ci_runs() -> None:
