@@ -18,7 +18,7 @@ import tomllib
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -397,11 +397,3 @@ def load_config(name_or_path: str | os.PathLike[str],
             raise ConfigError(f"{path}: [{section}] must be a table")
         merged[section].update({k: v for k, v in values.items() if v is not None})
     return from_mapping(merged, str(path), text)
-
-
-def default_for(cls: type, name: str) -> Any:
-    """The default of field ``name`` of a section class (for CLI help texts)."""
-    for f in fields(cls):
-        if f.name == name:
-            return f.default if f.default is not MISSING else None
-    raise KeyError(name)

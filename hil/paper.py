@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,8 +183,3 @@ def main(
             print(f"figures: {len(written)} PNG files in {out}")
         print(f"elapsed: {doc['elapsed_s']:.1f} s")
     return doc
-
-
-def scenario_names() -> Sequence[str]:
-    """The scenario names, in order."""
-    return tuple(SCENARIOS)
