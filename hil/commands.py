@@ -226,8 +226,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     def event(ev: Event) -> None:
         out.write(f"[{ev.t:7.3f} s] {ev.message}\n")
 
-    stats = run(session, on_status=watch, on_event=event)
-    del stats
+    run(session, on_status=watch, on_event=event)
     if sup.checks_ok:
         out.write("pre-flight: all checks passed (the drive was never enabled)\n")
         return 0

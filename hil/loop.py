@@ -170,6 +170,7 @@ class Bridge:
         read_timeout: how long to wait for the ENCODER frame in real time, s (default
             half a period).
         rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
+        health: where the host's receive path counts (default: the drive adapter's).
     """
 
     def __init__(
