@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import re
 import subprocess
 import sys
@@ -223,22 +222,6 @@ def test_cantools_decode_command_reads_our_frames() -> None:
     assert "ENCODER(" in out and "ANGLE: -2500 count" in out and "SYNC_CYCLE: 7" in out
     assert "STATE: OPERATION_ENABLED" in out and "FAULT_WATCHDOG: 1" in out
     assert "CURRENT: 2000 mA" in out and "ENABLE: 1" in out
-
-
-def test_drivers_do_not_import_controller_physics_or_bridge() -> None:
-    forbidden = {"controller", "virtual_rig", "hil"}
-    package = Path(protocol.__file__).parent
-    for source in sorted(package.glob("*.py")):
-        tree = ast.parse(source.read_text(), filename=str(source))
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                names = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                names = [node.module or ""]
-            else:
-                continue
-            for name in names:
-                assert name.split(".")[0] not in forbidden, f"{source.name} imports {name}"
 
 
 def test_readme_message_table_matches_the_dbc() -> None:

@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import ast
-from pathlib import Path
-
 import pytest
 
-import virtual_rig
 from drivers.protocol import EstopReason
 from virtual_rig.nodes import BabblingNode, EstopButtonNode
 from virtual_rig.probe import LockstepSession
@@ -58,18 +54,3 @@ def test_node_names_are_unique_and_unattached_nodes_say_so() -> None:
         assert "second" in s.rig.nodes
     with pytest.raises(RuntimeError, match="not attached"):
         BabblingNode().start()
-
-
-def test_virtual_rig_imports_only_drivers_of_the_project() -> None:
-    """DESIGN.md: virtual_rig -> drivers only (never controller, never hil)."""
-    root = Path(virtual_rig.__file__).parent
-    offenders = []
-    for path in root.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            names: list[str] = []
-            if isinstance(node, ast.Import):
-                names = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            offenders += [f"{path}: {n}" for n in names if n.split(".")[0] in ("controller", "hil")]
-    assert not offenders

@@ -1,28 +1,10 @@
-"""Package rules of the rig physics: independence from controller/, bench entry point."""
+"""Package rules of the rig physics: the bench entry point (import rules: test_layering.py)."""
 
 from __future__ import annotations
 
-import ast
 import math
-from pathlib import Path
 
-import virtual_rig
 from virtual_rig.bench import physics_timings
-
-
-def test_virtual_rig_does_not_import_controller() -> None:
-    """DESIGN.md: the plant must not share code with the model the controller assumes."""
-    root = Path(virtual_rig.__file__).parent
-    offenders = []
-    for path in root.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            names: list[str] = []
-            if isinstance(node, ast.Import):
-                names = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            offenders += [f"{path}: {n}" for n in names if n.split(".")[0] == "controller"]
-    assert not offenders
 
 
 def test_physics_timings_reports_every_case() -> None:
