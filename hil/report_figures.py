@@ -328,36 +328,34 @@ def _legend_labels(a: Run, b: Run) -> tuple[str, str]:
     return f"A: {a.label}", f"B: {b.label}"
 
 
-def compare_theta_x(a: Run, b: Run, path: Path) -> Path:
-    """θ and x of both runs."""
+def _compare_pair(a: Run, b: Run, topic: str, fields: tuple[str, str],
+                  ylabels: tuple[str, str], lw: float, title: str, path: Path) -> Path:
+    """Two stacked panels, one channel field each, both runs overlaid."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for run, lab, col in zip((a, b), _legend_labels(a, b), RUN_COLOURS, strict=True):
-        meas = run.col("/measurement")
-        axes[0].plot(meas.t, meas["theta"], color=col, lw=0.9, label=lab)
-        axes[1].plot(meas.t, meas["x"], color=col, lw=0.9, label=lab)
-    for ax, lab in zip(axes, ("θ (rad)", "x_c (m)"), strict=True):
+        data = run.col(topic)
+        for ax, name in zip(axes, fields, strict=True):
+            ax.plot(data.t, data[name], color=col, lw=lw, label=lab)
+    for ax, lab in zip(axes, ylabels, strict=True):
         ax.set_ylabel(lab)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
     axes[1].set_xlabel("t (s)")
-    axes[0].set_title("Pendulum angle and cart position, A and B", fontsize=9)
+    axes[0].set_title(title, fontsize=9)
     return _save(fig, path)
+
+
+def compare_theta_x(a: Run, b: Run, path: Path) -> Path:
+    """θ and x of both runs."""
+    return _compare_pair(a, b, "/measurement", ("theta", "x"), ("θ (rad)", "x_c (m)"), 0.9,
+                         "Pendulum angle and cart position, A and B", path)
 
 
 def compare_force(a: Run, b: Run, path: Path) -> Path:
     """The force after limiting of both runs (lower: the requested force)."""
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for run, lab, col in zip((a, b), _legend_labels(a, b), RUN_COLOURS, strict=True):
-        c = run.col("/command")
-        axes[0].plot(c.t, c["force"], color=col, lw=0.7, label=lab)
-        axes[1].plot(c.t, c["force_cmd"], color=col, lw=0.7, label=lab)
-    for ax, lab in zip(axes, ("force after limiting (N)", "force requested (N)"), strict=True):
-        ax.set_ylabel(lab)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7)
-    axes[1].set_xlabel("t (s)")
-    axes[0].set_title("Force on the cart, A and B", fontsize=9)
-    return _save(fig, path)
+    return _compare_pair(a, b, "/command", ("force", "force_cmd"),
+                         ("force after limiting (N)", "force requested (N)"), 0.7,
+                         "Force on the cart, A and B", path)
 
 
 def compare_sliding(a: Run, b: Run, path: Path) -> Path:
