@@ -42,6 +42,11 @@ Why it is shaped like this:
   writer cannot import) are turned into JSON-ready builtins field by field, at a higher
   cost; values of importable classes (Enums, numpy scalars) are unpickled by the writer,
   which has the parent's ``sys.path``.
+* **Or the loop ships.** With ``shipper="caller"`` there is no shipper thread while the
+  log is open: the loop calls :meth:`RunLog.ship` after each cycle's command has gone
+  out (:class:`hil.loop.Bridge` does, once a cycle in real time, every 64 cycles in
+  lockstep), so no other thread of the process ever takes the GIL in the middle of a
+  cycle. A SIGKILL then loses what was queued since the last call (one cycle).
 * **Bounded queue, newest dropped.** ``put`` never blocks: when ``max_queue`` records are
   queued (waiting in the deque plus shipped and not yet written by the writer, known from
   a shared counter) it drops the record and counts it per topic (:attr:`RunStats.dropped`).
@@ -328,6 +333,13 @@ class RunLog:
             (real-time rates); bounds how long one step holds the loop process's GIL
             (~0.3 µs a record, ~1 µs on a core that was idle). At lockstep rates a wake-up
             ships everything in one pickle.
+        shipper: ``"thread"`` (default): a shipper thread wakes every
+            ``poll_interval_s``. ``"caller"``: no thread runs while the log is open; the
+            owner calls :meth:`ship` (one pickle per call), and :meth:`close` drains the
+            rest. A real-time loop wants this: a thread that wakes on its own takes the
+            GIL from the loop in the middle of a cycle (with the thread, wake jitter p99
+            was ~350 µs in ``hil sim`` on a 2-core VM; with the loop shipping after each
+            cycle's command, ~20 µs).
 
     Raises:
         RunLogError: if the file cannot be created or the writer process cannot start.
@@ -357,6 +369,7 @@ class RunLog:
         writer_idle: bool = True,
         writer_cpus: Iterable[int] | None = None,
         ship_batch: int = 32,
+        shipper: str = "thread",
     ) -> None:
         for name, v in (("flush_interval_s", flush_interval_s),
                         ("poll_interval_s", poll_interval_s),
@@ -367,6 +380,10 @@ class RunLog:
             raise ValueError(f"RunLog max_queue = {max_queue!r}: must be >= 1")
         if ship_batch < 1:
             raise ValueError(f"RunLog ship_batch = {ship_batch!r}: must be >= 1")
+        if shipper not in ("thread", "caller"):
+            raise ValueError(f"RunLog shipper = {shipper!r}: 'thread' (a shipper thread "
+                             "wakes every poll_interval_s) or 'caller' (the owner calls "
+                             "ship())")
         comp = (_COMPRESSION_NAMES[compression] if isinstance(compression, CompressionType)
                 else compression)
         if comp not in ("zstd", "lz4", ""):
@@ -399,6 +416,8 @@ class RunLog:
         self._first_encode_error: str | None = None
         self._shipped = 0
         self._shipper_cpu_ns = 0
+        self._caller_ship_ns = 0  # time spent in ship() by the owner (caller mode)
+        self._caller_ships = shipper == "caller"
         # How long each shipper step held the GIL (pop, convert, pickle), s: what logging
         # can add to a wake-up of the loop thread. The last 10 000 steps.
         self._holds: collections.deque[float] = collections.deque(maxlen=10_000)
@@ -454,7 +473,8 @@ class RunLog:
         self._shipper = threading.Thread(
             target=self._ship_main, name=f"runlog-shipper:{self.path.name}", daemon=True
         )
-        self._shipper.start()
+        if not self._caller_ships:  # caller mode: the thread only does the final drain
+            self._shipper.start()
         # A run that forgets close() still ends with a footer at interpreter exit (atexit
         # runs before daemon threads are stopped).
         atexit.register(self.close)
@@ -610,6 +630,38 @@ class RunLog:
         pid: int | None = self._proc.pid
         return pid
 
+    @property
+    def flushed_messages(self) -> dict[str, int]:
+        """Messages per topic that the writer has flushed to the file so far (live)."""
+        return self._flushed_messages()
+
+    @property
+    def caller_ships(self) -> bool:
+        """Whether the owner ships (``shipper="caller"``): then it calls :meth:`ship`."""
+        return self._caller_ships
+
+    def ship(self) -> None:
+        """Caller mode: move everything queued to the writer process now, on this thread.
+
+        For a loop that has slack after its cycle's work (the bridge calls it once a cycle
+        in real time, every few dozen cycles in lockstep): no other thread of the process
+        then wants the GIL in the middle of a cycle. The cost is the pickling (~0.3 µs a
+        record) and one pipe write, which blocks only while the pipe is full (the writer
+        reads it eagerly).
+
+        Raises:
+            RunLogError: if this log ships on its own thread (``shipper="thread"``).
+        """
+        if not self._caller_ships:
+            raise RunLogError(f"RunLog.ship(): {self.path.name} ships on its own thread "
+                              "(shipper='thread'); ship() is for shipper='caller'")
+        if self._closing or not self._q:
+            return
+        t0 = time.perf_counter_ns()
+        self._poll_status()
+        self._ship()
+        self._caller_ship_ns += time.perf_counter_ns() - t0
+
     # --- the shipper thread -------------------------------------------------------------
 
     def _ship_main(self) -> None:
@@ -644,7 +696,7 @@ class RunLog:
             # pickle and one write: there the loop thread takes the GIL at each release and
             # the shipper waits a switch interval (5 ms) to get it back. A write that took
             # long says so: the rest of the wake-up then goes in one pickle.
-            step = self._ship_batch if n <= _REALTIME_MAX else n
+            step = self._ship_batch if n <= _REALTIME_MAX and not self._caller_ships else n
             lo = 0
             while lo < n:
                 if self._dead is not None:
@@ -811,6 +863,7 @@ class RunLog:
         cpu = self._shipper_cpu_ns
         if not cpu and threading.current_thread() is self._shipper:  # still running
             cpu = time.thread_time_ns() - self._shipper_cpu0
+        cpu += self._caller_ship_ns  # wall time in ship(): CPU time, nothing contends
         return cpu / self._shipped / 1000.0 if self._shipped else 0.0
 
     def _hold_stats(self) -> tuple[float, float]:
@@ -925,6 +978,8 @@ class RunLog:
             self._cap = 0  # from now on put() drops
             self._close_stats = str_map(stats) if stats is not None else None
             self._stop.set()
+            if self._caller_ships:  # the final drain and the close, on the thread
+                self._shipper.start()
             gave_up = self._wait_for_writer(timeout_s)
             final = self._final
             if final is not None and gave_up is None:

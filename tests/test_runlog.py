@@ -701,3 +701,46 @@ def test_times_are_taken_as_integer_ns(tmp_path: Path) -> None:
     st = log.close()
     assert st.messages == {"/timing": 1} and st.encode_errors == 1
     assert read_run(log.path).times("/timing") == [1_500_000_000]
+
+
+# --- caller mode: the loop ships, no thread runs while the log is open ----------------------
+
+
+def _shipper_threads(log: RunLog) -> list[threading.Thread]:
+    return [t for t in threading.enumerate()
+            if t.name == f"runlog-shipper:{log.path.name}" and t.is_alive()]
+
+
+def test_caller_mode_runs_no_thread_and_ships_on_ship(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "caller.mcap", shipper="caller", flush_interval_s=0.02)
+    try:
+        assert log.caller_ships
+        assert _shipper_threads(log) == []
+        for k in range(5):
+            log.put("/timing", k * 10**6, (k, 1000.0, 0.0, 1.0, 1.0, 1.0, False, 0))
+        time.sleep(0.1)  # no thread: nothing leaves the loop's process without ship()
+        assert log.flushed_messages.get("/timing", 0) == 0
+        log.ship()
+        deadline = time.monotonic() + 30.0  # liveness wait for the writer's next flush
+        while log.flushed_messages.get("/timing", 0) < 5:
+            assert time.monotonic() < deadline, "the shipped records never reached the file"
+            time.sleep(0.01)
+        assert _shipper_threads(log) == []
+        # not shipped by the caller: close() drains it
+        log.put("/timing", 6 * 10**6, (6, 1000.0, 0.0, 1.0, 1.0, 1.0, False, 0))
+    finally:
+        st = log.close()
+    assert st.complete and st.messages["/timing"] == 6
+    assert [m["cycle"] for m in read_run(log.path).messages("/timing")] == [0, 1, 2, 3, 4, 6]
+
+
+def test_ship_is_refused_when_a_thread_ships(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "thread.mcap") as log:
+        assert not log.caller_ships
+        with pytest.raises(RunLogError, match="shipper='caller'"):
+            log.ship()
+
+
+def test_unknown_shipper_mode_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="shipper = 'fork'.*'thread'.*'caller'"):
+        RunLog(tmp_path / "bad.mcap", shipper="fork")

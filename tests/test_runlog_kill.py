@@ -31,6 +31,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import pytest
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader
 
@@ -48,8 +49,10 @@ LOOP = f"""
     from controller.contract import Command
     from hil.runlog import RunLog
 
+    shipper = sys.argv[3]  # "thread", or "caller": the loop ships after each cycle
     log = RunLog(sys.argv[1], flush_interval_s={FLUSH_S}, poll_interval_s={POLL_S},
-                 fsync_interval_s=None)
+                 fsync_interval_s=None, shipper=shipper)
+    ship = log.ship if shipper == "caller" else (lambda: None)
     kill_writer_at = int(sys.argv[2])  # cycle at which to kill the writer, -1 never
     out = sys.stdout
     out.write(f"writer {{log.writer_pid}}\\n")
@@ -65,6 +68,7 @@ LOOP = f"""
         log.put("/timing", t, (k, 1000.0, 0.0, 10.0, 20.0, 5.0, False, 0))
         log.put("/controller", t, cmd)
         log.put("/can/rx", t, frame)
+        ship()
         out.write(f"{{k}} {{log.epoch_ns(t)}}\\n")
         if k == kill_writer_at:
             os.kill(log.writer_pid, signal.SIGKILL)
@@ -87,9 +91,10 @@ def _parse(lines: list[str]) -> list[tuple[int, int]]:
     return out
 
 
-def _start(path: Path, kill_writer_at: int) -> subprocess.Popen[str]:
+def _start(path: Path, kill_writer_at: int, shipper: str = "thread") -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-c", textwrap.dedent(LOOP), str(path), str(kill_writer_at)],
+        [sys.executable, "-c", textwrap.dedent(LOOP), str(path), str(kill_writer_at),
+         shipper],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 
@@ -119,9 +124,11 @@ def _wait_for(cond: object, what: str, limit_s: float = 30.0) -> None:
         time.sleep(0.01)
 
 
-def test_sigkill_of_the_loop_process_leaves_a_complete_file(tmp_path: Path) -> None:
+@pytest.mark.parametrize("shipper", ["thread", "caller"])
+def test_sigkill_of_the_loop_process_leaves_a_complete_file(tmp_path: Path,
+                                                            shipper: str) -> None:
     path = tmp_path / "parent-killed.mcap"
-    proc = _start(path, -1)
+    proc = _start(path, -1, shipper)
     assert proc.stdout is not None
     lines: list[str] = []
     first_t: int | None = None
