@@ -186,7 +186,10 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
                                      "rig": cfg.rig.profile if use_rig else "external",
                                      "interface": cfg.bus.interface, "channel": cfg.bus.channel,
                                      "period_s": period},
-                         now_ns=lambda: int(clock.now() * 1e9))
+                         now_ns=lambda: int(clock.now() * 1e9),
+                         # the bridge ships after each cycle's command: no thread
+                         # takes the GIL in the middle of a cycle
+                         shipper="caller")
             # the file as written, above; the effective config (CLI overrides included)
             # here, so that `hil replay` rebuilds exactly what ran
             log.attach(EFFECTIVE_CONFIG, json.dumps(cfg.to_mapping(), indent=1).encode(),

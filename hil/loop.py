@@ -10,7 +10,8 @@ Per cycle:
 5. estimate and control (only while the supervisor lets the controller run);
 6. supervise (:mod:`hil.supervisor`), which can trip in this very cycle;
 7. limit (:mod:`hil.limits`) and send CURRENT_CMD (and ESTOP_HOST on a trip);
-8. hand the cycle's records to the logger (a deque append each).
+8. hand the cycle's records to the logger (a deque append each), and ship them to the
+   writer process if the logger lets the loop do that (``RunLog(shipper="caller")``).
 
 Each phase is timed. A late cycle counts its missed periods and the clock skips ahead.
 Whatever ends the run (its duration, a stop request, a signal, an exception), the loop
@@ -74,11 +75,19 @@ class Peer(Protocol):
 
 
 class Recorder(Protocol):
-    """Where cycle records go (``hil.runlog.RunLog`` has this shape)."""
+    """Where cycle records go (``hil.runlog.RunLog`` has this shape). A recorder whose
+    ``caller_ships`` attribute is true also has ``ship()``, which the loop calls after a
+    cycle's command has gone out (once a cycle in real time, every
+    :data:`LOCKSTEP_SHIP_EVERY` cycles in lockstep)."""
 
     def put(self, topic: str, t_ns: int, record: object) -> None:
         """Hand one record over; must not block."""
         ...
+
+
+#: In lockstep the loop ships the log's records every this many cycles (one pipe write
+#: of ~700 records instead of one per cycle).
+LOCKSTEP_SHIP_EVERY = 64
 
 
 #: Returns the rig's true state and disturbance as two plain tuples for the log, or None.
@@ -122,6 +131,7 @@ class LoopStats:
     read_p50_us: float = 0.0
     compute_p50_us: float = 0.0
     write_p50_us: float = 0.0
+    log_p50_us: float = 0.0
     overruns: int = 0
     missed_cycles: int = 0
     encoder_timeouts: int = 0
@@ -293,9 +303,15 @@ class Bridge:
         bus = self.bus
         drive = self.drive
         rx = self.rx
+        health = self.health
         peer = self.peer
         truth = self.truth
         perf = time.perf_counter
+        ship: Callable[[], None] | None = (
+            log.ship if log is not None and getattr(log, "caller_ships", False)  # type: ignore[attr-defined]
+            else None)
+        ship_every = 1 if realtime else LOCKSTEP_SHIP_EVERY
+        logs: list[float] = []
         jitter: list[float] = []
         wakes: list[float] = []
         enc_cmd: list[float] = []
@@ -401,7 +417,7 @@ class Bridge:
                 faulted = st.state == DriveState.FAULT or st.faults != DriveFault(0)
                 obs = Observation(
                     t, encoder_ok, status, theta, x, theta_dot, x_dot,
-                    self.health.rejected + self.health.unknown_id + self.health.bad_frame_type,
+                    health.rejected,  # all refused frames (unknown ids, bad types too)
                     last_overrun,
                     st.fresh and st.reports > 0, st.state == DriveState.OPERATION_ENABLED,
                     faulted, estop_reason, finite,
@@ -450,6 +466,7 @@ class Bridge:
                 # the cycle's work is done: did it overrun (the clock decides)?
                 last_overrun = clock.overran(tick)
                 # ---- log -------------------------------------------------------------
+                t_log = perf()
                 if log is not None:
                     jit_us = (t_wake - tick.deadline) * 1e6 if realtime else 0.0
                     per_us = (t_wake - wakes[-1]) * 1e6 if (realtime and wakes) else period * 1e6
@@ -484,6 +501,9 @@ class Bridge:
                         if on_event is not None:
                             on_event(ev)
                     sup.events.clear()
+                if ship is not None and cycles % ship_every == 0:
+                    ship()  # the command is out: hand the records to the writer now
+                logs.append(perf() - t_log)
                 # ---- timing bookkeeping -------------------------------------------------
                 overruns += last_overrun
                 if realtime:
@@ -509,7 +529,8 @@ class Bridge:
             self._safe_stop(error, on_event)
             elapsed = perf() - t_run0
             self.stats = self._finish_stats(cycles, elapsed, jitter, wakes, enc_cmd, reads,
-                                            computes, writes, overruns, missed_total, timeouts)
+                                            computes, writes, logs, overruns, missed_total,
+                                            timeouts)
         return self.stats
 
     def _safe_stop(self, error: BaseException | None,
@@ -551,8 +572,8 @@ class Bridge:
 
     def _finish_stats(self, cycles: int, elapsed: float, jitter: list[float],
                       wakes: list[float], enc_cmd: list[float], reads: list[float],
-                      computes: list[float], writes: list[float], overruns: int,
-                      missed: int, timeouts: int) -> LoopStats:
+                      computes: list[float], writes: list[float], logs: list[float],
+                      overruns: int, missed: int, timeouts: int) -> LoopStats:
         us = 1e6
         periods = [b - a for a, b in itertools.pairwise(wakes)] if self.clock.realtime \
             else []
@@ -574,6 +595,7 @@ class Bridge:
             read_p50_us=statistics.median(reads) * us if reads else 0.0,
             compute_p50_us=statistics.median(computes) * us if computes else 0.0,
             write_p50_us=statistics.median(writes) * us if writes else 0.0,
+            log_p50_us=statistics.median(logs) * us if logs else 0.0,
             overruns=overruns,
             missed_cycles=missed,
             encoder_timeouts=timeouts,
