@@ -109,8 +109,10 @@ class RealTimeClock(Clock):
 
     Args:
         period: cycle period, s.
-        spin: how long before each deadline to stop sleeping and spin, s. The OS sleep
-            overshoots by tens of µs; the spin absorbs that.
+        spin: how long before each deadline to stop sleeping and spin, s, at most the
+            period. The OS sleep overshoots by tens of µs (on a VM, whose idle vCPU the
+            host deschedules, by up to milliseconds); the spin absorbs that. ``spin =
+            period`` never sleeps: a busy wait, calling ``yield_`` on every turn.
         now: the monotonic time source (injectable for tests), s.
         sleep: the sleep function (injectable for tests).
         yield_: called on every spin turn (injectable for tests).
@@ -128,8 +130,8 @@ class RealTimeClock(Clock):
         yield_: Callable[[], None] = os.sched_yield,
     ) -> None:
         super().__init__(period)
-        if not (0 <= spin < period):
-            raise ValueError(f"spin = {spin!r} s must be in [0, period = {period} s)")
+        if not (0 <= spin <= period):
+            raise ValueError(f"spin = {spin!r} s must be in [0, period = {period} s]")
         self.spin = spin
         self._now = now
         self._sleep = sleep

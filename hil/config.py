@@ -202,7 +202,12 @@ class RealtimeSection:
         mlockall: lock current and future memory (no page faults in the loop).
         switch_interval: the interpreter's GIL switch interval during the run, s.
         spin: how long before each deadline the wait stops sleeping and spins, s (the
-            OS sleep overshoots by up to a few hundred µs on a busy VM).
+            OS sleep overshoots by up to a few hundred µs on a busy VM), at most the
+            period; ``spin = period`` never sleeps (busy-waits, one core at 100 %). On a
+            VM a sleeping vCPU is slow to wake (``hil sim`` on a 2-core VM: wake jitter
+            p99 34-80 µs and 0.2-0.6 % overruns with 0.4 ms, 11-30 µs and ~0.1 % spinning
+            the whole period). Not above half the period with SCHED_FIFO (the kernel
+            throttles a real-time task that never sleeps).
         timer_slack_ns: the process's timer slack (PR_SET_TIMERSLACK), ns; 0 = leave it
             (the Linux default of 50 µs makes every sleep that much later).
         gc_freeze: collect and freeze what exists before the loop, and pause the cyclic
@@ -322,6 +327,19 @@ def _build(section: str, cls: type, table: Mapping[str, Any], base: Any) -> Any:
         raise ValueError(msg) from None
 
 
+def _check_spin(rt: RealtimeSection, period: float) -> None:
+    if rt.spin > period:
+        raise ValueError(f"[realtime] spin = {rt.spin!r} s: at most [run] period = {period} s "
+                         "(spin = period busy-waits the whole period)")
+    if rt.sched_fifo_priority > 0 and rt.spin > 0.5 * period:
+        raise ValueError(
+            f"[realtime] spin = {rt.spin!r} s with sched_fifo_priority = "
+            f"{rt.sched_fifo_priority}: a SCHED_FIFO thread that spins more than half of "
+            f"its {period} s period starves the other tasks of its CPU and is throttled by "
+            "the kernel (sched_rt_runtime_us: stalls of tens of ms); lower spin to at most "
+            f"{0.5 * period} s or set sched_fifo_priority = 0")
+
+
 def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str = "",
                  base: Config | None = None) -> Config:
     """Build and validate a :class:`Config` from parsed TOML.
@@ -346,6 +364,7 @@ def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str =
             calib = RigCalibration.from_mapping(data["calibration"])
         if built["supervisor"].period != built["run"].period:
             built["supervisor"] = replace(built["supervisor"], period=built["run"].period)
+        _check_spin(built["realtime"], built["run"].period)
     except ValueError as exc:
         raise ConfigError(f"{source}: {exc}") from None
     return Config(**built, calibration=calib, source=source, text=text)

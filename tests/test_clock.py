@@ -90,3 +90,17 @@ def test_bad_configuration_is_named() -> None:
         make_clock("lockstep", 0.0)
     with pytest.raises(ValueError, match="spin"):
         RealTimeClock(1e-3, spin=2e-3)
+
+
+def test_spin_of_a_whole_period_never_sleeps() -> None:
+    ft = FakeTime()
+    c = RealTimeClock(1e-3, spin=1e-3, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
+    c.start()
+    t0 = ft.t
+    for _ in range(5):
+        tick = c.wait()
+        assert tick.woke >= tick.deadline
+        ft.t += 1e-4  # the cycle's work
+    assert ft.sleeps == []
+    assert ft.spins >= 4 * 800  # ~900 µs of spinning per period, 1 µs a turn
+    assert tick.deadline == pytest.approx(t0 + 4e-3)

@@ -111,3 +111,14 @@ def test_the_effective_config_round_trips(name: str) -> None:
     assert again.to_mapping() == cfg.to_mapping()
     assert again.controller.name == "hsm" and again.run.duration == 1.5
     assert again.supervisor == cfg.supervisor and again.calibration == cfg.calibration
+
+
+def test_spin_is_bounded_by_the_period_and_by_sched_fifo() -> None:
+    cfg = load_config("sim", {"realtime": {"spin": 0.001}})
+    assert cfg.realtime.spin == 0.001  # a busy wait of the whole period is allowed
+    with pytest.raises(ConfigError, match=r"spin = 0.002 s: at most \[run\] period = 0.001"):
+        load_config("sim", {"realtime": {"spin": 0.002}})
+    with pytest.raises(ConfigError, match="SCHED_FIFO thread that spins more than half"):
+        load_config("sim", {"realtime": {"spin": 0.0009, "sched_fifo_priority": 10}})
+    with pytest.raises(ConfigError, match="lower spin to at most 0.0005"):
+        load_config("rig", {"realtime": {"spin": 0.0009}})  # rig.toml runs SCHED_FIFO
