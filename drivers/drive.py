@@ -20,7 +20,6 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import can
@@ -73,8 +72,7 @@ class CommandResult(NamedTuple):
     current_mA: int
 
 
-@dataclass(frozen=True, slots=True)
-class DriveStatus:
+class DriveStatus(NamedTuple):
     """The drive as last reported.
 
     Attributes:

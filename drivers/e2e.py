@@ -223,7 +223,9 @@ class LinkHealth:
     @property
     def rejected(self) -> int:
         """Frames refused, all messages plus unknown identifiers and bad frame types."""
-        return self.total("rejected") + self.unknown_id + self.bad_frame_type
+        # read once a control cycle (the supervisor's link-error count): no generic total()
+        return sum([s.rejected for s in self.streams.values()]) + self.unknown_id \
+            + self.bad_frame_type
 
     def as_dict(self) -> dict[str, int]:
         """Return a flat snapshot for logs and reports.

@@ -165,6 +165,36 @@ def test_link_error_rate_trips(tmp_path: Path) -> None:
     assert s.bridge.health.total("repeated_counter") > s.cfg.supervisor.e2e_max_errors
 
 
+def test_each_refused_frame_is_one_link_error() -> None:
+    # Frames of an identifier the DBC does not have and an extended frame, put on the bus
+    # by a third node: each counts once in the supervisor's link errors (it once counted
+    # unknown identifiers and bad frame types twice).
+    import can
+
+    s = session("sim")
+    seen: list[int] = []
+    step = s.bridge.sup.step
+
+    def spy(o: Any) -> Any:
+        seen.append(o.link_errors)
+        return step(o)
+
+    s.bridge.sup.step = spy  # type: ignore[method-assign]
+    other = can.Bus(interface="virtual", channel=s.cfg.bus.channel, ignore_config=True)
+    try:
+        for _ in range(3):
+            other.send(can.Message(arbitration_id=0x7A5, data=b"\x00" * 8,
+                                   is_extended_id=False))
+        other.send(can.Message(arbitration_id=0x190, data=b"\x00" * 8, is_extended_id=True))
+        s.bridge.run(duration=0.01)
+    finally:
+        other.shutdown()
+        s.close()
+    assert s.bridge.health.unknown_id == 3 and s.bridge.health.bad_frame_type == 1
+    # (the last observation is the safe stop's, which carries none)
+    assert max(seen) == s.bridge.health.rejected == 4
+
+
 def test_overrun_streak_trips() -> None:
     s = session("sim")
     clock = s.bridge.clock
