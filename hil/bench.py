@@ -206,17 +206,27 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     seconds = 3.0 if quick else 10.0
     with tempfile.TemporaryDirectory() as tmp:
         s = _session("sim", "lockstep", tmp)
+        assert s.log is not None
+        run_path = s.log.path
         stats = app.run(s, duration=seconds)
+        host = [host_stack(run_path, tmp) for _ in range(1 if quick else 3)]
+    host_us = sorted(1e6 / h.cycles_per_s for h in host)
     out = [BenchResult("lockstep full stack, logging every channel", "/s",
                        stats.cycles_per_s, stats.cycles_per_s, None, stats.cycles, 1),
-           BenchResult("  = µs per cycle (target <= 50, i.e. >= 20000 cycles/s)", "us",
+           BenchResult("  = µs per cycle, end to end: bus, rig and host (<= 50?)", "us",
                        1e6 / stats.cycles_per_s, 1e6 / stats.cycles_per_s, 50.0, 0, 0),
+           BenchResult("  host stack alone: codecs, controller, supervisor, logging", "us",
+                       statistics.median(host_us), host_us[-1], 50.0, 0, 0),
+           BenchResult("    = cycles/s (the same run's frames replayed; no bus, no rig)",
+                       "/s", 1e6 / statistics.median(host_us), 1e6 / host_us[-1], None, 0, 0),
            BenchResult("  phase read (SYNC, rig service, ENCODER)", "us", stats.read_p50_us,
                        stats.read_p50_us, None, 0, 0),
            BenchResult("  phase compute (convert, control, supervise, limit)", "us",
                        stats.compute_p50_us, stats.compute_p50_us, None, 0, 0),
-           BenchResult("  phase write (CURRENT_CMD) and log hand-off", "us",
-                       stats.write_p50_us, stats.write_p50_us, None, 0, 0)]
+           BenchResult("  phase write (CURRENT_CMD)", "us",
+                       stats.write_p50_us, stats.write_p50_us, None, 0, 0),
+           BenchResult("  phase log (hand-off, and shipping every 64 cycles)", "us",
+                       stats.log_p50_us, stats.log_p50_us, None, 0, 0)]
     # the supervisor alone, on a running pendulum's observations
     sup = Supervisor(SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
                                       ramp_time=0.01, capture_window=0.3))
@@ -232,6 +242,27 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     samples = time_batches(run_sup, len(obs) - 200, 5 if quick else 15)
     out.append(_summary("  supervisor.step alone", samples, None, len(obs) - 200))
     return out
+
+
+def host_stack(run_path: str | os.PathLike[str], log_dir: str) -> Any:
+    """The host's whole cycle without the bus or the rig: a lockstep run's received
+    frames replayed (:mod:`hil.replay`) through the same bridge code (codecs and E2E
+    checks, conversion, rate estimates, controller, supervisor, limiter, CURRENT_CMD
+    encoding) logging every channel to a real run log. Returns the loop's statistics."""
+    from hil.replay import setup
+    from hil.rtknobs import apply_knobs
+    from hil.runlog import RunLog
+
+    rs = setup(run_path)
+    log = RunLog(directory=log_dir, profile="bench-host", shipper="caller",
+                 now_ns=lambda: int(rs.clock.now() * 1e9))
+    bridge = rs.bridge(log)
+    knobs = apply_knobs(gc_freeze=True)  # as app.run does for a lockstep run
+    try:
+        return bridge.run(duration=rs.duration)
+    finally:
+        knobs.restore()
+        log.close()
 
 
 def bench_realtime(quick: bool) -> list[BenchResult]:

@@ -31,8 +31,8 @@ from drivers.codec import decode_current_cmd
 from drivers.protocol import CURRENT_CMD_ID, SYNC_ID
 from hil.app import EFFECTIVE_CONFIG, HilError, make_bridge
 from hil.clock import Clock, Tick
-from hil.config import from_mapping
-from hil.loop import OPERATOR_PREFIX
+from hil.config import Config, from_mapping
+from hil.loop import OPERATOR_PREFIX, Bridge, Recorder
 from hil.runread import RunData, read_run
 
 
@@ -195,8 +195,33 @@ def _cycles(data: RunData, epoch_offset: int) -> list[_Cycle]:
     return [cycles[t] for t in sorted(cycles)]
 
 
-def replay(path: str | Path) -> ReplayResult:
-    """Replay one run and compare its commands (see the module docstring).
+@dataclass
+class ReplaySetup:
+    """What a replay runs on: the run's data and config, its cycles, the replay clock
+    and bus, and the queue its operator commands come back through."""
+
+    data: RunData
+    cfg: Config
+    cycles: list[_Cycle]
+    clock: ReplayClock
+    bus: ReplayBus
+    commands: queue.SimpleQueue[str]
+
+    def bridge(self, log: Recorder | None) -> Bridge:
+        """A bridge built from the run's effective configuration on the replay bus and
+        clock, logging to ``log``."""
+        bridge = make_bridge(self.cfg, self.bus, self.clock, log=log)
+        bridge.commands = self.commands
+        return bridge
+
+    @property
+    def duration(self) -> float:
+        """The replayed time, s (every recorded cycle)."""
+        return len(self.cycles) * self.cfg.run.period
+
+
+def setup(path: str | Path) -> ReplaySetup:
+    """Read a run and prepare its replay (the clock, the bus, the operator commands).
 
     Raises:
         RunFileError: the file is not a readable run log.
@@ -219,11 +244,20 @@ def replay(path: str | Path) -> ReplayResult:
     t0_text = data.metadata.get("loop_clock", {}).get("t0_s")
     clock = ReplayClock(cfg.run.period, cycles, operator, commands,
                         float(t0_text) if t0_text is not None else None)
-    bus = ReplayBus(clock)
+    return ReplaySetup(data, cfg, cycles, clock, ReplayBus(clock), commands)
+
+
+def replay(path: str | Path) -> ReplayResult:
+    """Replay one run and compare its commands (see the module docstring).
+
+    Raises:
+        RunFileError: the file is not a readable run log.
+        ReplayError: it lacks what a replay needs (its effective configuration, timing).
+    """
+    rs = setup(path)
+    data, cfg, cycles, bus = rs.data, rs.cfg, rs.cycles, rs.bus
     tap = _CommandTap()
-    bridge = make_bridge(cfg, bus, clock, log=tap)
-    bridge.commands = commands
-    bridge.run(duration=len(cycles) * cfg.run.period)
+    rs.bridge(tap).run(duration=rs.duration)
 
     res = ReplayResult(cycles=len(cycles), clock=cfg.run.clock)
     recorded_tx: dict[int, list[bytes]] = defaultdict(list)
