@@ -150,6 +150,11 @@ class LoopStats:
         return d
 
 
+#: worst-case wire bits of a classic frame by payload length (bus load, counted per frame;
+#: a longer, FD frame, which the receive path refuses, counts as 8 bytes)
+_FRAME_BITS = tuple(frame_bits(n) for n in range(9))
+
+
 def _pct(sorted_vals: list[float], q: float) -> float:
     if not sorted_vals:
         return 0.0
@@ -239,7 +244,7 @@ class Bridge:
 
     # -- logging helpers ----------------------------------------------------------------
     def _log_tx(self, msg: can.Message) -> None:
-        self._bits += frame_bits(len(msg.data))
+        self._bits += _FRAME_BITS[min(len(msg.data), 8)]
         if self.log is not None:
             # logged at its cycle's time (as /can/rx), with the send time in ``timestamp``
             rec = (self.clock.now(), msg.arbitration_id, msg.is_extended_id, msg.dlc,
@@ -264,6 +269,8 @@ class Bridge:
         self.commands.put(what)
 
     def _operator(self, t_ns: int) -> None:
+        if self.commands.empty():  # the usual cycle: no exception raised and caught
+            return
         while True:
             try:
                 what = self.commands.get_nowait()
@@ -368,7 +375,7 @@ class Bridge:
                             peer.service()
                             continue
                         break
-                    self._bits += frame_bits(len(msg.data))
+                    self._bits += _FRAME_BITS[min(len(msg.data), 8)]
                     if log is not None:
                         log.put("/can/rx", t_ns, _frame_tuple(msg))
                     if msg.arbitration_id == DRIVE_STATUS_ID:

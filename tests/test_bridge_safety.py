@@ -166,8 +166,8 @@ def test_link_error_rate_trips(tmp_path: Path) -> None:
 
 
 def test_each_refused_frame_is_one_link_error() -> None:
-    # Frames of an identifier the DBC does not have and an extended frame, put on the bus
-    # by a third node: each counts once in the supervisor's link errors (it once counted
+    # Frames of an identifier the DBC does not have, an extended and an FD frame, put on
+    # the bus by a third node: each counts once in the supervisor's link errors (it once counted
     # unknown identifiers and bad frame types twice).
     import can
 
@@ -186,13 +186,16 @@ def test_each_refused_frame_is_one_link_error() -> None:
             other.send(can.Message(arbitration_id=0x7A5, data=b"\x00" * 8,
                                    is_extended_id=False))
         other.send(can.Message(arbitration_id=0x190, data=b"\x00" * 8, is_extended_id=True))
+        other.send(can.Message(arbitration_id=0x190, data=b"\x00" * 12, is_fd=True,
+                               is_extended_id=False))  # an FD frame: refused, no crash
         s.bridge.run(duration=0.01)
     finally:
         other.shutdown()
         s.close()
-    assert s.bridge.health.unknown_id == 3 and s.bridge.health.bad_frame_type == 1
+    assert s.bridge.health.unknown_id == 3 and s.bridge.health.bad_frame_type == 2
     # (the last observation is the safe stop's, which carries none)
-    assert max(seen) == s.bridge.health.rejected == 4
+    assert max(seen) == s.bridge.health.rejected == 5
+    assert s.bridge.sup.state.value != "ESTOP"  # five refused frames are below the limit
 
 
 def test_overrun_streak_trips() -> None:
