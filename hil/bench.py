@@ -272,8 +272,11 @@ def bench_realtime(quick: bool) -> list[BenchResult]:
     seconds = 3.0 if quick else 30.0
     with tempfile.TemporaryDirectory() as tmp:
         s = _session("sim", "realtime", tmp)
+        spin = s.cfg.realtime.spin
         st = app.run(s, duration=seconds)
     ov = 100.0 * st.overruns / max(1, st.cycles)
+    bare = sorted(bare_clock_jitter(spin, 1.0 if quick else 10.0))
+    bare_p99 = bare[min(len(bare) - 1, math.ceil(0.99 * len(bare)) - 1)]
     return [
         BenchResult(f"real time 1 kHz, {seconds:g} s: wake jitter p50", "us", st.jitter_p50_us,
                     st.jitter_p50_us, None, st.cycles, 1),
@@ -286,7 +289,21 @@ def bench_realtime(quick: bool) -> list[BenchResult]:
         BenchResult("  overruns, % of cycles", "%", ov, ov, 0.1, 0, 0),
         BenchResult("  period mean", "us", st.period_mean_us, st.period_mean_us, None, 0, 0),
         BenchResult("  period std", "us", st.period_std_us, st.period_std_us, None, 0, 0),
+        BenchResult("  the machine now: the same clock doing no work, jitter p99 (max)",
+                    "us", bare_p99, bare[-1], None, len(bare), 1),
     ]
+
+
+def bare_clock_jitter(spin: float, seconds: float) -> list[float]:
+    """Wake lateness (µs) of a 1 kHz :class:`~hil.clock.RealTimeClock` with this
+    ``spin`` whose cycles do no work: what the machine alone gives at this moment (a
+    VM's host preempts its vCPUs), beside which the loop's figures are read."""
+    from hil.clock import RealTimeClock
+
+    clock = RealTimeClock(1e-3, spin=spin)
+    clock.start()
+    clock.wait()
+    return [clock.wait().jitter * 1e6 for _ in range(round(seconds / 1e-3))]
 
 
 def bench_logging(quick: bool) -> list[BenchResult]:

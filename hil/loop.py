@@ -77,8 +77,8 @@ class Peer(Protocol):
 class Recorder(Protocol):
     """Where cycle records go (``hil.runlog.RunLog`` has this shape). A recorder whose
     ``caller_ships`` attribute is true also has ``ship()``, which the loop calls after a
-    cycle's command has gone out (once a cycle in real time, every
-    :data:`LOCKSTEP_SHIP_EVERY` cycles in lockstep)."""
+    cycle's command has gone out (every :data:`REALTIME_SHIP_INTERVAL_S` in real time,
+    every :data:`LOCKSTEP_SHIP_EVERY` cycles in lockstep)."""
 
     def put(self, topic: str, t_ns: int, record: object) -> None:
         """Hand one record over; must not block."""
@@ -88,6 +88,10 @@ class Recorder(Protocol):
 #: In lockstep the loop ships the log's records every this many cycles (one pipe write
 #: of ~700 records instead of one per cycle).
 LOCKSTEP_SHIP_EVERY = 64
+#: In real time it ships about this often, s (every 10 cycles at 1 kHz): one pickle and
+#: one pipe write per cycle cost 50-80 µs a cycle on a 2-core VM (the write wakes the
+#: writer process on the other CPU); a SIGKILL loses at most this much more.
+REALTIME_SHIP_INTERVAL_S = 0.01
 
 
 #: Returns the rig's true state and disturbance as two plain tuples for the log, or None.
@@ -96,7 +100,7 @@ TruthSource = Callable[[], tuple[tuple[float, ...], tuple[float, ...]] | None]
 
 class TxTap:
     """The bus as the drive adapter sees it: every frame it sends is also counted and
-    logged by the bridge (``on_tx``) before it goes out."""
+    logged by the bridge (``on_tx``) right after it went out."""
 
     __slots__ = ("_bus", "on_tx")
 
@@ -105,10 +109,13 @@ class TxTap:
         self.on_tx: Callable[[can.Message], None] | None = None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Send through the real bus (python-can's ``BusABC.send`` signature)."""
-        if self.on_tx is not None:
-            self.on_tx(msg)
-        self._bus.send(msg, timeout)
+        """Send through the real bus (python-can's ``BusABC.send`` signature); the frame
+        is counted and logged after the send (also when the send raises)."""
+        try:
+            self._bus.send(msg, timeout)
+        finally:
+            if self.on_tx is not None:
+                self.on_tx(msg)
 
 
 DriveFactory = Callable[[TxTap], DriveAdapter]
@@ -255,12 +262,13 @@ class Bridge:
         return int(self.clock.now() * 1e9)
 
     def _send(self, msg: can.Message) -> bool:
-        self._log_tx(msg)
         try:
             self.bus.send(msg)
         except can.CanError:
             self.health.tx_failed += 1
             return False
+        finally:
+            self._log_tx(msg)
         return True
 
     # -- operator -------------------------------------------------------------------------
@@ -317,7 +325,8 @@ class Bridge:
         ship: Callable[[], None] | None = (
             log.ship if log is not None and getattr(log, "caller_ships", False)  # type: ignore[attr-defined]
             else None)
-        ship_every = 1 if realtime else LOCKSTEP_SHIP_EVERY
+        ship_every = (max(1, round(REALTIME_SHIP_INTERVAL_S / period)) if realtime
+                      else LOCKSTEP_SHIP_EVERY)
         logs: list[float] = []
         jitter: list[float] = []
         wakes: list[float] = []
@@ -443,13 +452,14 @@ class Bridge:
                     # the wire carries whole mA: report the force of what is really sent
                     i_out = amps_to_mA(i_out)[0] / 1000.0
                     u_force = drive_cal.force_for_current(i_out)
-                    controller.report_applied(u_force)
+                    applied = True  # told to the controller once the command is out
                     f_req = cmd.u
                 else:
                     i_req = f_req = 0.0
                     i_out = limiter.stop()
                     limited = False
                     u_force = 0.0
+                    applied = False
                 t_compute = perf()
                 # ---- write -----------------------------------------------------------
                 if d.estop is not None:
@@ -468,6 +478,8 @@ class Bridge:
                 else:
                     drive.command_current(i_out)
                 t_write = perf()
+                if applied:
+                    controller.report_applied(u_force)  # for its next step (the DOB)
                 if peer is not None and realtime:
                     peer.service()  # the rig takes the command when it arrives
                 # the cycle's work is done: did it overrun (the clock decides)?

@@ -43,10 +43,10 @@ Why it is shaped like this:
   cost; values of importable classes (Enums, numpy scalars) are unpickled by the writer,
   which has the parent's ``sys.path``.
 * **Or the loop ships.** With ``shipper="caller"`` there is no shipper thread while the
-  log is open: the loop calls :meth:`RunLog.ship` after each cycle's command has gone
-  out (:class:`hil.loop.Bridge` does, once a cycle in real time, every 64 cycles in
+  log is open: the loop calls :meth:`RunLog.ship` after a cycle's command has gone out
+  (:class:`hil.loop.Bridge` does, every 10 ms in real time, every 64 cycles in
   lockstep), so no other thread of the process ever takes the GIL in the middle of a
-  cycle. A SIGKILL then loses what was queued since the last call (one cycle).
+  cycle. A SIGKILL then loses what was queued since the last call (10 ms).
 * **Bounded queue, newest dropped.** ``put`` never blocks: when ``max_queue`` records are
   queued (waiting in the deque plus shipped and not yet written by the writer, known from
   a shared counter) it drops the record and counts it per topic (:attr:`RunStats.dropped`).
@@ -643,8 +643,8 @@ class RunLog:
     def ship(self) -> None:
         """Caller mode: move everything queued to the writer process now, on this thread.
 
-        For a loop that has slack after its cycle's work (the bridge calls it once a cycle
-        in real time, every few dozen cycles in lockstep): no other thread of the process
+        For a loop that has slack after its cycle's work (the bridge calls it every 10 ms
+        in real time, every 64 cycles in lockstep): no other thread of the process
         then wants the GIL in the middle of a cycle. The cost is the pickling (~0.3 µs a
         record) and one pipe write, which blocks only while the pipe is full (the writer
         reads it eagerly).
