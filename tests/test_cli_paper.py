@@ -106,6 +106,8 @@ def test_bench_quick_json_reports_every_target() -> None:
     assert any("DOSHFTSM (2 TD + 2 DOB)" in n for n in names)
     assert any(n.startswith("hil paper") for n in names)
     for r in doc["results"]:
-        assert r["median"] > 0 and r["p90"] >= r["median"]
+        # a share of cycles (overruns, %) may be 0; every time and rate is positive
+        assert (r["median"] >= 0 if r["unit"] == "%" else r["median"] > 0), r
+        assert r["p90"] >= r["median"], r
         assert r["ok"] in (True, False, None)
     assert doc["machine"]["cpus"] >= 1
