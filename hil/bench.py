@@ -227,6 +227,12 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
                        stats.write_p50_us, stats.write_p50_us, None, 0, 0),
            BenchResult("  phase log (hand-off, and shipping every 64 cycles)", "us",
                        stats.log_p50_us, stats.log_p50_us, None, 0, 0)]
+    with tempfile.TemporaryDirectory() as tmp:
+        stages, total = stage_breakdown(seconds / 2, tmp)
+    out.append(BenchResult("  stages of an end-to-end cycle, timed in the stack", "us", total,
+                           total, None, 0, 0))
+    out.extend(BenchResult(f"    {name}", "us", v, v, None, 0, 0)
+               for name, v in stages.items())
     # the supervisor alone, on a running pendulum's observations
     sup = Supervisor(SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
                                       ramp_time=0.01, capture_window=0.3))
@@ -242,6 +248,73 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     samples = time_batches(run_sup, len(obs) - 200, 5 if quick else 15)
     out.append(_summary("  supervisor.step alone", samples, None, len(obs) - 200))
     return out
+
+
+class _StageTimer:
+    """Wraps callables so that the time spent in them adds up by stage (ns)."""
+
+    def __init__(self) -> None:
+        self.ns: dict[str, int] = {}
+        self._active: list[str] = []
+
+    def wrap(self, stage: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        self.ns.setdefault(stage, 0)
+        ns = self.ns
+        active = self._active
+        clock = time.perf_counter_ns
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = clock()
+            active.append(stage)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                active.pop()
+                dt = clock() - t0
+                ns[stage] += dt
+                if active:  # an inner stage's time is not its caller's
+                    ns[active[-1]] -= dt
+
+        return timed
+
+
+def stage_breakdown(seconds: float, log_dir: str) -> tuple[dict[str, float], float]:
+    """Where a lockstep cycle's time goes, measured in the running stack: the sends and
+    receives of both sides, the codecs, the rig's own work, the controller, the supervisor
+    and the log hand-off are wrapped with timers. Returns µs per cycle by stage (the rest
+    is the loop's own bookkeeping) and the cycle's total; the ~0.3 µs each of ~25 wrapped
+    calls a cycle inflate the total a little."""
+    import drivers.rig_drive as rig_drive
+    from hil import app
+
+    s = _session("sim", "lockstep", log_dir)
+    b, rig, log = s.bridge, s.rig, s.log
+    assert rig is not None and log is not None
+    tm = _StageTimer()
+    saved = (rig_drive.encode_current_cmd, rig_drive.make_message)
+    try:
+        for obj in (b.bus, rig.bus):
+            obj.send = tm.wrap("bus", obj.send)
+            obj.recv = tm.wrap("bus", obj.recv)
+        b.peer = rig
+        rig.service = tm.wrap("rig (physics, nodes, its codecs)", rig.service)
+        b.rx.receive = tm.wrap("codecs (host)", b.rx.receive)
+        b.tx.sync = tm.wrap("codecs (host)", b.tx.sync)
+        rig_drive.encode_current_cmd = tm.wrap("codecs (host)", rig_drive.encode_current_cmd)
+        rig_drive.make_message = tm.wrap("codecs (host)", rig_drive.make_message)
+        b.controller.update = tm.wrap("controller", b.controller.update)
+        b.controller.report_applied = tm.wrap("controller", b.controller.report_applied)
+        b.sup.step = tm.wrap("supervisor", b.sup.step)
+        log.put = tm.wrap("logging (hand-off, shipping)", log.put)
+        log.ship = tm.wrap("logging (hand-off, shipping)", log.ship)
+        stats = app.run(s, duration=seconds)
+    finally:
+        rig_drive.encode_current_cmd, rig_drive.make_message = saved
+    n = max(1, stats.cycles)
+    per = {k: v / n / 1000.0 for k, v in tm.ns.items()}
+    total = 1e6 / stats.cycles_per_s
+    per["loop bookkeeping (the rest)"] = total - sum(per.values())
+    return per, total
 
 
 def host_stack(run_path: str | os.PathLike[str], log_dir: str) -> Any:
