@@ -2,11 +2,12 @@
 
 * :class:`RealTimeClock`: absolute deadlines ``t0 + k·period`` on a monotonic clock.
   It sleeps until shortly before the deadline, then spins the last stretch calling
-  ``os.sched_yield()``, which releases the GIL on every turn (for about a µs), so another
-  thread of the process is not starved while the loop waits. (``time.sleep(0)`` would
-  too, but costs 25-80 µs per call on a VM with the default timer slack: too coarse to
-  hit a deadline.) A late cycle counts the periods it
-  missed and skips ahead; it never bursts to catch up.
+  :func:`release_gil` on every turn: a zero-timeout ``select``, which lets the GIL go
+  (for about a µs) so that another thread of the process is not starved while the loop
+  waits, without asking the kernel to run something else. (``os.sched_yield()`` releases
+  it too, but hands the CPU to any task queued on it, the log's writer process
+  included; ``time.sleep(0)`` costs 25-80 µs a call on a VM.) A late cycle counts the
+  periods it missed and skips ahead; it never bursts to catch up.
 * :class:`LockstepClock`: nothing sleeps; tick k is at virtual time ``k·period``. The
   virtual rig advances its physics by exactly one period per SYNC, so runs are
   bit-for-bit repeatable and as fast as the CPU allows.
@@ -17,11 +18,17 @@ Chosen by configuration name (``CLOCKS``), never by code path.
 from __future__ import annotations
 
 import math
-import os
+import select
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import NamedTuple
+
+
+def release_gil() -> None:
+    """Let other threads of the process take the GIL for a moment, without yielding the
+    CPU: a ``select`` on nothing with a zero timeout (one short system call, ~1 µs)."""
+    select.select((), (), (), 0)
 
 
 class Tick(NamedTuple):
@@ -127,7 +134,7 @@ class RealTimeClock(Clock):
         spin: float = 400e-6,
         now: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
-        yield_: Callable[[], None] = os.sched_yield,
+        yield_: Callable[[], None] = release_gil,
     ) -> None:
         super().__init__(period)
         if not (0 <= spin <= period):

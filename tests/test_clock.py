@@ -104,3 +104,39 @@ def test_spin_of_a_whole_period_never_sleeps() -> None:
     assert ft.sleeps == []
     assert ft.spins >= 4 * 800  # ~900 µs of spinning per period, 1 µs a turn
     assert tick.deadline == pytest.approx(t0 + 4e-3)
+
+
+@pytest.mark.parametrize("spin", [4e-4, 1e-3])
+def test_the_wait_does_not_starve_another_thread(spin: float) -> None:
+    # A thread of the loop's process (an in-process rig on its own thread) that wakes up
+    # while the loop spins must get the GIL at once, not after a switch interval.
+    import statistics
+    import sys
+    import threading
+    import time
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.005)  # what it would wait for without the spin's releases
+    lateness: list[float] = []
+    stop = threading.Event()
+
+    def other() -> None:
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            time.sleep(2e-4)  # releases the GIL; needs it back to go on
+            lateness.append(time.perf_counter() - t0 - 2e-4)
+
+    th = threading.Thread(target=other, daemon=True)
+    clock = RealTimeClock(1e-3, spin=spin)
+    try:
+        th.start()
+        clock.start()
+        for _ in range(300):  # 0.3 s of cycles that only wait
+            clock.wait()
+    finally:
+        stop.set()
+        th.join(5.0)
+        sys.setswitchinterval(old)
+    assert len(lateness) >= 30
+    # with the GIL held through the spin, the thread would come back after ~5 ms
+    assert statistics.median(lateness) < 2e-3, statistics.median(lateness)
