@@ -284,32 +284,28 @@ def stage_breakdown(seconds: float, log_dir: str) -> tuple[dict[str, float], flo
     and the log hand-off are wrapped with timers. Returns µs per cycle by stage (the rest
     is the loop's own bookkeeping) and the cycle's total; the ~0.3 µs each of ~25 wrapped
     calls a cycle inflate the total a little."""
-    import drivers.rig_drive as rig_drive
     from hil import app
 
     s = _session("sim", "lockstep", log_dir)
     b, rig, log = s.bridge, s.rig, s.log
     assert rig is not None and log is not None
     tm = _StageTimer()
-    saved = (rig_drive.encode_current_cmd, rig_drive.make_message)
-    try:
-        for obj in (b.bus, rig.bus):
-            obj.send = tm.wrap("bus", obj.send)
-            obj.recv = tm.wrap("bus", obj.recv)
-        b.peer = rig
-        rig.service = tm.wrap("rig (physics, nodes, its codecs)", rig.service)
-        b.rx.receive = tm.wrap("codecs (host)", b.rx.receive)
-        b.tx.sync = tm.wrap("codecs (host)", b.tx.sync)
-        rig_drive.encode_current_cmd = tm.wrap("codecs (host)", rig_drive.encode_current_cmd)
-        rig_drive.make_message = tm.wrap("codecs (host)", rig_drive.make_message)
-        b.controller.update = tm.wrap("controller", b.controller.update)
-        b.controller.report_applied = tm.wrap("controller", b.controller.report_applied)
-        b.sup.step = tm.wrap("supervisor", b.sup.step)
-        log.put = tm.wrap("logging (hand-off, shipping)", log.put)
-        log.ship = tm.wrap("logging (hand-off, shipping)", log.ship)
-        stats = app.run(s, duration=seconds)
-    finally:
-        rig_drive.encode_current_cmd, rig_drive.make_message = saved
+    drive: Any = b.drive
+    for obj in (b.bus, rig.bus):
+        obj.send = tm.wrap("bus", obj.send)
+        obj.recv = tm.wrap("bus", obj.recv)
+    rig.service = tm.wrap("rig (physics, nodes, its codecs)", rig.service)
+    b.rx.receive = tm.wrap("codecs (host)", b.rx.receive)
+    b.tx.sync = tm.wrap("codecs (host)", b.tx.sync)
+    # the command's encoding and frame (its send inside is the bus's, not counted here)
+    drive._write = tm.wrap("codecs (host)", drive._write)
+    b.controller.update = tm.wrap("controller", b.controller.update)
+    b.controller.report_applied = tm.wrap(
+        "controller", b.controller.report_applied)
+    b.sup.step = tm.wrap("supervisor", b.sup.step)
+    log.put = tm.wrap("logging (hand-off, shipping)", log.put)
+    log.ship = tm.wrap("logging (hand-off, shipping)", log.ship)
+    stats = app.run(s, duration=seconds)
     n = max(1, stats.cycles)
     per = {k: v / n / 1000.0 for k, v in tm.ns.items()}
     total = 1e6 / stats.cycles_per_s

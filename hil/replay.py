@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import queue
 from collections import defaultdict
 from collections.abc import Iterator
@@ -220,7 +221,7 @@ class ReplaySetup:
         return len(self.cycles) * self.cfg.run.period
 
 
-def setup(path: str | Path) -> ReplaySetup:
+def setup(path: str | os.PathLike[str]) -> ReplaySetup:
     """Read a run and prepare its replay (the clock, the bus, the operator commands).
 
     Raises:

@@ -120,5 +120,5 @@ def test_spin_is_bounded_by_the_period_and_by_sched_fifo() -> None:
         load_config("sim", {"realtime": {"spin": 0.002}})
     with pytest.raises(ConfigError, match="SCHED_FIFO thread that spins more than half"):
         load_config("sim", {"realtime": {"spin": 0.0009, "sched_fifo_priority": 10}})
-    with pytest.raises(ConfigError, match="lower spin to at most 0.0005"):
+    with pytest.raises(ConfigError, match=r"lower spin to at most 0\.0005"):
         load_config("rig", {"realtime": {"spin": 0.0009}})  # rig.toml runs SCHED_FIFO

@@ -742,5 +742,5 @@ def test_ship_is_refused_when_a_thread_ships(tmp_path: Path) -> None:
 
 
 def test_unknown_shipper_mode_is_a_clear_error(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="shipper = 'fork'.*'thread'.*'caller'"):
+    with pytest.raises(ValueError, match=r"shipper = 'fork'.*'thread'.*'caller'"):
         RunLog(tmp_path / "bad.mcap", shipper="fork")
