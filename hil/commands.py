@@ -102,7 +102,7 @@ def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
          "" if session.bridge.clock.realtime else "lockstep: no wall-clock deadlines"),
         ("ENCODER → CURRENT_CMD p50 / p99",
          f"{stats.enc_to_cmd_p50_us:.1f} / {stats.enc_to_cmd_p99_us:.1f} µs", ""),
-        ("read / compute / write / log p50",
+        ("read/compute/write/log p50",
          f"{stats.read_p50_us:.1f} / {stats.compute_p50_us:.1f} / {stats.write_p50_us:.1f}"
          f" / {stats.log_p50_us:.1f} µs", ""),
         ("overruns / missed cycles", f"{stats.overruns} / {stats.missed_cycles}", ""),
