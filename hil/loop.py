@@ -102,17 +102,20 @@ class TxTap:
     """The bus as the drive adapter sees it: every frame it sends is also counted and
     logged by the bridge (``on_tx``) right after it went out."""
 
-    __slots__ = ("_bus", "on_tx")
+    __slots__ = ("_bus", "on_tx", "sent_at")
 
     def __init__(self, bus: BusLike) -> None:
         self._bus = bus
         self.on_tx: Callable[[can.Message], None] | None = None
+        #: ``time.perf_counter()`` when the last frame had been handed to the bus
+        self.sent_at = 0.0
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send through the real bus (python-can's ``BusABC.send`` signature); the frame
         is counted and logged after the send (also when the send raises)."""
         try:
             self._bus.send(msg, timeout)
+            self.sent_at = time.perf_counter()
         finally:
             if self.on_tx is not None:
                 self.on_tx(msg)
@@ -123,7 +126,9 @@ DriveFactory = Callable[[TxTap], DriveAdapter]
 
 @dataclass
 class LoopStats:
-    """End-of-run statistics (times in µs unless the name says otherwise)."""
+    """End-of-run statistics (times in µs unless the name says otherwise). ``enc_to_cmd``
+    runs from the ENCODER frame taken (received and judged) to the cycle's command handed
+    to the bus (real time only)."""
 
     cycles: int = 0
     duration_s: float = 0.0
@@ -318,6 +323,7 @@ class Bridge:
         bus = self.bus
         drive = self.drive
         rx = self.rx
+        tap = self._tap
         health = self.health
         peer = self.peer
         truth = self.truth
@@ -527,8 +533,9 @@ class Bridge:
                 overruns += last_overrun
                 if realtime:
                     jitter.append(t_wake - tick.deadline)
-                    if encoder_ok:
-                        enc_cmd.append(t_write - t_enc)
+                    if encoder_ok:  # to the instant the command had left (not its log)
+                        enc_cmd.append((tap.sent_at if tap.sent_at > t_enc else t_write)
+                                       - t_enc)
                 wakes.append(t_wake)
                 reads.append(t_read - t_wake)
                 computes.append(t_compute - t_read)
