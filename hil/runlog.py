@@ -631,6 +631,11 @@ class RunLog:
         return pid
 
     @property
+    def shipped(self) -> int:
+        """Records handed to the writer process so far."""
+        return self._shipped
+
+    @property
     def flushed_messages(self) -> dict[str, int]:
         """Messages per topic that the writer has flushed to the file so far (live)."""
         return self._flushed_messages()

@@ -30,12 +30,12 @@ def test_the_loop_ships_its_log_and_no_logging_thread_runs(tmp_path: Path) -> No
     def status(_: dict[str, Any]) -> None:
         threads.append(any(t.name.startswith("runlog-shipper") and t.is_alive()
                            for t in threading.enumerate()))
-        written.append(log.flushed_messages.get("/timing", 0))
+        written.append(log.shipped)
 
     stats = app.run(s, duration=5.0, on_status=status)
     assert threads and not any(threads)
-    # shipped while the loop ran, not only at close (the writer flushes every 50 ms)
-    assert max(written) > 0
+    # handed to the writer while the loop ran (every 64 cycles), not only at close
+    assert written[-1] > 0 and written == sorted(written)
     run = read_run(path)
     assert not run.truncated
     assert len(run.messages("/timing")) == stats.cycles == 5000

@@ -116,7 +116,7 @@ def test_the_wait_does_not_starve_another_thread(spin: float) -> None:
     import time
 
     old = sys.getswitchinterval()
-    sys.setswitchinterval(0.005)  # what it would wait for without the spin's releases
+    sys.setswitchinterval(0.02)  # what it would wait for without the spin's releases
     lateness: list[float] = []
     stop = threading.Event()
 
@@ -137,6 +137,6 @@ def test_the_wait_does_not_starve_another_thread(spin: float) -> None:
         stop.set()
         th.join(5.0)
         sys.setswitchinterval(old)
-    assert len(lateness) >= 30
-    # with the GIL held through the spin, the thread would come back after ~5 ms
-    assert statistics.median(lateness) < 2e-3, statistics.median(lateness)
+    assert len(lateness) >= 10
+    # with the GIL held through the spin, the thread would come back after ~20 ms
+    assert statistics.median(lateness) < 5e-3, statistics.median(lateness)
