@@ -3,7 +3,9 @@
 The control loop hands each record over with :meth:`RunLog.put`, which appends a tuple to
 a ``collections.deque`` and returns: no encoding, no I/O, no lock, no wake-up call
 (~0.15 µs). A **shipper thread** in the loop's process wakes every ``poll_interval_s``
-(10 ms), pops everything queued, pickles it and writes it to a pipe. A **writer process**
+(10 ms), pops everything queued, pickles it and writes it to a pipe; or, with
+``shipper="caller"`` (what the bridge uses), the loop does that itself between cycles
+(:meth:`RunLog.ship`). A **writer process**
 (:mod:`hil.runlog_writer`) reads the pipe, encodes JSON by the channel table
 (:mod:`hil.schemas`, a generated encoder per channel) and writes MCAP
 (:mod:`hil.runlog_mcap`). It is a fresh interpreter (``subprocess``, fork+exec, safe in a
