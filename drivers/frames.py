@@ -75,6 +75,23 @@ def _drive_status_valid(frame: Frame) -> bool:
 _VALIDATORS: dict[int, _Validator] = {DRIVE_STATUS_ID: _drive_status_valid}
 
 
+class FramePayload(bytearray):
+    """A frame's payload: a ``bytearray`` (what ``can.Message.data`` holds) that deep-copies
+    itself with one constructor call.
+
+    python-can's virtual bus deep-copies every frame once per receiver. The generic
+    ``copy.deepcopy`` of a bytearray goes through ``__reduce_ex__`` and
+    ``copyreg._reconstruct`` (~3 µs on the CI machine); this is ~0.2 µs. The copy is the
+    same: a new, plain bytearray with the same bytes. Every other use (SocketCAN's
+    ``bytes(msg.data)``, cantools, comparisons) sees an ordinary bytearray.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, object]) -> bytearray:
+        return bytearray(self)
+
+
 def make_message(frame_id: int, payload: bytes, timestamp: float = 0.0) -> can.Message:
     """Wrap a payload in a classic base ``can.Message``.
 
@@ -84,10 +101,12 @@ def make_message(frame_id: int, payload: bytes, timestamp: float = 0.0) -> can.M
         timestamp: seconds, for logs and replays (python-can's receive stamps its own).
 
     Returns:
-        ``can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False)``.
+        ``can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False)``,
+        its data a :class:`FramePayload`.
     """
     return can.Message(
-        timestamp=timestamp, arbitration_id=frame_id, data=payload, is_extended_id=False
+        timestamp=timestamp, arbitration_id=frame_id, data=FramePayload(payload),
+        is_extended_id=False,
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import can
 import cantools
 import pytest
 from hypothesis import given
@@ -375,3 +376,34 @@ def test_transmitter_keeps_one_alive_counter_per_identifier() -> None:
     assert [m.data[1] & 0x0F for m in host] == [0, 1, 2]
     assert button.data[1] & 0x0F == 0
     assert tx.counter(ESTOP_HOST_ID).value == 3
+
+
+def test_frame_payload_deep_copies_to_an_independent_plain_bytearray() -> None:
+    import copy
+
+    from drivers.frames import FramePayload
+
+    msg = make_message(0x210, bytes(range(8)))
+    assert isinstance(msg.data, bytearray) and bytes(msg.data) == bytes(range(8))
+    dup = copy.deepcopy(msg)
+    assert type(dup.data) is bytearray and dup.data == msg.data
+    dup.data[0] = 0xFF  # a receiver's copy is its own
+    assert msg.data[0] == 0
+    assert isinstance(msg.data, FramePayload)
+
+
+def test_frames_cross_the_virtual_bus_unchanged() -> None:
+    a = can.Bus(interface="virtual", channel="payload-test", ignore_config=True)
+    b = can.Bus(interface="virtual", channel="payload-test", ignore_config=True)
+    try:
+        sent = make_message(0x190, bytes([1, 2, 3, 4, 5, 6, 7, 8]))
+        a.send(sent)
+        got = b.recv(1.0)
+        assert got is not None and got is not sent
+        assert got.arbitration_id == 0x190 and not got.is_extended_id
+        assert bytes(got.data) == bytes([1, 2, 3, 4, 5, 6, 7, 8]) and got.dlc == 8
+        got.data[0] = 0
+        assert sent.data[0] == 1
+    finally:
+        a.shutdown()
+        b.shutdown()

@@ -38,7 +38,7 @@ from drivers.calibration import (
 )
 from drivers.codec import SyncFrame, encode_encoder
 from drivers.e2e import AliveCounter
-from drivers.frames import FrameReceiver
+from drivers.frames import FrameReceiver, make_message
 from drivers.protocol import CART_COUNTS_MAX, CART_COUNTS_MIN, ENCODER_ID, EncoderStatus
 from virtual_rig.nodes.base import Node, NodeLink
 from virtual_rig.profiles.schema import RigProfile, SensorParams
@@ -165,7 +165,7 @@ class EncoderNode(Node):
         theta, x = self._sample()
         status, angle, cart = self.counts(theta, x)
         payload, _ = encode_encoder(self._counter.next(), status, frame.cycle, angle, cart)
-        reply = can.Message(arbitration_id=ENCODER_ID, data=payload, is_extended_id=False)
+        reply = make_message(ENCODER_ID, payload)
         self.samples += 1
         send = self._send
         assert send is not None, "encoder node not attached to a rig"
