@@ -386,19 +386,7 @@ class VirtualRig:
             raise RuntimeError("the rig runs its own thread; do not call service() as well")
         if not self._started:
             self._begin()
-        recv = self._bus.recv
-        handle = self._on_bus_frame
-        n = 0
-        msg = recv(0)
-        while msg is not None:
-            handle(msg)
-            n += 1
-            msg = recv(0)
-        if self._posted:
-            self._run_posted()
-        if self._realtime:
-            self._idle()
-        return n
+        return self._handle_waiting(0)
 
     def run_once(self, timeout: float | None = None) -> int:
         """Wait up to ``timeout`` s for a frame, then handle all waiting frames and the
@@ -414,13 +402,17 @@ class VirtualRig:
         """
         if not self._started:
             self._begin()
-        if timeout is None:
-            timeout = self.wait_timeout()
+        return self._handle_waiting(self.wait_timeout() if timeout is None else timeout)
+
+    def _handle_waiting(self, timeout: float) -> int:
+        """Wait up to ``timeout`` s for a frame, handle it and every frame waiting behind
+        it, then the posted actions and (real time) the timers that are due."""
         recv = self._bus.recv
+        handle = self._on_bus_frame
         n = 0
         msg = recv(timeout)
         while msg is not None:
-            self._on_bus_frame(msg)
+            handle(msg)
             n += 1
             msg = recv(0)
         if self._posted:
