@@ -22,6 +22,7 @@ from typing import Any
 from controller.contract import Measurement
 from controller.model import CartPoleParams
 from controller.registry import make_controller
+from hil.loop import nearest_rank
 
 
 @dataclass
@@ -59,8 +60,8 @@ def time_batches(fn: Callable[[], None], calls: int, batches: int) -> list[float
 def _summary(name: str, samples: list[float], target: float | None, calls: int,
              unit: str = "us") -> BenchResult:
     s = sorted(samples)
-    p90 = s[min(len(s) - 1, math.ceil(0.9 * len(s)) - 1)]
-    return BenchResult(name, unit, statistics.median(s), p90, target, len(s), calls)
+    return BenchResult(name, unit, statistics.median(s), nearest_rank(s, 0.9), target,
+                       len(s), calls)
 
 
 def _measurements(n: int) -> list[Measurement]:
@@ -345,7 +346,7 @@ def bench_realtime(quick: bool) -> list[BenchResult]:
         st = app.run(s, duration=seconds)
     ov = 100.0 * st.overruns / max(1, st.cycles)
     bare = sorted(bare_clock_jitter(spin, 1.0 if quick else 10.0))
-    bare_p99 = bare[min(len(bare) - 1, math.ceil(0.99 * len(bare)) - 1)]
+    bare_p99 = nearest_rank(bare, 0.99)
     return [
         BenchResult(f"real time 1 kHz, {seconds:g} s: wake jitter p50", "us", st.jitter_p50_us,
                     st.jitter_p50_us, None, st.cycles, 1),

@@ -167,7 +167,8 @@ class LoopStats:
 _FRAME_BITS = tuple(frame_bits(n) for n in range(9))
 
 
-def _pct(sorted_vals: list[float], q: float) -> float:
+def nearest_rank(sorted_vals: list[float], q: float) -> float:
+    """The nearest-rank ``q`` quantile of sorted values (0 for none)."""
     if not sorted_vals:
         return 0.0
     return sorted_vals[min(len(sorted_vals) - 1, math.ceil(q * len(sorted_vals)) - 1)]
@@ -458,14 +459,12 @@ class Bridge:
                     # the wire carries whole mA: report the force of what is really sent
                     i_out = amps_to_mA(i_out)[0] / 1000.0
                     u_force = drive_cal.force_for_current(i_out)
-                    applied = True  # told to the controller once the command is out
                     f_req = cmd.u
                 else:
                     i_req = f_req = 0.0
                     i_out = limiter.stop()
                     limited = False
                     u_force = 0.0
-                    applied = False
                 t_compute = perf()
                 # ---- write -----------------------------------------------------------
                 if d.estop is not None:
@@ -484,7 +483,7 @@ class Bridge:
                 else:
                     drive.command_current(i_out)
                 t_write = perf()
-                if applied:
+                if d.use_controller and cmd is not None:  # once the command is out
                     controller.report_applied(u_force)  # for its next step (the DOB)
                 if peer is not None and realtime:
                     peer.service()  # the rig takes the command when it arrives
@@ -612,11 +611,11 @@ class Bridge:
             duration_s=elapsed,
             period_mean_us=statistics.fmean(periods) * us if periods else self.period * us,
             period_std_us=statistics.pstdev(periods) * us if len(periods) > 1 else 0.0,
-            jitter_p50_us=_pct(js, 0.5) * us,
-            jitter_p99_us=_pct(js, 0.99) * us,
+            jitter_p50_us=nearest_rank(js, 0.5) * us,
+            jitter_p99_us=nearest_rank(js, 0.99) * us,
             jitter_max_us=(js[-1] * us) if js else 0.0,
-            enc_to_cmd_p50_us=_pct(ec, 0.5) * us,
-            enc_to_cmd_p99_us=_pct(ec, 0.99) * us,
+            enc_to_cmd_p50_us=nearest_rank(ec, 0.5) * us,
+            enc_to_cmd_p99_us=nearest_rank(ec, 0.99) * us,
             enc_to_cmd_max_us=(ec[-1] * us) if ec else 0.0,
             read_p50_us=statistics.median(reads) * us if reads else 0.0,
             compute_p50_us=statistics.median(computes) * us if computes else 0.0,

@@ -320,7 +320,7 @@ def load(path: str | Path) -> Run:
 
 
 def _pct(values: FloatArray, q: float) -> float | None:
-    """Nearest-rank percentile (the loop's ``hil.loop._pct``); None for no values."""
+    """Nearest-rank percentile (the loop's ``hil.loop.nearest_rank``); None for no values."""
     v = np.sort(values[np.isfinite(values)])
     if v.size == 0:
         return None
