@@ -742,7 +742,8 @@ class RunLog:
         try:
             self._data.send_bytes(buf)
         except OSError as e:
-            self._writer_gone(f"the writer process is gone ({e.__class__.__name__})")
+            # its pipe broke: name the exit code if it died (whichever way it was noticed)
+            self._writer_gone(None, f"the writer process is gone ({e.__class__.__name__})")
             self._count_lost(part)
             return 0.0
         self._shipped += len(part)
@@ -825,8 +826,9 @@ class RunLog:
         else:  # pragma: no cover - the writer sends no other kind
             _log.error("run log %s: unexpected message from the writer: %r", self.path, msg)
 
-    def _writer_gone(self, why: str | None) -> None:
-        """The writer process died or failed: from now on everything is dropped."""
+    def _writer_gone(self, why: str | None, alive: str = "the writer process died") -> None:
+        """The writer process died or failed: from now on everything is dropped. With no
+        ``why``, the reason is its exit code, or ``alive`` if it has not exited within 1 s."""
         self._cap = 0
         if self._dead is not None:
             return
@@ -835,8 +837,7 @@ class RunLog:
                 code = self._proc.wait(1.0)
             except subprocess.TimeoutExpired:
                 code = None
-            why = ("the writer process died" if code is None
-                   else f"the writer process died (exit code {code})")
+            why = alive if code is None else f"the writer process died (exit code {code})"
         self._dead = why
         _log.error("run log %s: %s; nothing more is logged, the file keeps what was flushed",
                    self.path, why)
