@@ -132,6 +132,8 @@ class RigSection:
             raise ValueError(f"[rig] scenario = {self.scenario!r}: choose one of 0, 1, 2")
         if not (math.isfinite(self.theta0_deg) and abs(self.theta0_deg) <= 180):
             raise ValueError(f"[rig] theta0_deg = {self.theta0_deg!r}: must be in [-180, 180]")
+        if not math.isfinite(self.x0):
+            raise ValueError(f"[rig] x0 = {self.x0!r}: must be a finite number, m")
 
 
 @dataclass(frozen=True, slots=True)
@@ -301,6 +303,8 @@ def _coerce(section: str, key: str, value: Any, tp: Any) -> Any:
         ok = isinstance(value, int | float) and not isinstance(value, bool)
         if ok:
             value = float(value)
+            if not math.isfinite(value):  # TOML has nan and inf; no field means them
+                raise ValueError(f"[{section}] {key} = {value!r}: must be a finite number")
     elif tp is str:
         ok = isinstance(value, str)
     else:

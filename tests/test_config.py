@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -122,3 +123,35 @@ def test_spin_is_bounded_by_the_period_and_by_sched_fifo() -> None:
         load_config("sim", {"realtime": {"spin": 0.0009, "sched_fifo_priority": 10}})
     with pytest.raises(ConfigError, match=r"lower spin to at most 0\.0005"):
         load_config("rig", {"realtime": {"spin": 0.0009}})  # rig.toml runs SCHED_FIFO
+
+
+def _float_fields() -> list[tuple[str, str]]:
+    import typing
+    from dataclasses import fields
+
+    from hil.config import _SECTIONS
+
+    return [(section, f.name) for section, cls in _SECTIONS.items()
+            for f in fields(cls) if typing.get_type_hints(cls)[f.name] is float]
+
+
+@pytest.mark.parametrize(("section", "key"), _float_fields())
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_every_float_key_refuses_non_finite_values(tmp_path: Path, section: str, key: str,
+                                                   value: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        load_config(write(tmp_path, f"[{section}]\n{key} = {value}\n"))
+    for n in ("bad.toml", f"[{section}] {key} = {value}", "must be a finite number"):
+        assert n in str(exc.value), (n, str(exc.value))
+
+
+def test_the_float_keys_include_the_rigs_start() -> None:
+    assert {("rig", "x0"), ("rig", "theta0_deg"), ("supervisor", "cart_soft_limit"),
+            ("limits", "slew_rate")} <= set(_float_fields())
+
+
+def test_a_rig_section_built_in_code_refuses_a_non_finite_start() -> None:
+    from hil.config import RigSection
+
+    with pytest.raises(ValueError, match=r"\[rig\] x0 = nan: must be a finite number"):
+        RigSection(x0=math.nan)
