@@ -1,9 +1,11 @@
 """Run configuration: TOML files (stdlib ``tomllib``), validated on load.
 
 A configuration is a handful of sections, each a frozen dataclass. Every error a user
-can hit names the file, the ``[section] key``, the bad value and what is allowed::
+can hit names where the value came from (the file, or the command-line flag that
+overrode it), the ``[section] key``, the bad value and what is allowed::
 
     hil/profiles/sim.toml: [run] clock = 'wall': choose one of lockstep, realtime
+    command line --duration: [run] duration = -1.0: must be a finite number >= 0
 
 Unknown sections and keys are errors, so a typo never falls back to a default. Shipped
 profiles live in ``hil/profiles/`` (``sim``, ``rig-sim``, ``rig``); ``load_config`` takes a
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tomllib
 import types
 import typing
@@ -314,13 +317,28 @@ def _coerce(section: str, key: str, value: Any, tp: Any) -> Any:
     return value
 
 
+class _KeyError(ValueError):
+    """A value error caused by one ``[section] key`` (so it can be blamed on its origin)."""
+
+    def __init__(self, message: str, section: str, key: str) -> None:
+        super().__init__(message)
+        self.section = section
+        self.key = key
+
+
 def _build(section: str, cls: type, table: Mapping[str, Any], base: Any) -> Any:
     hints = typing.get_type_hints(cls)
     allowed = [f.name for f in fields(cls)]
     unknown = [k for k in table if k not in allowed]
     if unknown:
-        raise ValueError(f"[{section}] unknown key(s) {unknown}; allowed keys are {allowed}")
-    values = {k: _coerce(section, k, v, hints[k]) for k, v in table.items()}
+        raise _KeyError(f"[{section}] unknown key(s) {unknown}; allowed keys are {allowed}",
+                        section, unknown[0])
+    values: dict[str, Any] = {}
+    for k, v in table.items():
+        try:
+            values[k] = _coerce(section, k, v, hints[k])
+        except ValueError as exc:
+            raise _KeyError(str(exc), section, k) from None
     try:
         return replace(base, **values)
     except ValueError as exc:
@@ -344,12 +362,47 @@ def _check_spin(rt: RealtimeSection, period: float) -> None:
             f"{0.5 * period} s or set sched_fifo_priority = 0")
 
 
+#: An error message's leading ``[section] key`` (every rule's message starts with it) and
+#: the other keys it names (``target = 'virtual'``).
+_LEADING_KEY = re.compile(r"\[(\w+)\] (\w+)")
+_NAMED_KEY = re.compile(r"\b(\w+) = ")
+
+
+def _blame(exc: ValueError, source: str, origins: Mapping[tuple[str, str], str]) -> str:
+    """``exc``'s message prefixed with where the offending value came from: ``source``,
+    or the origin of the ``[section] key`` it names (e.g. ``command line --duration``).
+    A rule between two keys of different origins names the other one's origin too."""
+    msg = str(exc)
+    if isinstance(exc, _KeyError):
+        section, key = exc.section, exc.key
+    elif (m := _LEADING_KEY.match(msg)) is not None:
+        section, key = m.group(1), m.group(2)
+    else:
+        return f"{source}: {msg}"
+    where = origins.get((section, key), source)
+    others = [f"{k} from {origins.get((section, k), source)}"
+              for k in dict.fromkeys(_NAMED_KEY.findall(msg))
+              if k != key and origins.get((section, k), source) != where
+              and (section, k) in origins]
+    return f"{where}: {msg}" + (f" ({'; '.join(others)})" if others else "")
+
+
 def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str = "",
-                 base: Config | None = None) -> Config:
+                 base: Config | None = None,
+                 origins: Mapping[tuple[str, str], str] | None = None) -> Config:
     """Build and validate a :class:`Config` from parsed TOML.
 
+    Args:
+        data: section → key → value.
+        source: where ``data`` came from (a file's path), named in errors.
+        text: the source's text (kept for the run log).
+        base: the configuration ``data`` changes (default: the defaults).
+        origins: ``(section, key)`` → where that value came from instead of ``source``
+            (e.g. ``"command line --duration"``), named in its errors.
+
     Raises:
-        ConfigError: naming ``source``, the section, the key, the value and the rule.
+        ConfigError: naming the value's origin, the section, the key, the value and the
+            rule.
     """
     cfg = base if base is not None else Config()
     try:
@@ -370,7 +423,7 @@ def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str =
             built["supervisor"] = replace(built["supervisor"], period=built["run"].period)
         _check_spin(built["realtime"], built["run"].period)
     except ValueError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
+        raise ConfigError(_blame(exc, source, origins or {})) from None
     return Config(**built, calibration=calib, source=source, text=text)
 
 
@@ -399,13 +452,26 @@ def profile_path(name_or_path: str | os.PathLike[str]) -> Path:
     return Path(str(resources.files("hil.profiles").joinpath(f"{text}.toml")))
 
 
+#: What an override is blamed on when ``flags`` does not name its flag.
+COMMAND_LINE = "command line"
+
+
 def load_config(name_or_path: str | os.PathLike[str],
-                overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Config:
+                overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                flags: Mapping[str, Mapping[str, str]] | None = None) -> Config:
     """Load a profile by name or path, then apply ``overrides`` (section → key → value,
-    e.g. from CLI flags), validating the result.
+    from CLI flags; None means "not given"), validating the result.
+
+    Args:
+        name_or_path: a shipped profile's name, or a TOML file.
+        overrides: values that win over the file's.
+        flags: section → key → the flag that gave the override (``"--duration"``), so
+            that an error in it names the flag (``command line --duration: [run] ...``);
+            an override without one is blamed on ``command line``.
 
     Raises:
-        ConfigError: the file is missing or malformed, or a value is not allowed.
+        ConfigError: the file is missing or malformed, or a value is not allowed (named
+            with the file, or with the flag if it came from the command line).
     """
     path = profile_path(name_or_path)
     text = path.read_text(encoding="utf-8")
@@ -414,9 +480,14 @@ def load_config(name_or_path: str | os.PathLike[str],
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     merged: dict[str, Any] = {k: dict(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+    origins: dict[tuple[str, str], str] = {}
     for section, values in (overrides or {}).items():
         merged.setdefault(section, {})
         if not isinstance(merged[section], dict):
             raise ConfigError(f"{path}: [{section}] must be a table")
-        merged[section].update({k: v for k, v in values.items() if v is not None})
-    return from_mapping(merged, str(path), text)
+        given = {k: v for k, v in values.items() if v is not None}
+        merged[section].update(given)
+        named = (flags or {}).get(section, {})
+        for k in given:
+            origins[(section, k)] = f"{COMMAND_LINE} {named[k]}" if k in named else COMMAND_LINE
+    return from_mapping(merged, str(path), text, origins=origins)

@@ -143,3 +143,12 @@ def test_hil_sim_lockstep_prints_the_summary_and_log_path(
         assert data.channels.get(topic), topic
     assert {a for a in data.attachments} >= {"sim.toml", "pendulum_rig.dbc"}
     assert {"versions", "parameters", "stats"} <= set(data.metadata)
+
+
+def test_a_bad_flag_is_blamed_on_the_command_line_not_the_profile(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["sim", "--lockstep", "--duration", "-1", "--ignore-can-config"]) == 2
+    err = capsys.readouterr().err
+    assert "hil sim: error: command line" in err and "[run] duration = -1.0" in err, err
+    assert "must be a finite number >= 0" in err and "sim.toml" not in err

@@ -155,3 +155,47 @@ def test_a_rig_section_built_in_code_refuses_a_non_finite_start() -> None:
 
     with pytest.raises(ValueError, match=r"\[rig\] x0 = nan: must be a finite number"):
         RigSection(x0=math.nan)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "flags", "needles"),
+    [
+        ({"run": {"duration": -1.0}}, {"run": {"duration": "--duration"}},
+         ["command line --duration: [run] duration = -1.0", "must be a finite number >= 0"]),
+        ({"run": {"duration": -1.0}}, None,
+         ["command line: [run] duration = -1.0", "must be a finite number >= 0"]),
+        ({"bus": {"bitrate": -5}}, {"bus": {"bitrate": "--bitrate"}},
+         ["command line --bitrate: [bus] bitrate = -5", "positive integer"]),
+        ({"rig": {"x0": math.inf}}, {"rig": {"x0": "--x0"}},
+         ["command line --x0: [rig] x0 = inf", "finite number"]),
+        ({"controller": {"name": "pid"}}, {"controller": {"name": "--controller"}},
+         ["command line --controller: [controller] name = 'pid'", "doshftsm"]),
+        ({"run": {"speed": 1}}, None, ["command line: [run] unknown key", "speed"]),
+        ({"run": {"clock": "lockstep", "target": "external"}}, {"run": {"clock": "--lockstep"}},
+         ["command line --lockstep: [run] clock = 'lockstep' needs target",
+          "target from command line"]),
+    ],
+)
+def test_a_bad_override_names_its_flag_not_the_file(
+        overrides: dict[str, dict[str, object]], flags: dict[str, dict[str, str]] | None,
+        needles: list[str]) -> None:
+    with pytest.raises(ConfigError) as exc:
+        load_config("sim", overrides, flags)
+    assert "sim.toml" not in str(exc.value)
+    for n in needles:
+        assert n in str(exc.value), (n, str(exc.value))
+
+
+def test_a_bad_file_value_names_the_file_even_with_overrides(tmp_path: Path) -> None:
+    p = write(tmp_path, "[run]\nperiod = -1\n[rig]\nx0 = 0.1\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(p, {"run": {"duration": 2.0}, "rig": {"x0": None}},
+                    {"run": {"duration": "--duration"}, "rig": {"x0": "--x0"}})
+    assert str(exc.value).startswith(f"{p}: [run] period = -1.0: must be")
+    assert "command line" not in str(exc.value)
+    # a rule between a file value and a flag names both origins
+    p = write(tmp_path, "[run]\nclock = 'lockstep'\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(p, {"run": {"target": "external"}}, {"run": {"target": "--external"}})
+    assert str(exc.value).startswith(f"{p}: [run] clock = 'lockstep' needs target")
+    assert "target from command line --external" in str(exc.value)
