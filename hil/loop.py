@@ -42,13 +42,23 @@ from drivers.codec import EncoderFrame, EstopFrame
 from drivers.drive import DriveAdapter
 from drivers.e2e import LinkHealth
 from drivers.frames import FrameReceiver, FrameTransmitter
-from drivers.protocol import DRIVE_STATUS_ID, ENCODER_ID, ESTOP_HOST_ID, DriveFault, DriveState
+from drivers.protocol import (
+    DRIVE_STATUS_ID,
+    ENCODER_ID,
+    ESTOP_HOST_ID,
+    DriveState,
+    EncoderStatus,
+)
 from hil.clock import Clock
 from hil.limits import CommandLimiter
 from hil.supervisor import Decision, Event, Observation, State, Supervisor, Trip
 
 #: How an operator command is written to ``/supervisor/log`` (replay reads it back).
 OPERATOR_PREFIX = "operator: "
+
+#: Encoder status bits that make a sample unusable (its value is not a valid reading).
+INVALID_SAMPLE = int(EncoderStatus.ANGLE_ERROR | EncoderStatus.CART_ERROR
+                     | EncoderStatus.CART_NOT_REFERENCED | EncoderStatus.STALE_SAMPLE)
 
 #: The host's receive path listens to these (DRIVE_STATUS goes to the drive adapter).
 HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
@@ -412,12 +422,20 @@ class Bridge:
                     elif isinstance(f, EstopFrame):
                         estop_reason = f.reason
                 # ---- convert -----------------------------------------------------------
+                # a frame whose status flags its sample is no sample: the last good values
+                # hold (as for a missing frame) and it counts towards the staleness trip
+                frame_status = 0
+                frame_ok = enc is not None  # an answer arrived and passed the E2E checks
+                if enc is not None:
+                    status = frame_status = enc.status
+                    counter = enc.counter
+                    if frame_status & INVALID_SAMPLE:
+                        enc = None
                 encoder_ok = enc is not None
                 if enc is not None:
                     theta = angle_cal.to_rad(enc.angle_counts)
                     x = cart_cal.to_m(enc.cart_counts)
                     angle_counts, cart_counts = enc.angle_counts, enc.cart_counts
-                    status, counter = enc.status, enc.counter
                     if not have_meas:
                         self._rate_th.reset(theta)
                         self._rate_x.reset(x)
@@ -425,30 +443,32 @@ class Bridge:
                     theta_dot = self._rate_th.update(theta)[1]
                     x_dot = self._rate_x.update(x)[1]
                 else:
-                    timeouts += 1
+                    timeouts += not frame_ok
                     theta_dot, x_dot = self._rate_th.x2, self._rate_x.x2
                 t_read = perf()
                 # ---- estimate and control --------------------------------------------
                 m = Measurement(theta, x)
                 finite = True
+                ran = False  # the controller computed a command this cycle
                 if prev.use_controller and encoder_ok:
                     cmd = controller.update(m)
                     finite = math.isfinite(cmd.u)
+                    ran = True
                 # else: a missing sample holds the last command (ZOH) until the
                 # supervisor's staleness limit trips.
                 st = drive.status()
-                faulted = st.state == DriveState.FAULT or st.faults != DriveFault(0)
                 obs = Observation(
-                    t, encoder_ok, status, theta, x, theta_dot, x_dot,
+                    t, encoder_ok, frame_status, theta, x, theta_dot, x_dot,
                     health.rejected,  # all refused frames (unknown ids, bad types too)
                     last_overrun,
                     st.fresh and st.reports > 0, st.state == DriveState.OPERATION_ENABLED,
-                    faulted, estop_reason, finite,
+                    st.faulted, estop_reason, finite,
                 )
                 d = sup.step(obs)
                 if d.reset_controller:
                     controller.reset(m)
                     cmd = controller.update(m)
+                    ran = True
                     if not math.isfinite(cmd.u):
                         d = sup.trip_now(Trip.NON_FINITE_OUTPUT,
                                          "controller output is not finite", t)
@@ -461,10 +481,17 @@ class Bridge:
                     u_force = drive_cal.force_for_current(i_out)
                     f_req = cmd.u
                 else:
-                    i_req = f_req = 0.0
                     i_out = limiter.stop()
-                    limited = False
                     u_force = 0.0
+                    if ran and cmd is not None:
+                        # this cycle's output, not used (a trip or a stop): the log keeps
+                        # what the controller asked; the supervisor's 0 A limited it
+                        f_req = cmd.u
+                        i_req = drive_cal.current_for_force(f_req)
+                        limited = f_req != 0.0
+                    else:
+                        i_req = f_req = 0.0
+                        limited = False
                 t_compute = perf()
                 # ---- write -----------------------------------------------------------
                 if d.estop is not None:
@@ -500,8 +527,8 @@ class Bridge:
                                               tick.missed))
                     log.put("/measurement", t_ns, (theta, theta_dot, x, x_dot, angle_counts,
                                                    cart_counts, status, counter, cyc,
-                                                   encoder_ok, not encoder_ok))
-                    if cmd is not None and d.use_controller:
+                                                   frame_ok, not encoder_ok))
+                    if ran and cmd is not None:
                         log.put("/controller", t_ns, tuple(cmd))
                     limit_a = d.current_limit
                     log.put("/command", t_ns, (f_req, u_force, i_req, i_out, limited,

@@ -27,10 +27,20 @@ or faster than ``cart_speed_limit``; no valid encoder frame for more than
 ``stale_periods``; more than ``e2e_max_errors`` link errors in the last ``e2e_window``
 cycles; an overrun streak of ``overrun_streak`` cycles, or more than
 ``overrun_window_max`` overruns in the last ``overrun_window`` cycles (after
-``overrun_grace``); a non-finite controller output; a drive fault, or the drive leaving
-operation enabled. An ESTOP frame from any node trips in every state. Before arming the
-drive is disabled, so a failed check only holds the startup in CHECKING, with the reason
-in the log.
+``overrun_grace``); a non-finite controller output; a drive fault (a FAULT or
+FAULT_REACTION_ACTIVE state, or fault bits), the drive's status going stale, or the drive
+leaving operation enabled once it had reported it. A frame whose encoder status flags its
+sample (an angle or cart error, an unreferenced cart, a stale sample) is no valid frame:
+it counts towards ``stale_periods`` like a missing one. An ESTOP frame from any node trips
+in every state. Before arming the drive is disabled, so a failed check only holds the
+startup in CHECKING, with the reason in the log.
+
+Reset. An operator reset acts only on a latched ESTOP or a STOPPED run, in the cycle it
+arrives (one pressed at any other time is dropped and logged, so that it cannot clear a
+later trip by itself). It goes to CHECKING and pulses the drive's fault reset; while the
+drive still reports a fault it pulses again every ``fault_reset_interval`` for at most
+``fault_reset_timeout`` (a drive refuses a reset while the cause persists, e.g. within its
+hold time after the last ESTOP frame). Then the whole startup runs again.
 """
 
 from __future__ import annotations
@@ -41,7 +51,7 @@ from dataclasses import dataclass, fields
 from enum import Enum
 from typing import NamedTuple
 
-from drivers.protocol import EstopReason
+from drivers.protocol import EncoderStatus, EstopReason
 
 
 class State(Enum):
@@ -95,6 +105,9 @@ class SupervisorConfig:
         overrun_window, overrun_window_max: more than max overruns in window cycles trip.
         check_time: how long every CHECKING condition must hold.
         enable_timeout: how long ARMING waits for the drive to report operation enabled.
+        fault_reset_interval: after an operator reset, the drive's fault reset is pulsed
+            again this often while the drive still reports a fault.
+        fault_reset_timeout: ... for at most this long after the reset.
         ramp_time: current-limit ramp in ARMING.
         ramp_start_fraction: the ramp's start, as a fraction of ``current_limit``.
         current_limit: full current limit, A.
@@ -118,6 +131,8 @@ class SupervisorConfig:
     overrun_window_max: int = 10
     check_time: float = 0.2
     enable_timeout: float = 0.1
+    fault_reset_interval: float = 0.02
+    fault_reset_timeout: float = 1.0
     ramp_time: float = 0.5
     ramp_start_fraction: float = 0.2
     current_limit: float = 2.4
@@ -148,12 +163,26 @@ class SupervisorConfig:
                 f"supervisor.capture_window = {self.capture_window} rad is wider than"
                 f" theta_balance = {self.theta_balance} rad: arming would trip at once"
             )
-        if self.e2e_max_errors > self.e2e_window or self.overrun_window_max > self.overrun_window:
-            raise ValueError("supervisor: a *_max count cannot exceed its window")
+        for count, window in (("e2e_max_errors", "e2e_window"),
+                              ("overrun_window_max", "overrun_window")):
+            if getattr(self, count) > getattr(self, window):
+                raise ValueError(
+                    f"supervisor.{count} = {getattr(self, count)!r}: must not exceed"
+                    f" supervisor.{window} = {getattr(self, window)!r} (a count of cycles"
+                    " within that window)")
+
+
+def _status_names(bits: int) -> str:
+    """The encoder status bits by name (``ANGLE_ERROR|STALE_SAMPLE``), unknown ones in hex."""
+    names = [f.name for f in EncoderStatus if bits & f and f.name]
+    rest = bits & ~sum(int(f) for f in EncoderStatus)
+    if rest:
+        names.append(f"{rest:#x}")
+    return "|".join(str(n) for n in names)
 
 
 _POSITIVE = frozenset({"period", "theta_balance", "capture_window", "cart_soft_limit",
-                       "cart_speed_limit", "current_limit"})
+                       "cart_speed_limit", "current_limit", "fault_reset_interval"})
 
 
 class Observation(NamedTuple):
@@ -161,8 +190,10 @@ class Observation(NamedTuple):
 
     Attributes:
         t: loop time since start, s.
-        encoder_ok: a valid ENCODER frame answered this cycle's SYNC.
-        encoder_status: the encoder's status bits (0 = clean).
+        encoder_ok: a valid ENCODER frame answered this cycle's SYNC (its checks
+            passed and its status flags no invalid sample).
+        encoder_status: the status bits of this cycle's ENCODER frame (0 = clean, or
+            no frame).
         theta, x: measured angle (rad) and cart position (m).
         theta_dot, x_dot: rate estimates (rad/s, m/s).
         link_errors: cumulative count of refused frames (all reasons).
@@ -236,6 +267,10 @@ class Supervisor:
         self._arm_requested = config.auto_arm
         self._stop_requested = False
         self._reset_requested = False
+        self._reset_t: float | None = None  # the last operator reset (fault-reset retries)
+        self._reset_pulse_t = 0.0
+        self._drive_was_enabled = False
+        self._last_status = 0
         self._since = 0.0  # when the current state (or sub-phase) began
         self._cond_since: float | None = None  # start of the current "conditions hold" run
         self._ramp_start: float | None = None
@@ -268,6 +303,7 @@ class Supervisor:
     def request_reset(self) -> None:
         """Operator: clear a latched ESTOP (or a STOPPED run) and start over at CHECKING.
 
+        Acts at the next :meth:`step` only; in any other state it is dropped (and logged).
         It never restarts motion by itself: the startup procedure runs again, and arming
         needs ``auto_arm`` or a new :meth:`request_arm`.
         """
@@ -300,16 +336,20 @@ class Supervisor:
                               f" {reason.name}", t, reason)
             return self._decide(t, False, False)
 
+        reset = self._reset_requested
+        self._reset_requested = False  # a reset acts in the cycle it arrives, or never
         if state is State.ESTOP or state is State.STOPPED:
-            if self._reset_requested:
-                self._reset_requested = False
+            if reset:
                 self.trip = None
                 self.trip_detail = ""
                 self._arm_requested = cfg.auto_arm
                 self._stop_requested = False
                 fault_reset = True
+                self._reset_t = self._reset_pulse_t = t
                 self._enter(State.CHECKING, t, "operator reset")
             return self._decide(t, reset_controller, fault_reset)
+        if reset:
+            self._event(t, WARNING, f"operator reset ignored: nothing latched in {state.value}")
 
         if self._stop_requested:
             self._stop_requested = False
@@ -321,6 +361,8 @@ class Supervisor:
             if trip is not None:
                 self._enter_estop(*trip, t)
                 return self._decide(t, False, False)
+            if o.drive_enabled:
+                self._drive_was_enabled = True
             if state is State.ARMING:
                 if self._ramp_start is None:
                     if o.drive_enabled:
@@ -338,6 +380,17 @@ class Supervisor:
 
         # CHECKING and WAIT_CAPTURE: the drive is disabled; failures hold the startup.
         why = self._check_failure(o)
+        if o.drive_fault and self._reset_t is not None:
+            # the operator's reset: pulse again while the drive refuses it, for a while
+            if t - self._reset_t > cfg.fault_reset_timeout:
+                why = (f"the drive fault to be cleared (still faulted {cfg.fault_reset_timeout}"
+                       " s after the operator reset: its cause persists; reset again once it"
+                       " is gone)")
+            elif t - self._reset_pulse_t >= cfg.fault_reset_interval - 1e-9:
+                self._reset_pulse_t = t
+                fault_reset = True
+        elif not o.drive_fault:
+            self._reset_t = None
         if why:
             self.checks_ok = False
             if state is State.WAIT_CAPTURE:
@@ -346,7 +399,7 @@ class Supervisor:
                 self._event(t, INFO, f"checking: waiting for {why}")
             self._why_not = why
             self._cond_since = None
-            return self._decide(t, False, False)
+            return self._decide(t, False, fault_reset)
         self._why_not = ""
         if state is State.CHECKING:
             held = self._held(t, cfg.check_time)
@@ -375,6 +428,10 @@ class Supervisor:
     # -- helpers ----------------------------------------------------------------------
     def _track(self, o: Observation) -> None:
         self._stale = 0 if o.encoder_ok else self._stale + 1
+        if o.encoder_status:
+            self._last_status = o.encoder_status
+        elif o.encoder_ok:
+            self._last_status = 0
         self._link_hist.append(o.link_errors)
         if len(self._overruns) == self._overruns.maxlen and self._overruns[0]:
             self._overrun_count -= 1
@@ -389,13 +446,18 @@ class Supervisor:
     def _active_trip(self, o: Observation) -> tuple[Trip, str] | None:
         cfg = self.config
         if self._stale > cfg.stale_periods:
-            return Trip.STALE_ENCODER, f"no valid encoder frame for {self._stale} periods"
+            flagged = (f" (the last frames' status flags {self._last_status:#x}: "
+                       f"{_status_names(self._last_status)})" if self._last_status else "")
+            return (Trip.STALE_ENCODER,
+                    f"no valid encoder frame for {self._stale} periods{flagged}")
         if self._link_errors_in_window() > cfg.e2e_max_errors:
             return (Trip.E2E_ERRORS, f"{self._link_errors_in_window()} link errors in the last"
                     f" {cfg.e2e_window} cycles")
         if o.drive_fault:
             return Trip.DRIVE_FAULT, "drive reports a fault"
-        if self.state is State.RUNNING and not o.drive_enabled:
+        if not o.drive_seen:
+            return Trip.DRIVE_FAULT, "drive status is stale (no fresh DRIVE_STATUS)"
+        if self._drive_was_enabled and not o.drive_enabled:
             return Trip.DRIVE_FAULT, "drive left operation enabled"
         if not o.output_finite:
             return Trip.NON_FINITE_OUTPUT, "controller output is not finite"
@@ -418,10 +480,11 @@ class Supervisor:
 
     def _check_failure(self, o: Observation) -> str:
         cfg = self.config
+        if o.encoder_status:
+            return (f"a clean encoder status (bits {o.encoder_status:#x}:"
+                    f" {_status_names(o.encoder_status)})")
         if not o.encoder_ok:
             return "the encoder to answer every SYNC"
-        if o.encoder_status:
-            return f"a clean encoder status (bits {o.encoder_status:#x})"
         if not o.drive_seen:
             return "a fresh drive status"
         if o.drive_fault:
@@ -462,6 +525,8 @@ class Supervisor:
                         reset_controller)
 
     def _enter(self, state: State, t: float, why: str, level: int = INFO) -> None:
+        if state in ACTIVE and self.state not in ACTIVE:
+            self._drive_was_enabled = False
         self.state = state
         self._since = t
         self._cond_since = None

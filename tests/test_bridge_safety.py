@@ -12,12 +12,21 @@ from typing import Any
 import pytest
 
 from drivers.codec import decode_current_cmd, decode_estop
-from drivers.protocol import CURRENT_CMD_ID, ESTOP_HOST_ID, DriveState, EstopReason
+from drivers.protocol import (
+    CURRENT_CMD_ID,
+    DRIVE_STATUS_ID,
+    ESTOP_HOST_ID,
+    DriveState,
+    EncoderStatus,
+    EstopReason,
+)
 from hil import app
 from hil.config import load_config
 from hil.supervisor import State, Trip
 
 _channels = itertools.count()
+ANGLE_ERROR, CART_ERROR = int(EncoderStatus.ANGLE_ERROR), int(EncoderStatus.CART_ERROR)
+STALE_SAMPLE = int(EncoderStatus.STALE_SAMPLE)
 PERIOD = 1e-3
 
 
@@ -154,6 +163,67 @@ def test_stale_encoder_trips_after_n_periods(tmp_path: Path) -> None:
     assert missing[0] + s.cfg.supervisor.stale_periods == k
 
 
+def test_an_encoder_flagging_a_stale_sample_trips_after_n_periods(tmp_path: Path) -> None:
+    # an honest frozen sensor: the counts repeat with STALE_SAMPLE set, the frames are good
+    s = session("sim", tmp_path, faults=[
+        "[[fault]]", 'fault = "frozen_encoder"', "stale_flag = true", "start_s = 1.0"])
+    rec = run(s, 2.0)
+    s.close()
+    k = assert_tripped_safely(s, rec, Trip.STALE_ENCODER)
+    flagged = sorted(c for c, m in rec.measurements().items() if m[6] & STALE_SAMPLE)
+    assert flagged[0] + s.cfg.supervisor.stale_periods == k
+    assert "STALE_SAMPLE" in s.bridge.sup.trip_detail
+    m = rec.measurements()
+    assert m[flagged[0]][9] and m[flagged[0]][10]  # the frame passed its checks; no sample
+
+
+@pytest.mark.parametrize("bits", [ANGLE_ERROR, CART_ERROR, ANGLE_ERROR | CART_ERROR])
+def test_an_encoder_error_is_no_sample_the_command_holds_then_trips(bits: int) -> None:
+    s = session("sim")
+    rig = s.rig
+    assert rig is not None
+    ctrl = s.bridge.controller
+    seen: list[Any] = []
+    update = ctrl.update
+
+    def spy(m: Any) -> Any:
+        seen.append(m)
+        return update(m)
+
+    ctrl.update = spy  # type: ignore[method-assign]
+    calls_before: list[int] = []
+
+    def flag() -> None:
+        rig.encoder.status = bits
+        calls_before.append(len(seen))
+
+    rec = run(s, 2.0, {1.0: flag})
+    s.close()
+    k = assert_tripped_safely(s, rec, Trip.STALE_ENCODER)
+    m = rec.measurements()
+    first = min(c for c, r in m.items() if r[6] & bits)
+    assert first + s.cfg.supervisor.stale_periods == k
+    # the flagged readings never reached the controller; the last command held (ZOH)
+    assert seen and len(seen) == calls_before[0]
+    cmds = dict(rec.commands())
+    assert all(cmds[c].current_mA == cmds[first - 1].current_mA for c in range(first, k))
+    assert all(m[c][0] == m[first - 1][0] and m[c][2] == m[first - 1][2] for c in range(first, k))
+
+
+def test_a_stale_drive_status_trips_while_the_drive_is_enabled(tmp_path: Path) -> None:
+    s = session("sim", tmp_path, faults=[
+        "[[fault]]", 'fault = "drop"', 'message = "DRIVE_STATUS"', "start_s = 1.0"])
+    rec = run(s, 2.0)
+    s.close()
+    k = assert_tripped_safely(s, rec, Trip.DRIVE_FAULT)
+    assert "drive status is stale" in s.bridge.sup.trip_detail
+    # the adapter calls a report older than 35 ms stale: detected 35-36 periods after
+    # the last report the host received
+    last = max(rec.cycle_of(t) for t, r in rec.by_topic["/can/rx"] if r[1] == DRIVE_STATUS_ID)
+    assert 990 <= last <= 1000
+    assert last + 35 <= k <= last + 36
+
+
 def test_link_error_rate_trips(tmp_path: Path) -> None:
     # every ENCODER is sent twice: the copy is refused (repeated alive counter)
     s = session("sim", tmp_path, faults=[
@@ -231,6 +301,12 @@ def test_non_finite_controller_output_trips() -> None:
     # and no NaN ever reached the wire
     assert all(math.isfinite(c.current_mA) for _, c in rec.commands())
     assert k > rec.first_cycle_in("RUNNING")
+    # the output that tripped is in the log: the controller's and the command before
+    # limiting; after limiting it is 0, limited
+    ctl = {rec.cycle_of(t): r for t, r in rec.by_topic["/controller"]}
+    assert math.isnan(ctl[k][0])
+    cmd = {rec.cycle_of(t): r for t, r in rec.by_topic["/command"]}[k]
+    assert math.isnan(cmd[0]) and cmd[1] == 0.0 and cmd[3] == 0.0 and cmd[4] is True
 
 
 def test_drive_fault_trips(tmp_path: Path) -> None:
@@ -274,14 +350,102 @@ def test_the_latch_holds_until_a_reset_and_a_reset_never_restarts_motion() -> No
     changes = rec.state_changes()
     # latched from the trip until the reset at 2.0 s, whatever the readings
     assert [st for c, st in changes if k <= c < 2000] == ["ESTOP"]
-    assert all(not c.enable and c.current_mA == 0 for kk, c in rec.commands() if kk >= k)
-    # the reset goes back to CHECKING (with one fault-reset pulse) and never to motion:
-    # the pendulum has fallen, outside the capture window
+    assert all(not c.enable and c.current_mA == 0 for kk, c in rec.commands() if 2000 > kk >= k)
+    # the reset goes back to CHECKING and pulses the drive's fault reset until the drive
+    # takes it (it refuses within its hold time after the last ESTOP_HOST, 50 ms)
     after = [st for c, st in changes if c >= 2000]
     assert after and after[0] == "CHECKING"
+    r = min(c for c, st in changes if c >= 2000)  # the cycle after the key press
+    assert r <= 2001
+    resets = [kk for kk, c in rec.commands() if kk >= 2000 and c.fault_reset]
+    assert resets[0] == r and len(resets) >= 2
+    assert all(b - a == 20 for a, b in itertools.pairwise(resets))  # fault_reset_interval
+    assert s.rig is not None and s.rig.drive.state != DriveState.FAULT
+    # ... and never to motion: the cart is beyond the 5 cm soft limit, CHECKING says so
     assert "ARMING" not in after and "RUNNING" not in after
-    resets = [c for kk, c in rec.commands() if kk >= 2000 and c.fault_reset]
-    assert len(resets) == 1
+    assert not any(c.enable for kk, c in rec.commands() if kk >= 2000)
+    assert s.bridge.sup.state is State.STOPPED  # the end of the run, from CHECKING
+    assert "cart inside its soft limit" in "".join(r[1] for t, r in rec.by_topic[
+        "/supervisor/log"] if rec.cycle_of(t) >= 2000)
+
+
+def _balanced_after_the_reset(s: app.Session, rec: Recorder, reset_at: int) -> None:
+    """After the reset the bridge went back through CHECKING and WAIT_CAPTURE, armed
+    again and balanced to the end of the run."""
+    after = [st for c, st in rec.state_changes() if c >= reset_at]
+    assert after[:4] == ["CHECKING", "WAIT_CAPTURE", "ARMING", "RUNNING"], after
+    assert s.bridge.sup.state is State.STOPPED and s.bridge.sup.trip is None
+    m = rec.measurements()
+    last = max(m)
+    assert abs(m[last][0]) < 0.05 and abs(m[last][2]) < 0.5, m[last]
+    # no enabled command between the reset and ARMING
+    armed = min(c for c, st in rec.state_changes() if c >= reset_at and st == "ARMING")
+    assert not any(c.enable for kk, c in rec.commands() if reset_at <= kk < armed)
+
+
+def test_after_a_reset_the_bridge_starts_over_and_arms_again_only_through_capture() -> None:
+    # sim: auto_arm. The button trips at 1.0 s; the operator releases it, puts the
+    # pendulum back upright by hand at 1.5 s and resets at 1.6 s.
+    s = session("sim")
+    rig = s.rig
+    assert rig is not None
+    rec = run(s, 4.0, {1.0: lambda: rig.button.press(), 1.3: lambda: rig.button.release(),
+                       1.5: lambda: rig.place(0.01), 1.6: lambda: s.bridge.command("reset")})
+    s.close()
+    k = rec.first_cycle_in("ESTOP")
+    assert 1000 <= k <= 1002
+    _balanced_after_the_reset(s, rec, 1600)
+
+
+def test_after_a_reset_without_auto_arm_the_operator_must_arm_again() -> None:
+    s = session("sim", supervisor={"auto_arm": False})
+    rig = s.rig
+    assert rig is not None
+    rec = run(s, 5.0, {0.05: lambda: s.bridge.command("arm"),
+                       1.0: lambda: rig.button.press(), 1.3: lambda: rig.button.release(),
+                       1.5: lambda: rig.place(0.01), 1.6: lambda: s.bridge.command("reset"),
+                       3.0: lambda: s.bridge.command("arm")})
+    s.close()
+    assert 1000 <= rec.first_cycle_in("ESTOP") <= 1002
+    after = [(c, st) for c, st in rec.state_changes() if c >= 1600]
+    # CHECKING until the operator's arm at 3.0 s, then the startup goes on
+    assert after[0][1] == "CHECKING" and after[1][1] == "WAIT_CAPTURE" and after[1][0] >= 3000
+    assert not any(c.enable for kk, c in rec.commands() if 1600 <= kk < 3000)
+    texts = [r[1] for t, r in rec.by_topic["/supervisor/log"] if 1600 <= rec.cycle_of(t) < 3000]
+    assert any("waiting for the operator to arm" in x for x in texts), texts
+    _balanced_after_the_reset(s, rec, 1600)
+
+
+def test_a_reset_pressed_before_a_trip_is_dropped_and_never_clears_it() -> None:
+    s = session("sim")
+    rig = s.rig
+    assert rig is not None
+    rec = run(s, 2.5, {0.8: lambda: s.bridge.command("reset"), 1.2: lambda: rig.button.press(),
+                       1.4: lambda: rig.button.release()})
+    s.close()
+    k = rec.first_cycle_in("ESTOP")
+    assert [st for c, st in rec.state_changes() if c >= k] == ["ESTOP"]
+    assert s.bridge.sup.state is State.ESTOP
+    assert not any(c.fault_reset for kk, c in rec.commands() if kk >= k)
+    texts = [r[1] for _, r in rec.by_topic["/supervisor/log"]]
+    assert any("operator reset ignored: nothing latched in RUNNING" in x for x in texts), texts
+
+
+def test_a_reset_while_the_fault_persists_pulses_for_a_while_then_says_so(
+        tmp_path: Path) -> None:
+    s = session("sim", tmp_path, faults=[
+        "[[fault]]", 'fault = "drive_fault"', 'cause = "INTERNAL"', "start_s = 1.0"],
+        supervisor={"fault_reset_timeout": 0.3})
+    rec = run(s, 2.5, {1.5: lambda: s.bridge.command("reset")})
+    s.close()
+    assert rec.first_cycle_in("ESTOP") <= 1001
+    resets = [kk for kk, c in rec.commands() if c.fault_reset]
+    r = min(c for c, st in rec.state_changes() if st == "CHECKING" and c >= 1500)
+    assert resets[0] == r <= 1501 and r + 300 - 20 <= resets[-1] <= r + 300
+    assert not any(c.enable for kk, c in rec.commands() if kk >= 1000)
+    texts = [r[1] for _, r in rec.by_topic["/supervisor/log"]]
+    assert any("still faulted 0.3 s after the operator reset" in x for x in texts), texts
+    assert s.rig is not None and s.rig.drive.state == DriveState.FAULT
 
 
 @pytest.mark.parametrize(

@@ -125,6 +125,7 @@ TRIPS = [
     ({"x_dot": 2.0}, Trip.CART_SPEED),
     ({"drive_fault": True}, Trip.DRIVE_FAULT),
     ({"drive_enabled": False}, Trip.DRIVE_FAULT),
+    ({"drive_seen": False}, Trip.DRIVE_FAULT),
     ({"output_finite": False}, Trip.NON_FINITE_OUTPUT),
     ({"estop_frame": int(EstopReason.BUTTON)}, Trip.ESTOP_FRAME),
 ]
@@ -228,6 +229,63 @@ def test_reset_goes_back_through_checking_and_capture() -> None:
         assert not r.cycle(theta=0.2).enable  # type: ignore[attr-defined]
 
 
+def test_the_drive_leaving_operation_enabled_trips_during_the_arming_ramp() -> None:
+    r = Rig()
+    r.run_until(State.ARMING)
+    r.cycle()  # the drive follows the enable: it reports operation enabled
+    d = r.cycle()
+    assert d.state is State.ARMING and d.use_controller  # type: ignore[attr-defined]
+    d = r.cycle(drive_enabled=False)
+    assert d.state is State.ESTOP and r.sup.trip is Trip.DRIVE_FAULT  # type: ignore[attr-defined]
+    assert "left operation enabled" in r.sup.trip_detail
+
+
+def test_a_stale_drive_status_trips_while_arming_too() -> None:
+    r = Rig()
+    r.run_until(State.ARMING)
+    d = r.cycle(drive_seen=False)
+    assert d.state is State.ESTOP and "stale" in r.sup.trip_detail  # type: ignore[attr-defined]
+
+
+def test_a_flagged_encoder_status_counts_as_stale_and_is_named() -> None:
+    r = running()
+    for _ in range(CFG.stale_periods):
+        r.cycle(encoder_ok=False, encoder_status=0x8)
+    assert r.sup.state is State.RUNNING
+    r.cycle(encoder_ok=False, encoder_status=0x8)
+    assert r.sup.trip is Trip.STALE_ENCODER and "STALE_SAMPLE" in r.sup.trip_detail
+
+
+def test_a_reset_outside_estop_or_stopped_is_dropped() -> None:
+    r = running()
+    r.sup.request_reset()
+    assert r.cycle().state is State.RUNNING  # type: ignore[attr-defined]
+    assert any("reset ignored" in e.message for e in r.sup.events)
+    d = r.cycle(theta=0.5)
+    assert d.state is State.ESTOP  # type: ignore[attr-defined]
+    for _ in range(100):  # the earlier key press does not clear it
+        assert r.cycle(drive_enabled=False).state is State.ESTOP  # type: ignore[attr-defined]
+
+
+def test_a_reset_pulses_the_fault_reset_while_the_drive_refuses_it_then_gives_up() -> None:
+    cfg = SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, auto_arm=True,
+                           fault_reset_interval=0.01, fault_reset_timeout=0.1)
+    r = Rig(cfg)
+    r.run_until(State.RUNNING)
+    r.cycle(drive_fault=True)
+    assert r.sup.state is State.ESTOP
+    r.sup.request_reset()
+    pulses = [r.k for _ in range(300) if r.cycle(drive_fault=True, drive_enabled=False)
+              .fault_reset]  # type: ignore[attr-defined]
+    k0 = pulses[0]
+    assert pulses == list(range(k0, k0 + 101, 10))  # every 10 ms for 0.1 s, then no more
+    assert r.sup.state is State.CHECKING
+    assert "still faulted 0.1 s after the operator reset" in r.sup.waiting_for
+    # once the drive takes a reset it stops, and the startup goes on
+    r.sup.request_reset()  # ignored: nothing latched in CHECKING
+    r.run_until(State.WAIT_CAPTURE)
+
+
 def test_manual_arming_needs_an_operator_request() -> None:
     r = Rig(SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, auto_arm=False))
     for _ in range(500):
@@ -249,7 +307,10 @@ def _latched_until_reset(r: Rig) -> None:
     ("kw", "match"),
     [({"theta_balance": -1.0}, "theta_balance"), ({"stale_periods": 0}, "stale_periods"),
      ({"auto_arm": 1}, "auto_arm"), ({"ramp_start_fraction": 0.0}, "ramp_start_fraction"),
-     ({"capture_window": 1.0}, "capture_window"), ({"current_limit": math.nan}, "current_limit")],
+     ({"capture_window": 1.0}, "capture_window"), ({"current_limit": math.nan}, "current_limit"),
+     ({"e2e_max_errors": 2000}, r"e2e_max_errors = 2000: must not exceed supervisor.e2e_window"),
+     ({"overrun_window_max": 5, "overrun_window": 4}, "overrun_window_max = 5"),
+     ({"fault_reset_interval": 0.0}, "fault_reset_interval")],
 )
 def test_bad_config_is_named(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):

@@ -266,6 +266,15 @@ class CartPolePlant:
         self.actuator.reset()
         self._contact = abs(x) > self._x_max
 
+    def place(self, theta: float, omega: float = 0.0, x: float = 0.0, v: float = 0.0) -> None:
+        """Put the plant at a state (rad, rad/s, m, m/s) by hand, now: time, the
+        actuator and the scenario carry on (unlike :meth:`reset`)."""
+        for name, value in (("theta", theta), ("omega", omega), ("x", x), ("v", v)):
+            if not math.isfinite(value):
+                raise ValueError(f"place: {name} = {value!r} must be finite")
+        self._th, self._om, self._x, self._v = float(theta), float(omega), float(x), float(v)
+        self._contact = abs(x) > self._x_max
+
     def hold_at(self, t: float) -> None:
         """Let time pass to t (s) with the state held still (an operator's hand on the
         pole before the drive takes over); the drive's state is untouched."""

@@ -328,6 +328,26 @@ class VirtualRig:
         """The fault stage, if a schedule was given."""
         return self._stage
 
+    def place(self, theta: float, omega: float = 0.0, x: float = 0.0, v: float = 0.0) -> None:
+        """The operator's hand: put the pole and the cart at a state (rad, rad/s, m,
+        m/s) and hold them there until the drive next applies a non-zero current, as
+        ``hold`` does at the start (the scenario's clock restarts at the release).
+        Runs on the rig's thread (:meth:`post`).
+
+        Raises:
+            ValueError: if a value is not finite.
+        """
+        for name, value in (("theta", theta), ("omega", omega), ("x", x), ("v", v)):
+            if not math.isfinite(value):
+                raise ValueError(f"place: {name} = {value!r} must be finite")
+
+        def put() -> None:
+            self.plant.place(theta, omega, x, v)
+            self._held = True
+            self.released_at = None
+
+        self.post(put)
+
     def truth(self) -> RigState:
         """The plant's true state and disturbance.
 
