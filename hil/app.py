@@ -47,6 +47,11 @@ class HilError(RuntimeError):
 def open_bus(cfg: Config) -> can.BusABC:
     """The host's python-can bus, by python-can conventions.
 
+    Only what the configuration sets is passed: python-can lets a keyword win over its
+    configuration files and ``CAN_*`` environment variables, so an empty interface or
+    channel, or a bitrate of 0, leaves that value to them (or to the interface's
+    default). socketcan and virtual ignore a bitrate (SocketCAN's is set with ``ip link``).
+
     Raises:
         HilError: naming the interface and channel when the bus cannot be opened.
     """
@@ -56,8 +61,8 @@ def open_bus(cfg: Config) -> can.BusABC:
         kwargs["interface"] = b.interface
     if b.channel:
         kwargs["channel"] = b.channel
-    if b.interface not in ("virtual", "socketcan"):
-        kwargs["bitrate"] = b.bitrate  # socketcan sets the bitrate with ip link, not here
+    if b.bitrate:
+        kwargs["bitrate"] = b.bitrate
     try:
         return can.Bus(**kwargs)
     except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:

@@ -90,18 +90,22 @@ class BusSection:
     Attributes:
         interface: python-can interface name (``virtual``, ``socketcan``, ``pcan``, ...).
         channel: interface channel (``vcan0``, ``can0``, ``PCAN_USBBUS1``, ...).
-        bitrate: bit/s (ignored by interfaces that do not set it, e.g. socketcan).
+        bitrate: bit/s, passed to python-can only when set (> 0); 0 leaves it to
+            python-can's configuration, or to the interface's own default. Interfaces
+            whose bitrate is set outside the program ignore it: socketcan (``ip link set
+            can0 type can bitrate ...``) and the in-process ``virtual`` bus.
         ignore_config: do not read ``~/.canrc``/``can.conf`` (tests set it).
     """
 
     interface: str = "virtual"
     channel: str = "pendulum-hil"
-    bitrate: int = 1_000_000
+    bitrate: int = 0
     ignore_config: bool = False
 
     def __post_init__(self) -> None:
-        if self.bitrate <= 0:
-            raise ValueError(f"[bus] bitrate = {self.bitrate!r}: must be a positive integer")
+        if self.bitrate < 0:
+            raise ValueError(f"[bus] bitrate = {self.bitrate!r}: must be a positive integer"
+                             " (bit/s), or 0 to leave it to python-can's configuration")
         if self.interface == "udp_multicast":
             raise ValueError("[bus] interface = 'udp_multicast': refused, its traffic leaves the"
                              " host; use socketcan/vcan or the in-process 'virtual' interface")

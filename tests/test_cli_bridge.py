@@ -152,3 +152,47 @@ def test_a_bad_flag_is_blamed_on_the_command_line_not_the_profile(
     err = capsys.readouterr().err
     assert "hil sim: error: command line" in err and "[run] duration = -1.0" in err, err
     assert "must be a finite number >= 0" in err and "sim.toml" not in err
+
+
+@pytest.fixture
+def bus_kwargs(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, object]]:
+    """The keywords of every ``can.Bus(...)`` the bridge opens; the buses are real
+    virtual ones (configuration files ignored)."""
+    seen: list[dict[str, object]] = []
+    real = can.Bus
+
+    def spy(**kwargs: object) -> can.BusABC:
+        seen.append(kwargs)
+        return real(interface="virtual", channel=str(kwargs.get("channel", "test-cli-bus")),
+                    ignore_config=True)
+
+    monkeypatch.setattr(can, "Bus", spy)
+    return seen
+
+
+def test_python_can_config_keeps_the_bitrate_unless_one_is_set(
+    bus_kwargs: list[dict[str, object]],
+) -> None:
+    from hil.app import open_bus
+    from hil.config import load_config
+
+    # an empty interface: python-can's can.conf / CAN_* environment decide, bitrate too
+    open_bus(load_config("sim", {"bus": {"interface": "", "channel": ""}})).shutdown()
+    assert bus_kwargs[-1] == {"ignore_config": False}
+    open_bus(load_config("sim", {"bus": {"interface": "", "bitrate": 250_000}})).shutdown()
+    assert bus_kwargs[-1]["bitrate"] == 250_000 and "interface" not in bus_kwargs[-1]
+    open_bus(load_config("rig")).shutdown()  # rig.toml sets it (socketcan ignores it)
+    assert bus_kwargs[-1]["bitrate"] == 1_000_000
+
+
+def test_the_bitrate_flag_reaches_the_bus(bus_kwargs: list[dict[str, object]],
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    channel = f"test-cli-bitrate-{next(_channels)}"
+    argv = ["sim", "--lockstep", "--duration", "0.05", "--ignore-can-config", "--no-log",
+            "--channel", channel]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert bus_kwargs and all("bitrate" not in k for k in bus_kwargs)
+    bus_kwargs.clear()
+    assert main([*argv, "--bitrate", "500000"]) == 0, capsys.readouterr().err
+    assert bus_kwargs and all(k["bitrate"] == 500_000 and k["ignore_config"] is True
+                              for k in bus_kwargs)

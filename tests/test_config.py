@@ -199,3 +199,11 @@ def test_a_bad_file_value_names_the_file_even_with_overrides(tmp_path: Path) -> 
         load_config(p, {"run": {"target": "external"}}, {"run": {"target": "--external"}})
     assert str(exc.value).startswith(f"{p}: [run] clock = 'lockstep' needs target")
     assert "target from command line --external" in str(exc.value)
+
+
+def test_bitrate_is_unset_unless_a_profile_or_flag_sets_it(tmp_path: Path) -> None:
+    assert load_config("sim").bus.bitrate == 0  # python-can's configuration decides
+    assert load_config("rig").bus.bitrate == 1_000_000
+    assert load_config("sim", {"bus": {"bitrate": 500_000}}).bus.bitrate == 500_000
+    with pytest.raises(ConfigError, match=r"bad.toml: \[bus\] bitrate = -1: must be a positive"):
+        load_config(write(tmp_path, "[bus]\nbitrate = -1\n"))
