@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from drivers.codec import decode_current_cmd, decode_estop
+from drivers.codec import decode_current_cmd, decode_drive_status, decode_estop
 from drivers.protocol import (
     CURRENT_CMD_ID,
     DRIVE_STATUS_ID,
@@ -63,6 +63,16 @@ class Recorder:
                 return k
         raise AssertionError(f"never in {state}: {self.state_changes()}")
 
+    def drive_reports(self) -> list[tuple[int, DriveState]]:
+        """(cycle, state) of every DRIVE_STATUS the host received."""
+        out = []
+        for t_ns, rec in self.by_topic["/can/rx"]:
+            if rec[1] == DRIVE_STATUS_ID:
+                f = decode_drive_status(rec[4])
+                assert f is not None
+                out.append((self.cycle_of(t_ns), DriveState(f.state)))
+        return out
+
     def measurements(self) -> dict[int, tuple[Any, ...]]:
         return {self.cycle_of(t): r for t, r in self.by_topic["/measurement"]}
 
@@ -113,12 +123,19 @@ def assert_tripped_safely(s: app.Session, rec: Recorder, trip: Trip) -> int:
     later = [c for kk, c in rec.commands() if kk >= k]
     assert all(not c.enable and c.current_mA == 0 for c in later)
     assert len([c for c in estop_cycles if c >= k]) >= min(5, len(later) - 1)
-    # the drive ends disabled, and the event is in the log
-    assert s.rig is not None
-    assert s.rig.drive.state != DriveState.OPERATION_ENABLED
-    assert any("trip" in r[1] for _, r in rec.by_topic["/supervisor/log"])
-    # the drive was enabled before: this is a trip out of motion
+    # the drive ends disabled: every DRIVE_STATUS the host heard from 2 periods after the
+    # trip on (the drive takes the command one period later) says so; reports come every
+    # 10 ms, so a run that goes on for 20 periods has some
+    reports = rec.drive_reports()
+    after = [st for c, st in reports if c >= k + 2]
+    assert after or max(c for c, _ in rec.commands()) < k + 20
+    assert all(st != DriveState.OPERATION_ENABLED for st in after), after
+    # ... and it was enabled before: this is a trip out of motion
+    assert any(st == DriveState.OPERATION_ENABLED for c, st in reports if c < k)
     assert rec.first_cycle_in("ARMING") < k
+    # the event is in the log, at its cycle, with the trip's name
+    assert any(rec.cycle_of(t) == k and f"trip {trip.name}" in r[1]
+               for t, r in rec.by_topic["/supervisor/log"]), rec.by_topic["/supervisor/log"]
     return k
 
 
@@ -212,14 +229,15 @@ def test_an_encoder_error_is_no_sample_the_command_holds_then_trips(bits: int) -
 
 def test_a_stale_drive_status_trips_while_the_drive_is_enabled(tmp_path: Path) -> None:
     s = session("sim", tmp_path, faults=[
-        "[[fault]]", 'fault = "drop"', 'message = "DRIVE_STATUS"', "start_s = 1.0"])
+        "[[fault]]", 'fault = "drop"', 'message = "DRIVE_STATUS"', "start_s = 1.0",
+        "duration = 0.1"])  # the reports come back after 0.1 s: the drive says disabled
     rec = run(s, 2.0)
     s.close()
     k = assert_tripped_safely(s, rec, Trip.DRIVE_FAULT)
     assert "drive status is stale" in s.bridge.sup.trip_detail
     # the adapter calls a report older than 35 ms stale: detected 35-36 periods after
     # the last report the host received
-    last = max(rec.cycle_of(t) for t, r in rec.by_topic["/can/rx"] if r[1] == DRIVE_STATUS_ID)
+    last = max(c for c, _ in rec.drive_reports() if c < k)
     assert 990 <= last <= 1000
     assert last + 35 <= k <= last + 36
 
@@ -282,6 +300,28 @@ def test_overrun_streak_trips() -> None:
     s.close()
     k = assert_tripped_safely(s, rec, Trip.OVERRUN)
     assert k == 1500 + s.cfg.supervisor.overrun_streak  # flagged at the end of each cycle
+
+
+def test_too_many_overruns_in_the_window_trip() -> None:
+    # every other cycle overruns: never a streak, but more than overrun_window_max in
+    # the window
+    s = session("sim")
+    clock = s.bridge.clock
+    wait = clock.wait
+
+    def late_wait() -> Any:
+        tick = wait()
+        return tick._replace(missed=1) if tick.k >= 1500 and tick.k % 2 == 0 else tick
+
+    clock.wait = late_wait  # type: ignore[method-assign]
+    rec = run(s, 2.0)
+    s.close()
+    k = assert_tripped_safely(s, rec, Trip.OVERRUN)
+    cfg = s.cfg.supervisor
+    assert cfg.overrun_streak > 1
+    # the (max+1)-th overrun trips in the cycle after it (flagged at its end)
+    assert k == 1500 + 2 * cfg.overrun_window_max + 1
+    assert f"overruns in the last {cfg.overrun_window} cycles" in s.bridge.sup.trip_detail
 
 
 def test_non_finite_controller_output_trips() -> None:
@@ -451,13 +491,19 @@ def test_a_reset_while_the_fault_persists_pulses_for_a_while_then_says_so(
 @pytest.mark.parametrize(
     ("kw", "faults", "why"),
     [
-        ({"rig": {"theta0_deg": -60.0}}, None, "outside the capture window"),
-        ({}, ['[[fault]]', 'fault = "drive_fault"', 'cause = "INTERNAL"'], "drive fault"),
+        ({"rig": {"theta0_deg": -60.0}}, None, "checks passed; waiting for capture"),
+        # the drive announces a fault with ESTOP_DRIVE too (a trip in any state); dropped
+        # here, so that the CHECKING condition on DRIVE_STATUS is what holds the startup
+        ({}, ['[[fault]]', 'fault = "drive_fault"', 'cause = "INTERNAL"',
+              '[[fault]]', 'fault = "drop"', 'message = "ESTOP_DRIVE"'],
+         "the drive fault to be cleared"),
         ({}, ['[[fault]]', 'fault = "drop"', 'message = "ENCODER"', "probability = 0.5"],
-         "stale encoder"),
-        ({}, ['[[fault]]', 'fault = "corrupt_crc"', 'message = "ENCODER"', "probability = 0.05"],
-         "bad link health"),
+         "the encoder to answer every SYNC"),
+        # refused frames of an identifier nobody uses: the encoder stream stays perfect
+        ({}, ['[[fault]]', 'fault = "babble"', "id = 0x7F0", "burst = 1", "interval_s = 0.02"],
+         "a clean link (frames were refused)"),
     ],
+    ids=["outside the capture window", "drive fault", "stale encoder", "bad link health"],
 )
 def test_startup_refuses_to_arm(tmp_path: Path, kw: dict, faults: list[str] | None,
                                 why: str) -> None:
@@ -466,7 +512,15 @@ def test_startup_refuses_to_arm(tmp_path: Path, kw: dict, faults: list[str] | No
     s.close()
     assert not any(c.enable for _, c in rec.commands()), why
     assert all(st not in ("ARMING", "RUNNING") for _, st in rec.state_changes()), why
-    assert s.rig is not None and s.rig.drive.state != DriveState.OPERATION_ENABLED
+    assert all(st != DriveState.OPERATION_ENABLED for _, st in rec.drive_reports())
+    assert s.bridge.sup.trip is None  # held, not tripped
+    # ... and the log says why, to the end of the run
+    texts = [r[1] for _, r in rec.by_topic["/supervisor/log"]]
+    assert any(why in x for x in texts), texts
+    if why.startswith("checks passed"):  # the checks hold; the capture never comes
+        assert s.bridge.sup.checks_ok and "WAIT_CAPTURE" in [st for _, st in rec.state_changes()]
+    else:
+        assert why in s.bridge.sup.waiting_for or not s.bridge.sup.checks_ok
 
 
 def test_end_of_run_is_a_controlled_stop() -> None:

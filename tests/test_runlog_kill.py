@@ -39,9 +39,13 @@ from hil.runread import has_valid_footer, read_run
 
 FLUSH_S = 0.05
 POLL_S = 0.01
-SLACK_S = 0.14
-PARENT_BOUND_NS = int((POLL_S + SLACK_S) * 1e9)  # 150 ms
-WRITER_BOUND_NS = int((FLUSH_S + POLL_S + SLACK_S) * 1e9)  # 200 ms
+#: The issue's contract: a SIGKILLed run loses at most the last 100 ms. By design it
+#: loses at most POLL_S (parent killed: the records not yet shipped) or FLUSH_S + POLL_S
+#: (writer killed: the open chunk); measured here 3-9 ms and 46-54 ms, so the rest of the
+#: 100 ms is the slack a loaded machine needs.
+BOUND_NS = 100_000_000
+PARENT_BOUND_NS = BOUND_NS
+WRITER_BOUND_NS = BOUND_NS
 RUN_BEFORE_KILL_NS = 400_000_000
 
 LOOP = f"""
