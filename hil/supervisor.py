@@ -326,6 +326,10 @@ class Supervisor:
         fault_reset = False
         reset_controller = False
         state = self.state
+        reset = self._reset_requested
+        self._reset_requested = False  # a reset acts in the cycle it arrives, or never
+        if reset and state is not State.ESTOP and state is not State.STOPPED:
+            self._event(t, WARNING, f"operator reset ignored: nothing latched in {state.value}")
 
         if o.estop_frame is not None and state is not State.ESTOP:
             try:
@@ -336,8 +340,6 @@ class Supervisor:
                               f" {reason.name}", t, reason)
             return self._decide(t, False, False)
 
-        reset = self._reset_requested
-        self._reset_requested = False  # a reset acts in the cycle it arrives, or never
         if state is State.ESTOP or state is State.STOPPED:
             if reset:
                 self.trip = None
@@ -348,8 +350,6 @@ class Supervisor:
                 self._reset_t = self._reset_pulse_t = t
                 self._enter(State.CHECKING, t, "operator reset")
             return self._decide(t, reset_controller, fault_reset)
-        if reset:
-            self._event(t, WARNING, f"operator reset ignored: nothing latched in {state.value}")
 
         if self._stop_requested:
             self._stop_requested = False

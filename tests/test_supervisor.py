@@ -267,6 +267,13 @@ def test_a_reset_outside_estop_or_stopped_is_dropped() -> None:
         assert r.cycle(drive_enabled=False).state is State.ESTOP  # type: ignore[attr-defined]
 
 
+def test_a_reset_in_the_cycle_of_an_estop_frame_does_not_clear_it_next_cycle() -> None:
+    r = running()
+    r.sup.request_reset()
+    assert r.cycle(estop_frame=int(EstopReason.BUTTON)).state is State.ESTOP  # type: ignore[attr-defined]
+    assert r.cycle(drive_enabled=False).state is State.ESTOP  # type: ignore[attr-defined]
+
+
 def test_a_reset_pulses_the_fault_reset_while_the_drive_refuses_it_then_gives_up() -> None:
     cfg = SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, auto_arm=True,
                            fault_reset_interval=0.01, fault_reset_timeout=0.1)
