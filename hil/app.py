@@ -110,11 +110,11 @@ class Session:
 
 
 def _truth_source(rig: VirtualRig) -> Callable[[], tuple[tuple[float, ...], tuple[float, ...]]]:
-    nan = math.nan
-
+    # the rig's external force and torque inputs are not part of its truth record; their
+    # effect is in n1 and n2 (the lumped disturbance the DOB estimates)
     def truth() -> tuple[tuple[float, ...], tuple[float, ...]]:
         s = rig.truth()
-        return (s.theta, s.omega, s.x, s.v, s.force), (s.n1, s.n2, nan, nan)
+        return (s.theta, s.omega, s.x, s.v, s.force), (s.n1, s.n2)
 
     return truth
 

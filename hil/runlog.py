@@ -1090,7 +1090,7 @@ def _bench_cycles(n: int, seed: int = 1) -> list[list[tuple[str, Any]]]:
                                                              range(8)), False, False))
               for i, topic in enumerate(("/can/tx", "/can/rx", "/can/tx", "/can/rx"))],
             ("/truth/state", (g(0, 0.01), g(0, 0.1), g(0, 0.05), g(0, 0.1), g(0, 5))),
-            ("/truth/disturbance", (g(0, 0.1), g(0, 0.1), 0.0, 0.0)),
+            ("/truth/disturbance", (g(0, 0.1), g(0, 0.1))),
         ])
     return out
 

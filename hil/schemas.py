@@ -402,8 +402,6 @@ CHANNELS: tuple[ChannelSpec, ...] = (
         (
             Field("n1", _N, "true lumped disturbance on the pendulum channel, rad/s^2"),
             Field("n2", _N, "true lumped disturbance on the cart channel, m/s^2"),
-            Field("force_ext", _N, "external force on the cart, N"),
-            Field("torque_ext", _N, "external torque on the pendulum, N*m"),
         ),
     ),
 )

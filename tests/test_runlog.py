@@ -37,8 +37,12 @@ from hil.schemas import CHANNELS, Kind, LogLevel, channel_table, foxglove_level
 
 # --- a minimal structural JSON-schema check (jsonschema is not a dependency) -------------
 # It covers the subset the run log uses: one ``type`` name, ``const``, ``oneOf`` of consts,
-# ``properties``, ``required``, ``minimum``/``maximum``, ``pattern``. Per the run log's
-# documented convention a ``number``/``integer`` field may also be null (NaN, not available).
+# ``properties``, ``required``, ``minimum``/``maximum``, ``pattern``. A value may be null
+# only where its schema says so: a ``number`` whose description has NULL_NUMBER (the run
+# log's convention for NaN/inf, since Foxglove's parser takes one type name per field,
+# not ``["number", "null"]``). Nothing else may be null.
+
+NULL_NUMBER = "null = not a finite number"
 
 _TYPES: dict[str, tuple[type, ...]] = {
     "object": (dict,),
@@ -81,7 +85,9 @@ def validate(schema: dict[str, Any], value: Any, path: str = "$") -> None:
         assert len(matches) == 1, f"{path}: {value!r} matches {len(matches)} of oneOf"
         return
     t = schema["type"]
-    if value is None and t in ("number", "integer"):
+    if value is None:
+        assert t == "number" and NULL_NUMBER in schema.get("description", ""), (
+            f"{path}: null where the schema allows none ({schema})")
         return
     ok = isinstance(value, _TYPES[t]) and not (t != "boolean" and isinstance(value, bool))
     assert ok, f"{path}: {value!r} is not {t}"
@@ -148,8 +154,8 @@ SAMPLES: list[tuple[str, Any, dict[str, Any]]] = [
       "write_us": 20.0, "overrun": False, "missed": 0}),
     ("/truth/state", (0.011, 0.5, -0.19, 0.02, 3.5),
      {"theta": 0.011, "theta_dot": 0.5, "x": -0.19, "x_dot": 0.02, "force": 3.5}),
-    ("/truth/disturbance", (0.1, -0.2, NAN, 0.0),
-     {"n1": 0.1, "n2": -0.2, "force_ext": None, "torque_ext": 0.0}),
+    ("/truth/disturbance", (0.1, NAN),
+     {"n1": 0.1, "n2": None}),
 ]
 
 
@@ -744,3 +750,34 @@ def test_ship_is_refused_when_a_thread_ships(tmp_path: Path) -> None:
 def test_unknown_shipper_mode_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"shipper = 'fork'.*'thread'.*'caller'"):
         RunLog(tmp_path / "bad.mcap", shipper="fork")
+
+
+def test_the_validator_refuses_null_where_the_schema_allows_none() -> None:
+    schemas = {s.topic: json.loads(s.schema_bytes()) for s in CHANNELS}
+    validate(schemas["/measurement"]["properties"]["theta_dot"], None)  # a NaN rate
+    for topic, name in (("/timing", "cycle"), ("/measurement", "e2e_ok"),
+                        ("/supervisor/state", "reason")):
+        with pytest.raises(AssertionError, match="null where the schema allows none"):
+            validate(schemas[topic]["properties"][name], None)
+
+
+def test_a_bridge_run_log_validates_against_its_own_schemas(tmp_path: Path) -> None:
+    """A whole lockstep run of the bridge on the virtual rig: every message of every
+    channel conforms to the schema written in the file (nulls only where it says so)."""
+    from hil import app
+    from hil.config import load_config
+
+    path = tmp_path / "bridge.mcap"
+    cfg = load_config("sim", {"run": {"clock": "lockstep", "duration": 1.0},
+                              "bus": {"channel": "test-runlog-bridge", "ignore_config": True},
+                              "log": {"path": str(path)}})
+    app.run(app.build(cfg))
+    run = read_run(path)
+    assert not run.truncated
+    assert set(run.channels) == {s.topic for s in CHANNELS}
+    assert set(run.channels["/truth/disturbance"][0][1]) == {"n1", "n2"}
+    for topic, messages in run.channels.items():
+        schema = run.schemas[topic]
+        check_schema(schema)
+        for _, m in messages:
+            validate(schema, m, topic)
