@@ -237,6 +237,9 @@ def run(session: Session, duration: float | None = None,
         on_event: Callable[[Event], None] | None = None) -> LoopStats:
     """Run a built session to its end and release everything; always ends safe.
 
+    The loop runs on the calling thread, and the real-time knobs of ``[realtime]``
+    (SCHED_FIFO, CPU affinity, timer slack) are applied to that thread only.
+
     Raises:
         Whatever ended the loop abnormally, after the safe stop and the log's close.
     """

@@ -206,9 +206,12 @@ class RealtimeSection:
     """[realtime]: optional real-time knobs, applied when permitted (the log says which).
 
     Attributes:
-        sched_fifo_priority: SCHED_FIFO priority 1..99 for the process, 0 = leave as is.
-        cpu_affinity: CPUs to pin the process to, empty = leave as is.
-        mlockall: lock current and future memory (no page faults in the loop).
+        sched_fifo_priority: SCHED_FIFO priority 1..99 for the loop's thread (the thread
+            that runs the bridge; not the other threads, nor the log writer's process),
+            0 = leave as is.
+        cpu_affinity: CPUs to pin the loop's thread to, empty = leave as is.
+        mlockall: lock the process's current and future memory (no page faults in the
+            loop).
         switch_interval: the interpreter's GIL switch interval during the run, s.
         spin: how long before each deadline the wait stops sleeping and spins, s (the
             OS sleep overshoots by up to a few hundred µs on a busy VM), at most the
@@ -217,7 +220,7 @@ class RealtimeSection:
             p99 34-80 µs and 0.2-0.6 % overruns with 0.4 ms, 11-30 µs and ~0.1 % spinning
             the whole period). Not above half the period with SCHED_FIFO (the kernel
             throttles a real-time task that never sleeps).
-        timer_slack_ns: the process's timer slack (PR_SET_TIMERSLACK), ns; 0 = leave it
+        timer_slack_ns: the loop thread's timer slack (PR_SET_TIMERSLACK), ns; 0 = leave it
             (the Linux default of 50 µs makes every sleep that much later).
         gc_freeze: collect and freeze what exists before the loop, and pause the cyclic
             garbage collector while it runs (the loop makes no reference cycles; a full

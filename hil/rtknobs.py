@@ -1,8 +1,16 @@
-"""Optional real-time knobs for the loop process, applied when permitted.
+"""Optional real-time knobs for the loop, applied when permitted.
 
 Each knob reports whether it took effect and why not, so the run log can say exactly
 what the loop ran with. None of them is required: a desktop without privileges still
 runs, just with more jitter.
+
+Scope, on Linux: the scheduling policy (SCHED_FIFO), the CPU affinity and the timer
+slack are per thread, and are applied to the *calling* thread only: the bridge calls
+:func:`apply_knobs` on the thread that then runs the loop. Threads that already exist
+keep theirs (e.g. the operator-key reader; the log writer is another process), and
+threads the loop's thread starts afterwards inherit them. That is
+deliberate: only the loop should run SCHED_FIFO on the pinned CPUs. The memory lock
+is per process; the GIL switch interval and the garbage collector are per interpreter.
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ import ctypes.util
 import gc
 import os
 import sys
+import threading
 from dataclasses import dataclass, field
 
 _MCL_CURRENT = 1
@@ -34,7 +43,9 @@ class KnobReport:
     _libc_slack: ctypes.CDLL | None = None
 
     def restore(self) -> None:
-        """Undo what was applied (the switch interval, the policy, the memory lock)."""
+        """Undo what was applied (the switch interval, the calling thread's policy and
+        timer slack, the memory lock, the collector); call it on the thread that applied
+        them. A pinned CPU affinity stays (the thread's loop is over)."""
         if self._old_switch is not None:
             sys.setswitchinterval(self._old_switch)
             self._old_switch = None
@@ -64,18 +75,23 @@ def apply_knobs(
     timer_slack_ns: int = 0,
     gc_freeze: bool = False,
 ) -> KnobReport:
-    """Apply the requested knobs; never raises for a refused one.
+    """Apply the requested knobs; never raises for a refused one. Call it on the loop's
+    thread, and :meth:`KnobReport.restore` on the same thread.
 
     Args:
-        sched_fifo_priority: SCHED_FIFO priority 1..99, or 0 to leave the policy alone.
-        cpu_affinity: CPUs to pin to, or empty.
-        mlockall: lock all current and future pages.
+        sched_fifo_priority: SCHED_FIFO priority 1..99 for the calling thread, or 0 to
+            leave the policy alone.
+        cpu_affinity: CPUs to pin the calling thread to, or empty.
+        mlockall: lock all current and future pages of the process.
         switch_interval: the GIL switch interval to use during the run, s, or None.
-        timer_slack_ns: the thread's timer slack (``prctl(PR_SET_TIMERSLACK)``), ns, or 0.
+        timer_slack_ns: the calling thread's timer slack (``prctl(PR_SET_TIMERSLACK)``),
+            ns, or 0.
         gc_freeze: collect, freeze the survivors and disable the cyclic collector until
             :meth:`KnobReport.restore`.
     """
     rep = KnobReport()
+    me = threading.current_thread()
+    thread = f"thread {me.name!r} (tid {threading.get_native_id()}) only"
     if gc_freeze:
         gc.collect()
         gc.freeze()
@@ -90,7 +106,8 @@ def apply_knobs(
                 raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
             rep._old_slack = old
             rep._libc_slack = libc
-            rep.results["timer_slack"] = f"applied {timer_slack_ns} ns (was {old} ns)"
+            rep.results["timer_slack"] = (f"applied {timer_slack_ns} ns (was {old} ns)"
+                                          f" to {thread}")
         except (OSError, AttributeError) as exc:
             rep.results["timer_slack"] = f"not applied: {exc}"
     if switch_interval is not None:
@@ -101,14 +118,14 @@ def apply_knobs(
         try:
             rep._old_sched = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(sched_fifo_priority))
-            rep.results["sched_fifo"] = f"applied priority {sched_fifo_priority}"
+            rep.results["sched_fifo"] = f"applied priority {sched_fifo_priority} to {thread}"
         except (OSError, AttributeError) as exc:
             rep._old_sched = None
             rep.results["sched_fifo"] = f"not applied: {exc}"
     if cpu_affinity:
         try:
             os.sched_setaffinity(0, set(cpu_affinity))
-            rep.results["cpu_affinity"] = f"applied {sorted(cpu_affinity)}"
+            rep.results["cpu_affinity"] = f"applied CPUs {sorted(cpu_affinity)} to {thread}"
         except (OSError, AttributeError, ValueError) as exc:
             rep.results["cpu_affinity"] = f"not applied: {exc}"
     if mlockall:
@@ -119,7 +136,7 @@ def apply_knobs(
                 err = ctypes.get_errno()
                 rep.results["mlockall"] = f"not applied: {os.strerror(err)}"
             else:
-                rep.results["mlockall"] = "applied"
+                rep.results["mlockall"] = "applied (the whole process)"
                 rep._libc = libc
         except (OSError, AttributeError) as exc:
             rep.results["mlockall"] = f"not applied: {exc}"

@@ -64,3 +64,32 @@ def test_gc_freeze_pauses_the_collector_and_restores_it() -> None:
     finally:
         rep.restore()
     assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_policy_and_affinity_apply_to_the_calling_thread_only() -> None:
+    import threading
+
+    cpus = sorted(os.sched_getaffinity(0))
+    seen: dict[str, object] = {}
+
+    def loop_thread() -> None:
+        rep = apply_knobs(sched_fifo_priority=10, cpu_affinity=(cpus[-1],))
+        try:
+            seen.update(rep.results)
+            seen["affinity"] = os.sched_getaffinity(0)
+            seen["main_during"] = os.sched_getaffinity(threading.main_thread().native_id or 0)
+        finally:
+            rep.restore()
+            os.sched_setaffinity(0, set(cpus))
+
+    t = threading.Thread(target=loop_thread, name="loop")
+    t.start()
+    t.join()
+    tid = f"thread 'loop' (tid {t.native_id}) only"
+    if str(seen["cpu_affinity"]).startswith("applied"):
+        assert seen["cpu_affinity"] == f"applied CPUs [{cpus[-1]}] to {tid}"
+        assert seen["affinity"] == {cpus[-1]}
+        assert seen["main_during"] == set(cpus)  # this thread was not pinned
+    if str(seen["sched_fifo"]).startswith("applied"):
+        assert seen["sched_fifo"] == f"applied priority 10 to {tid}"
+    assert os.sched_getaffinity(0) == set(cpus) and os.sched_getscheduler(0) == os.SCHED_OTHER
