@@ -28,12 +28,26 @@ def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
                    help="controller (default: the profile's)")
     p.add_argument("--interface", help="python-can interface (virtual, socketcan, pcan, ...)")
     p.add_argument("--channel", help="python-can channel (vcan0, can0, ...)")
-    p.add_argument("--bitrate", type=int, help="bit/s (interfaces that set it)")
+    p.add_argument("--bitrate", type=int,
+                   help="bit/s, passed to python-can only when given here or in the profile"
+                        " (otherwise python-can's configuration or the interface's default);"
+                        " socketcan and virtual ignore it: set a SocketCAN bitrate with"
+                        " `ip link set can0 type can bitrate 1000000`")
     p.add_argument("--ignore-can-config", action="store_true",
                    help="do not read ~/.canrc or can.conf")
     p.add_argument("--log", metavar="FILE.mcap", help="write the run log here")
     p.add_argument("--log-dir", help="folder for automatic log names (default: the profile's)")
     p.add_argument("--no-log", action="store_true", help="do not write a run log")
+
+
+#: The flag behind each override of :func:`overrides`, named in a config error.
+FLAGS: dict[str, dict[str, str]] = {
+    "run": {"duration": "--duration"},
+    "controller": {"name": "--controller"},
+    "bus": {"interface": "--interface", "channel": "--channel", "bitrate": "--bitrate",
+            "ignore_config": "--ignore-can-config"},
+    "log": {"dir": "--log-dir", "path": "--log", "enabled": "--no-log"},
+}
 
 
 def overrides(args: argparse.Namespace, **extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -125,8 +139,13 @@ def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
     out.flush()
 
 
-def _load(args: argparse.Namespace, **extra: dict[str, Any]) -> Config:
-    return load_config(args.profile, overrides(args, **extra))
+def _load(args: argparse.Namespace, flags: dict[str, dict[str, str]] | None = None,
+          **extra: dict[str, Any]) -> Config:
+    """The profile with the flags' overrides; ``flags`` names the flags behind ``extra``."""
+    named = {s: dict(v) for s, v in FLAGS.items()}
+    for section, values in (flags or {}).items():
+        named.setdefault(section, {}).update(values)
+    return load_config(args.profile, overrides(args, **extra), named)
 
 
 def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
@@ -148,7 +167,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         extra["run"]["clock"] = "lockstep"
     if args.scenario is not None:
         extra["rig"] = {"scenario": args.scenario}
-    cfg = _load(args, **extra)
+    cfg = _load(args, {"run": {"clock": "--lockstep"}, "rig": {"scenario": "--scenario"}},
+                **extra)
     out = sys.stderr
     out.write(f"hil sim: profile {cfg.run.profile}, rig {cfg.rig.profile}, controller "
               f"{cfg.controller.name}, {cfg.run.clock}, {cfg.run.duration:g} s\n")
@@ -214,7 +234,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     }
     if args.external:
         extra["run"]["target"] = "external"
-    cfg = _load(args, **extra)
+    cfg = _load(args, {"run": {"duration": "--timeout", "target": "--external"}}, **extra)
     out = sys.stdout
     session = build(cfg)
     bridge = session.bridge

@@ -150,7 +150,7 @@ def test_a_bad_flag_is_blamed_on_the_command_line_not_the_profile(
 ) -> None:
     assert main(["sim", "--lockstep", "--duration", "-1", "--ignore-can-config"]) == 2
     err = capsys.readouterr().err
-    assert "hil sim: error: command line" in err and "[run] duration = -1.0" in err, err
+    assert "hil sim: error: command line --duration: [run] duration = -1.0" in err, err
     assert "must be a finite number >= 0" in err and "sim.toml" not in err
 
 
