@@ -293,6 +293,18 @@ KILLED_RUN = textwrap.dedent("""
 """)
 
 
+def _has_running(log: Path) -> bool:
+    """The live file's flushed part has a RUNNING state change and a record after it."""
+    try:
+        data = read_run(log)
+    except Exception:  # not even the header and the first chunk yet
+        return False
+    changes = data.channels.get("/supervisor/state", [])
+    running = [t for t, m in changes if m["state"] == "RUNNING"]
+    timing = data.channels.get("/timing", [])
+    return bool(running) and bool(timing) and timing[-1][0] > running[0]
+
+
 def _kill_mid_run(tmp_path: Path) -> Path:
     """``hil sim`` (real time) with its log, SIGKILLed with its writer process while
     RUNNING: a file without a footer."""
@@ -318,6 +330,12 @@ def _kill_mid_run(tmp_path: Path) -> Path:
             elif w[0] == "t" and float(w[1]) >= 1.5:
                 break  # (RUNNING, unless a loaded machine made it trip on overruns)
         assert writer is not None
+        # The writer runs under SCHED_IDLE: with the loop spinning on one core and another
+        # process busy on the other it may lag by seconds. Kill once the file holds the
+        # RUNNING segment (what the report is about), however long that takes.
+        while not _has_running(log):
+            assert time.monotonic() < give_up, "the file never showed RUNNING"
+            time.sleep(0.1)
         os.kill(writer, signal.SIGKILL)  # first the writer, so nobody finishes the file
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
