@@ -14,6 +14,8 @@ from pathlib import Path
 import can
 import pytest
 
+from drivers.codec import decode_current_cmd
+from drivers.protocol import CURRENT_CMD_ID, DriveState
 from hil.cli import main
 from hil.config import profile_path
 from hil.runread import read_run
@@ -62,13 +64,26 @@ def profile(tmp_path: Path) -> Path:
 
 def test_hil_check_passes_and_never_enables(rig: VirtualRig, channel: str, profile: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
-    status = main(["check", "--profile", str(profile), "--interface", "virtual", "--channel",
-                   channel, "--ignore-can-config", "--external", "--timeout", "10"])
+    # a bus monitor on the same bus (a candump): every frame the host sent
+    monitor = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    try:
+        status = main(["check", "--profile", str(profile), "--interface", "virtual",
+                       "--channel", channel, "--ignore-can-config", "--external",
+                       "--timeout", "10"])
+        frames = []
+        while (msg := monitor.recv(0)) is not None:
+            frames.append(msg)
+    finally:
+        monitor.shutdown()
     out = capsys.readouterr().out
     assert status == 0, out
     assert "all checks passed" in out
     assert rig.drive.commands > 0  # it talked to the drive (watchdog fed)...
     assert rig.released_at is None  # ...but never pushed: the pole is still held
+    cmds = [decode_current_cmd(m.data) for m in frames if m.arbitration_id == CURRENT_CMD_ID]
+    assert len(cmds) == rig.drive.commands  # the monitor saw every command...
+    assert not any(c is None or c.enable or c.current_mA for c in cmds)  # ...none enables
+    assert rig.drive.state != DriveState.OPERATION_ENABLED
 
 
 def test_hil_check_fails_clearly_without_a_rig(channel: str, profile: Path,
@@ -135,6 +150,15 @@ def test_hil_sim_lockstep_prints_the_summary_and_log_path(
     assert status == 0, captured.err
     assert "Run summary" in captured.out and str(log) in captured.out
     assert "RUNNING" in captured.err
+    # the live status line: state, θ, x, i, loop jitter, overruns (a line a second here,
+    # stderr not being a terminal)
+    status_lines = re.findall(
+        r"(?m)^t +(\d+\.\d\d) s  (\w+) +θ +([+-]\d+\.\d\d)°  x ([+-]\d\.\d{3}) m"
+        r"  i ([+-]\d+\.\d{3}) A  jitter +(\d+\.\d) µs  overruns (\d+)$", captured.err)
+    assert len(status_lines) >= 2, captured.err
+    assert {st for _, st, *_ in status_lines} <= {"CHECKING", "WAIT_CAPTURE", "ARMING",
+                                                   "RUNNING"}
+    assert status_lines[-1][1] == "RUNNING"
     data = read_run(log)
     assert not data.truncated
     for topic in ("/can/rx", "/can/tx", "/measurement", "/controller", "/command",
