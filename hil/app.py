@@ -24,7 +24,7 @@ from controller.model import CartPoleParams
 from controller.observer import TanhGains
 from controller.registry import make_controller
 from drivers.e2e import LinkHealth
-from drivers.protocol import dbc_path
+from drivers.protocol import BITRATE, dbc_path
 from drivers.rig_drive import PROTOCOL_CURRENT_LIMIT_A, RigDriveAdapter
 from hil.clock import Clock, LockstepClock, RealTimeClock
 from hil.config import Config
@@ -140,7 +140,8 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
     return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
                   Supervisor(cfg.supervisor), CommandLimiter(cfg.limits.slew_rate, period),
                   log=log, peer=peer, truth=truth, health=health,
-                  read_timeout=cfg.run.read_timeout or None)
+                  read_timeout=cfg.run.read_timeout or None,
+                  bitrate=cfg.bus.bitrate or BITRATE)  # unset: the DBC's, for the bus load
 
 
 def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | None = None,

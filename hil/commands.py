@@ -121,7 +121,8 @@ def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
          f" / {stats.log_p50_us:.1f} µs", ""),
         ("overruns / missed cycles", f"{stats.overruns} / {stats.missed_cycles}", ""),
         ("encoder timeouts", f"{stats.encoder_timeouts}", ""),
-        ("bus load", f"{100 * stats.bus_load:.1f} %", "worst-case stuffing, 1 Mbit/s"),
+        ("bus load", f"{100 * stats.bus_load:.1f} %",
+         f"worst-case stuffing, {stats.bus_bitrate / 1e6:g} Mbit/s"),
     ]
     bad = {k: v for k, v in stats.link.items() if v and not k.endswith("good") and k != "good"}
     rows.append(("link errors", f"{sum(bad.values())}",

@@ -43,6 +43,7 @@ from drivers.drive import DriveAdapter
 from drivers.e2e import LinkHealth
 from drivers.frames import FrameReceiver, FrameTransmitter
 from drivers.protocol import (
+    BITRATE,
     DRIVE_STATUS_ID,
     ENCODER_ID,
     ESTOP_HOST_ID,
@@ -158,6 +159,7 @@ class LoopStats:
     missed_cycles: int = 0
     encoder_timeouts: int = 0
     bus_load: float = 0.0
+    bus_bitrate: int = BITRATE
     final_state: str = ""
     trip: str = ""
     trip_detail: str = ""
@@ -209,6 +211,7 @@ class Bridge:
             half a period).
         rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
         health: where the host's receive path counts (default: the drive adapter's).
+        bitrate: the bus's bit rate, bit/s, for the bus load (default the DBC's 1 Mbit/s).
     """
 
     def __init__(
@@ -226,6 +229,7 @@ class Bridge:
         read_timeout: float | None = None,
         rate_gains: TanhGains | None = None,
         health: LinkHealth | None = None,
+        bitrate: int = BITRATE,
     ) -> None:
         if abs(controller.dt - clock.period) > 1e-12:
             raise ValueError(f"controller dt = {controller.dt} s differs from the clock period"
@@ -245,6 +249,9 @@ class Bridge:
         self.period = clock.period
         self.read_timeout = 0.5 * clock.period if read_timeout is None else read_timeout
         self.health = health if health is not None else self.drive.health
+        if not bitrate > 0:
+            raise ValueError(f"bitrate = {bitrate!r} bit/s: must be > 0")
+        self.bitrate = bitrate
         self.rx = FrameReceiver(HOST_RX, health=self.health)
         self.tx = FrameTransmitter()
         gains = rate_gains if rate_gains is not None else controller.td_gains
@@ -651,7 +658,8 @@ class Bridge:
             overruns=overruns,
             missed_cycles=missed,
             encoder_timeouts=timeouts,
-            bus_load=self._bits / (span * 1_000_000) if span > 0 else 0.0,
+            bus_load=self._bits / (span * self.bitrate) if span > 0 else 0.0,
+            bus_bitrate=self.bitrate,
             final_state=self.sup.state.value,
             trip=self.sup.trip.name if self.sup.trip else "",
             trip_detail=self.sup.trip_detail,

@@ -331,8 +331,10 @@ CHANNELS: tuple[ChannelSpec, ...] = (
             Field("status", _I, "encoder status flags (drivers.protocol.EncoderStatus)"),
             Field("counter", _I, "E2E alive counter of the frame"),
             Field("cycle", _I, "SYNC cycle the frame answers"),
-            Field("e2e_ok", _B, "alive counter and CRC checks passed"),
-            Field("stale", _B, "no fresh frame this cycle; the values are the last good ones"),
+            Field("e2e_ok", _B, "this cycle's frame arrived and its alive counter and CRC"
+                  " checks passed"),
+            Field("stale", _B, "no valid sample this cycle (no frame, or its status flags"
+                  " the sample); the values are the last good ones"),
         ),
     ),
     ChannelSpec(
