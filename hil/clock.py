@@ -84,9 +84,10 @@ class Clock(ABC):
         return self._t0 + k * self.period
 
     def overran(self, tick: Tick) -> bool:
-        """Whether the cycle of ``tick`` overran, asked when its work is done: periods were
-        skipped before it (and, in real time, it ended after the next deadline)."""
-        return tick.missed > 0
+        """Whether the cycle of ``tick`` overran, asked when all its work is done (the
+        loop asks just before it waits for the next tick): it ended after the next
+        deadline. Virtual time never runs late: False."""
+        return False
 
 
 class LockstepClock(Clock):
@@ -149,8 +150,9 @@ class RealTimeClock(Clock):
         return self._now()
 
     def overran(self, tick: Tick) -> bool:
-        """Periods were skipped before this cycle, or it is past the next deadline now."""
-        return tick.missed > 0 or self._now() > tick.deadline + self.period
+        """The cycle of ``tick`` is past the next deadline now. (The periods skipped
+        after it are the next tick's ``missed``: one overrun, however long.)"""
+        return self._now() > tick.deadline + self.period
 
     def wait(self) -> Tick:
         """Sleep, then spin, until the next deadline; skip periods that are already past."""

@@ -50,7 +50,7 @@ from drivers.protocol import (
     DriveState,
     EncoderStatus,
 )
-from hil.clock import Clock
+from hil.clock import Clock, Tick
 from hil.limits import CommandLimiter
 from hil.supervisor import Decision, Event, Observation, State, Supervisor, Trip
 
@@ -374,8 +374,21 @@ class Bridge:
         t_clock0 = clock.time_of(0)
         self.t0 = t_clock0
         self._t_ns0 = int(t_clock0 * 1e9)
+        # The last cycle's /timing record waits for its overrun flag: a cycle overran if
+        # all its work (logging included) ended after the next deadline, which is known
+        # when the loop comes back to wait (the supervisor hears it in the next cycle).
+        pending: tuple[Any, ...] | None = None
+        pending_tick: Tick | None = None
+        pending_t_ns = 0
         try:
             while not self.stop_event.is_set():
+                if pending_tick is not None:
+                    last_overrun = clock.overran(pending_tick)
+                    overruns += last_overrun
+                    if log is not None and pending is not None:
+                        log.put("/timing", pending_t_ns,
+                                (*pending, last_overrun, pending_tick.missed))
+                    pending_tick = None
                 if n_cycles is not None and cycles >= n_cycles:
                     break
                 tick = clock.wait()
@@ -521,17 +534,14 @@ class Bridge:
                     controller.report_applied(u_force)  # for its next step (the DOB)
                 if peer is not None and realtime:
                     peer.service()  # the rig takes the command when it arrives
-                # the cycle's work is done: did it overrun (the clock decides)?
-                last_overrun = clock.overran(tick)
                 # ---- log -------------------------------------------------------------
                 t_log = perf()
+                pending_tick, pending_t_ns = tick, t_ns
                 if log is not None:
                     jit_us = (t_wake - tick.deadline) * 1e6 if realtime else 0.0
                     per_us = (t_wake - wakes[-1]) * 1e6 if (realtime and wakes) else period * 1e6
-                    log.put("/timing", t_ns, (k, per_us, jit_us, (t_read - t_wake) * 1e6,
-                                              (t_compute - t_read) * 1e6,
-                                              (t_write - t_compute) * 1e6, last_overrun,
-                                              tick.missed))
+                    pending = (k, per_us, jit_us, (t_read - t_wake) * 1e6,
+                               (t_compute - t_read) * 1e6, (t_write - t_compute) * 1e6)
                     log.put("/measurement", t_ns, (theta, theta_dot, x, x_dot, angle_counts,
                                                    cart_counts, status, counter, cyc,
                                                    frame_ok, not encoder_ok))
@@ -563,7 +573,6 @@ class Bridge:
                     ship()  # the command is out: hand the records to the writer now
                 logs.append(perf() - t_log)
                 # ---- timing bookkeeping -------------------------------------------------
-                overruns += last_overrun
                 if realtime:
                     jitter.append(t_wake - tick.deadline)
                     if encoder_ok:  # to the instant the command had left (not its log)
@@ -585,6 +594,11 @@ class Bridge:
             error = exc
             raise
         finally:
+            if pending_tick is not None:  # the last cycle's work is done
+                late = clock.overran(pending_tick)
+                overruns += late
+                if log is not None and pending is not None:
+                    log.put("/timing", pending_t_ns, (*pending, late, pending_tick.missed))
             self._safe_stop(error, on_event)
             elapsed = perf() - t_run0
             self.stats = self._finish_stats(cycles, elapsed, jitter, wakes, enc_cmd, reads,

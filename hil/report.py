@@ -102,7 +102,7 @@ DEFINITIONS: dict[str, str] = {
     "compute_p50_us": "median compute phase /timing.compute_us, µs",
     "write_p50_us": "median write phase /timing.write_us, µs",
     "overruns": "deadline overruns: the loop's count (stats record) when the run closed,"
-                " else the logged cycles with /timing.overrun true or missed > 0",
+                " else the logged cycles with /timing.overrun true",
     "missed_cycles": "whole periods skipped: stats record, else Σ /timing.missed",
     "stale_cycles": "cycles without a fresh encoder frame (/measurement.stale)",
     "estops": "supervisor trips (/supervisor/log ERROR 'ESTOP: trip ...')",
@@ -467,7 +467,7 @@ def summarize(run: Run) -> dict[str, Any]:
                      " nominal (jitter 0)")
     stats = d.metadata.get("stats")
     missed = tim["missed"]
-    logged_overruns = int(((tim["overrun"] > 0) | (missed > 0)).sum())
+    logged_overruns = int((tim["overrun"] > 0).sum())  # skipped periods: the next cycle's
     if stats is not None and "overruns" in stats:
         m["overruns"] = _parse_stat(stats["overruns"])
         m["missed_cycles"] = _parse_stat(stats.get("missed_cycles", "0"))

@@ -288,32 +288,21 @@ def test_each_refused_frame_is_one_link_error() -> None:
 
 def test_overrun_streak_trips() -> None:
     s = session("sim")
-    clock = s.bridge.clock
-    wait = clock.wait
-
-    def late_wait() -> Any:
-        tick = wait()
-        return tick._replace(missed=1) if tick.k >= 1500 else tick
-
-    clock.wait = late_wait  # type: ignore[method-assign]
+    # every cycle from 1500 on ends late (the clock says so when the loop comes back)
+    s.bridge.clock.overran = lambda tick: tick.k >= 1500  # type: ignore[method-assign]
     rec = run(s, 2.0)
     s.close()
     k = assert_tripped_safely(s, rec, Trip.OVERRUN)
-    assert k == 1500 + s.cfg.supervisor.overrun_streak  # flagged at the end of each cycle
+    # each overrun is known when its cycle ends, the supervisor hears it the next cycle
+    assert k == 1500 + s.cfg.supervisor.overrun_streak
 
 
 def test_too_many_overruns_in_the_window_trip() -> None:
     # every other cycle overruns: never a streak, but more than overrun_window_max in
     # the window
     s = session("sim")
-    clock = s.bridge.clock
-    wait = clock.wait
-
-    def late_wait() -> Any:
-        tick = wait()
-        return tick._replace(missed=1) if tick.k >= 1500 and tick.k % 2 == 0 else tick
-
-    clock.wait = late_wait  # type: ignore[method-assign]
+    s.bridge.clock.overran = (  # type: ignore[method-assign]
+        lambda tick: tick.k >= 1500 and tick.k % 2 == 0)
     rec = run(s, 2.0)
     s.close()
     k = assert_tripped_safely(s, rec, Trip.OVERRUN)

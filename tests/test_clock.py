@@ -83,6 +83,21 @@ def test_a_late_cycle_counts_missed_periods_and_skips_ahead() -> None:
     assert nxt.k == tick.k + 1 and nxt.missed == 0
 
 
+def test_one_long_cycle_is_one_overrun_however_many_periods_it_skips() -> None:
+    ft = FakeTime()
+    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
+    c.start()
+    first = c.wait()
+    ft.t += 2.5e-3  # cycle 0's work takes 2.5 periods
+    assert c.overran(first)  # asked as the loop comes back to wait
+    after = c.wait()
+    assert after.missed == 1 and after.k == 2  # cycle 1 is skipped, counted here...
+    ft.t += 4e-4
+    assert not c.overran(after)  # ...and the cycle after the skip, on time, did not overrun
+    ft.t += 1e-3  # this one's work ends after the next deadline, by a fraction of a period
+    assert c.overran(after)
+
+
 def test_bad_configuration_is_named() -> None:
     with pytest.raises(ValueError, match="choose one of lockstep, realtime"):
         make_clock("wallclock", 1e-3)

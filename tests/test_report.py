@@ -361,7 +361,7 @@ def test_a_sigkilled_run_is_reported_as_truncated(tmp_path: Path) -> None:
         assert s["window"]["ended_by"] == "end of data"
     _assert_matches_log(s, data)  # real time: jitter p50/p99/max are real numbers here
     tim = [m for _, m in data.channels["/timing"]]
-    assert s["metrics"]["overruns"] == sum(bool(m["overrun"]) or m["missed"] > 0 for m in tim)
+    assert s["metrics"]["overruns"] == sum(bool(m["overrun"]) for m in tim)
     for name in RUN_FIGURES:
         _assert_png(tmp_path / "rep" / name)
     status, out, _ = _report([log], tmp_path / "rep2", as_json=True)
