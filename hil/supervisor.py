@@ -26,10 +26,11 @@ cycle that detects it: |θ| beyond ``theta_balance``; the cart beyond ``cart_sof
 or faster than ``cart_speed_limit``; no valid encoder frame for more than
 ``stale_periods``; more than ``e2e_max_errors`` link errors in the last ``e2e_window``
 cycles; an overrun streak of ``overrun_streak`` cycles, or more than
-``overrun_window_max`` overruns in the last ``overrun_window`` cycles (after
-``overrun_grace``); a non-finite controller output; a drive fault (a FAULT or
-FAULT_REACTION_ACTIVE state, or fault bits), the drive's status going stale, or the drive
-leaving operation enabled once it had reported it. A frame whose encoder status flags its
+``overrun_window_max`` overruns in the last ``overrun_window`` cycles (overruns in the
+first ``overrun_grace`` of the run are forgiven, not merely held back); a non-finite
+controller output; a drive fault (a FAULT or FAULT_REACTION_ACTIVE state, or fault bits),
+the drive's status going stale, or the drive leaving operation enabled once it had
+reported it. A frame whose encoder status flags its
 sample (an angle or cart error, an unreferenced cart, a stale sample) is no valid frame:
 it counts towards ``stale_periods`` like a missing one. An ESTOP frame from any node trips
 in every state. Before arming the drive is disabled, so a failed check only holds the
@@ -428,6 +429,9 @@ class Supervisor:
     # -- helpers ----------------------------------------------------------------------
     def _track(self, o: Observation) -> None:
         self._stale = 0 if o.encoder_ok else self._stale + 1
+        # overruns in the startup grace are forgiven: they never count towards a trip
+        overrun = o.overrun and self._t_start is not None \
+            and o.t - self._t_start >= self.config.overrun_grace
         if o.encoder_status:
             self._last_status = o.encoder_status
         elif o.encoder_ok:
@@ -435,9 +439,9 @@ class Supervisor:
         self._link_hist.append(o.link_errors)
         if len(self._overruns) == self._overruns.maxlen and self._overruns[0]:
             self._overrun_count -= 1
-        self._overruns.append(o.overrun)
-        self._overrun_count += o.overrun
-        self._streak = self._streak + 1 if o.overrun else 0
+        self._overruns.append(overrun)
+        self._overrun_count += overrun
+        self._streak = self._streak + 1 if overrun else 0
 
     def _link_errors_in_window(self) -> int:
         h = self._link_hist
@@ -469,13 +473,11 @@ class Supervisor:
             if abs(o.x_dot) > cfg.cart_speed_limit:
                 return (Trip.CART_SPEED,
                         f"|x_dot| = {abs(o.x_dot):.3f} m/s > {cfg.cart_speed_limit}")
-        assert self._t_start is not None
-        if o.t - self._t_start >= cfg.overrun_grace:
-            if self._streak >= cfg.overrun_streak:
-                return Trip.OVERRUN, f"{self._streak} consecutive overruns"
-            if self._overrun_count > cfg.overrun_window_max:
-                return (Trip.OVERRUN, f"{self._overrun_count} overruns in the last"
-                        f" {cfg.overrun_window} cycles")
+        if self._streak >= cfg.overrun_streak:
+            return Trip.OVERRUN, f"{self._streak} consecutive overruns"
+        if self._overrun_count > cfg.overrun_window_max:
+            return (Trip.OVERRUN, f"{self._overrun_count} overruns in the last"
+                    f" {cfg.overrun_window} cycles")
         return None
 
     def _check_failure(self, o: Observation) -> str:

@@ -167,11 +167,30 @@ def test_overruns_do_not_trip_during_the_startup_grace() -> None:
                            ramp_time=0.1, overrun_grace=1.0, auto_arm=True)
     r = Rig(cfg)
     r.run_until(State.RUNNING)
-    while r.k * DT < cfg.overrun_grace - DT:
+    while r.k * DT < cfg.overrun_grace - DT / 2:
         assert r.cycle(overrun=True).state is State.RUNNING  # type: ignore[attr-defined]
-    for _ in range(3):
-        d = r.cycle(overrun=True)
+    # after the grace a streak starts from nothing: overrun_streak more cycles trip
+    for _ in range(cfg.overrun_streak - 1):
+        assert r.cycle(overrun=True).state is State.RUNNING  # type: ignore[attr-defined]
+    d = r.cycle(overrun=True)
     assert d.state is State.ESTOP and r.sup.trip is Trip.OVERRUN  # type: ignore[attr-defined]
+
+
+def test_overruns_in_the_grace_are_forgiven_not_counted_later() -> None:
+    cfg = SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, enable_timeout=0.02,
+                           ramp_time=0.1, overrun_grace=0.2, overrun_window=1000,
+                           overrun_window_max=10, auto_arm=True)
+    r = Rig(cfg)
+    for _ in range(60):  # 60 overruns in the grace, before arming
+        r.cycle(overrun=True)
+    r.run_until(State.RUNNING)
+    for _ in range(1000):  # the window still holds them: they must not trip now
+        assert r.cycle().state is State.RUNNING  # type: ignore[attr-defined]
+    for _ in range(cfg.overrun_window_max):  # but overruns after the grace do count
+        r.cycle(overrun=True)
+        r.cycle()
+    assert r.sup.state is State.RUNNING
+    assert r.cycle(overrun=True).state is State.ESTOP  # type: ignore[attr-defined]
 
 
 def test_overrun_streak_trips() -> None:
