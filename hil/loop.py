@@ -111,25 +111,30 @@ TruthSource = Callable[[], tuple[tuple[float, ...], tuple[float, ...]] | None]
 
 class TxTap:
     """The bus as the drive adapter sees it: every frame it sends is also counted and
-    logged by the bridge (``on_tx``) right after it went out."""
+    logged by the bridge (``on_tx``) right after it went out; a frame the bus refused is
+    reported to ``on_tx_failed`` instead (and the error raised on)."""
 
-    __slots__ = ("_bus", "on_tx", "sent_at")
+    __slots__ = ("_bus", "on_tx", "on_tx_failed", "sent_at")
 
     def __init__(self, bus: BusLike) -> None:
         self._bus = bus
         self.on_tx: Callable[[can.Message], None] | None = None
+        self.on_tx_failed: Callable[[can.Message, BaseException], None] | None = None
         #: ``time.perf_counter()`` when the last frame had been handed to the bus
         self.sent_at = 0.0
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send through the real bus (python-can's ``BusABC.send`` signature); the frame
-        is counted and logged after the send (also when the send raises)."""
+        is counted and logged once it went out."""
         try:
             self._bus.send(msg, timeout)
-            self.sent_at = time.perf_counter()
-        finally:
-            if self.on_tx is not None:
-                self.on_tx(msg)
+        except BaseException as exc:
+            if self.on_tx_failed is not None:
+                self.on_tx_failed(msg, exc)
+            raise
+        self.sent_at = time.perf_counter()
+        if self.on_tx is not None:
+            self.on_tx(msg)
 
 
 DriveFactory = Callable[[TxTap], DriveAdapter]
@@ -173,6 +178,9 @@ class LoopStats:
         d.update({f"link.{k}": v for k, v in link.items()})
         return d
 
+
+#: How often the safe stop tries to send its disabled, zero-current command.
+_FINAL_DISABLE_TRIES = 3
 
 #: worst-case wire bits of a classic frame by payload length (bus load, counted per frame;
 #: a longer, FD frame, which the receive path refuses, counts as 8 bytes)
@@ -240,6 +248,8 @@ class Bridge:
         self.cal = calibration
         self._tap = TxTap(bus)
         self._tap.on_tx = self._log_tx
+        self._tap.on_tx_failed = self._tx_failed
+        self._tx_failures = 0
         self.drive = drive_factory(self._tap)
         self.sup = supervisor
         self.limiter = limiter
@@ -277,9 +287,21 @@ class Bridge:
         self._bits += _FRAME_BITS[min(len(msg.data), 8)]
         if self.log is not None:
             # logged at its cycle's time (as /can/rx), with the send time in ``timestamp``
-            rec = (self.clock.now(), msg.arbitration_id, msg.is_extended_id, msg.dlc,
+            # on the receive timestamps' base (python-can's virtual bus stamps time.time(),
+            # SocketCAN the kernel's realtime clock)
+            rec = (time.time(), msg.arbitration_id, msg.is_extended_id, msg.dlc,
                    bytes(msg.data), msg.is_error_frame, msg.is_remote_frame)
             self.log.put("/can/tx", self._t_ns_cycle, rec)
+
+    def _tx_failed(self, msg: can.Message, exc: BaseException) -> None:
+        """A frame the bus refused: not logged as sent, not bus load; counted (the
+        sender's ``tx_failed``), and the first one of a run said in the log."""
+        self._tx_failures += 1
+        if self._tx_failures == 1 and self.log is not None:
+            self.log.put("/supervisor/log", self._now_ns(), (
+                3, f"send failed: frame {msg.arbitration_id:#x} ({type(exc).__name__}: {exc});"
+                " further failures are only counted (link tx_failed)", "bridge",
+                "hil/loop.py", 0))
 
     def _now_ns(self) -> int:
         return int(self.clock.now() * 1e9)
@@ -287,11 +309,11 @@ class Bridge:
     def _send(self, msg: can.Message) -> bool:
         try:
             self.bus.send(msg)
-        except can.CanError:
+        except can.CanError as exc:
             self.health.tx_failed += 1
+            self._tx_failed(msg, exc)
             return False
-        finally:
-            self._log_tx(msg)
+        self._log_tx(msg)
         return True
 
     # -- operator -------------------------------------------------------------------------
@@ -622,9 +644,13 @@ class Bridge:
                                           False, False, None, True))
         except Exception:  # the drive must still be disabled below
             pass
+        sent = False
         try:
             self.limiter.stop()
-            self.drive.disable()
+            for _ in range(_FINAL_DISABLE_TRIES):
+                sent = self.drive.disable()
+                if sent:
+                    break
             self._drive_mode_enabled = False
             if self.peer is not None:
                 self.peer.service()
@@ -634,6 +660,11 @@ class Bridge:
             reason = self.sup.events[-1].message if self.sup.events else ""
             self.log.put("/supervisor/state", self._now_ns(),
                          (self.sup.state.value, before.value, reason, -1))
+        if not sent:  # after the state change's reason was taken from the events
+            self.sup.events.append(Event(
+                t, 4, self.sup.state, "the final disabled, zero-current command could not be"
+                f" sent ({_FINAL_DISABLE_TRIES} tries): the drive's own watchdog must zero"
+                " the force"))
         for ev in self.sup.events:
             if self.log is not None:
                 self.log.put("/supervisor/log", self._now_ns(),

@@ -266,7 +266,9 @@ _N, _I, _B, _S = Kind.NUMBER, Kind.INTEGER, Kind.BOOLEAN, Kind.STRING
 
 # python-can ``Message`` attribute names, so a frame object can be logged as it is.
 _CAN_FIELDS = (
-    Field("timestamp", _N, "frame timestamp from python-can (bus/kernel time), s"),
+    Field("timestamp", _N, "frame time, s since the epoch: received, python-can's (the"
+          " virtual bus's wall clock, SocketCAN's kernel stamp); sent, the host's wall clock"
+          " when the frame was handed to the bus"),
     Field("arbitration_id", _I, "CAN identifier"),
     Field("is_extended_id", _B, "29-bit identifier"),
     Field("dlc", _I, "data length code"),
