@@ -214,8 +214,9 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
 
 @contextmanager
 def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
-    """SIGINT and SIGTERM set ``stop`` (a controlled stop) instead of raising; the
-    previous handlers come back afterwards. Yields the signals received."""
+    """SIGINT, SIGTERM and SIGHUP (a closed terminal or ssh session) set ``stop`` (a
+    controlled stop) instead of raising; the previous handlers come back afterwards.
+    Yields the signals received."""
     got: list[int] = []
     previous: dict[signal.Signals, Any] = {}
 
@@ -224,7 +225,7 @@ def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
         stop.set()
 
     if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGINT, signal.SIGTERM):
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             previous[s] = signal.signal(s, handler)
     try:
         yield got
@@ -254,10 +255,13 @@ def run(session: Session, duration: float | None = None,
         session.knobs = apply_knobs(gc_freeze=rt.gc_freeze)
     if session.log is not None:
         session.log.add_metadata("realtime_knobs", session.knobs.results)
-    try:
-        with stop_on_signals(session.bridge.stop_event):
+    # The handlers stay until the session is closed: a signal during the log's drain
+    # (bounded by its own timeout) must not cut the close short and leave the rig, the
+    # bus and the knobs behind.
+    with stop_on_signals(session.bridge.stop_event):
+        try:
             stats = session.bridge.run(cfg.run.duration if duration is None else duration,
                                        on_status=on_status, on_event=on_event)
-    finally:
-        session.close(stats if stats is not None else session.bridge.stats)
+        finally:
+            session.close(stats if stats is not None else session.bridge.stats)
     return stats

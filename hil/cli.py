@@ -153,6 +153,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, HilError) as exc:  # user errors: one clear line, no traceback
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before a run started (a run turns Ctrl-C into a stop)
+        print(f"hil {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

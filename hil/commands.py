@@ -10,10 +10,10 @@ import time
 from collections.abc import Callable
 from typing import Any, TextIO
 
-from hil.app import Session, build, run
+from hil.app import Session, build, run, stop_on_signals
 from hil.config import Config, load_config
 from hil.loop import LoopStats
-from hil.supervisor import Event
+from hil.supervisor import Event, State
 
 LEVEL_NAMES = {1: "debug", 2: "info", 3: "WARNING", 4: "ERROR", 5: "FATAL"}
 
@@ -151,13 +151,17 @@ def _load(args: argparse.Namespace, flags: dict[str, dict[str, str]] | None = No
 
 def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
              prepare: Callable[[Session], None] | None = None) -> tuple[Session, LoopStats]:
+    """Build, run and print the summary. Ctrl-C, SIGTERM and SIGHUP stop the run safely
+    and are harmless after it (in the safe stop, the log's close, the summary)."""
     session = build(cfg, with_rig=with_rig)
-    status = StatusLine(out)
-    if prepare is not None:
-        prepare(session)
-    stats = run(session, on_status=status, on_event=status.event)
-    if status.tty:
-        out.write("\n")
+    with stop_on_signals(session.bridge.stop_event):
+        status = StatusLine(out)
+        if prepare is not None:
+            prepare(session)
+        stats = run(session, on_status=status, on_event=status.event)
+        if status.tty:
+            out.write("\n")
+        summary(stats, session, sys.stdout)
     return session, stats
 
 
@@ -173,12 +177,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     out = sys.stderr
     out.write(f"hil sim: profile {cfg.run.profile}, rig {cfg.rig.profile}, controller "
               f"{cfg.controller.name}, {cfg.run.clock}, {cfg.run.duration:g} s\n")
-    session, stats = _execute(cfg, out)
-    summary(stats, session, sys.stdout)
+    _, stats = _execute(cfg, out)
     return 0 if stats.final_state == "STOPPED" else 1
 
 
-def _operator_keys(session: Session, stream: TextIO, out: TextIO) -> threading.Thread:
+def _operator_keys(session: Session, stream: TextIO | None,
+                   out: TextIO) -> threading.Thread | None:
     """Read operator commands from ``stream``: a(rm), s(top), r(eset), q(uit)."""
     bridge = session.bridge
 
@@ -196,7 +200,11 @@ def _operator_keys(session: Session, stream: TextIO, out: TextIO) -> threading.T
                 return
             elif key:
                 out.write("keys: a = arm, s = stop, r = reset after an e-stop, q = quit\n")
+        out.write("keys: standard input is closed, no more keys (Ctrl-C stops safely)\n")
 
+    if stream is None:  # no standard input at all (a daemon, a closed descriptor)
+        out.write("keys: no standard input, no keys (Ctrl-C stops safely)\n")
+        return None
     t = threading.Thread(target=reader, name="operator-keys", daemon=True)
     t.start()
     return t
@@ -221,8 +229,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if not cfg.supervisor.auto_arm:
             _operator_keys(session, sys.stdin, out)
 
-    session, stats = _execute(cfg, out, with_rig=False, prepare=prepare)
-    summary(stats, session, sys.stdout)
+    _, stats = _execute(cfg, out, with_rig=False, prepare=prepare)
     return 0 if stats.final_state == "STOPPED" else 1
 
 
@@ -248,8 +255,9 @@ def cmd_check(args: argparse.Namespace) -> int:
     def event(ev: Event) -> None:
         out.write(f"[{ev.t:7.3f} s] {ev.message}\n")
 
-    run(session, on_status=watch, on_event=event)
-    if sup.checks_ok:
+    with stop_on_signals(bridge.stop_event):
+        run(session, on_status=watch, on_event=event)
+    if sup.checks_ok and sup.state is not State.ESTOP:
         out.write("pre-flight: all checks passed (the drive was never enabled)\n")
         return 0
     out.write(f"pre-flight: FAILED, waiting for {sup.waiting_for or 'the checks to hold'}"

@@ -537,6 +537,7 @@ class Supervisor:
     def _enter_estop(self, trip: Trip, detail: str, t: float,
                      reason: EstopReason | None = None) -> None:
         self.trip = trip
+        self.checks_ok = False  # a pre-flight that ends in an e-stop has not passed
         self._estop_reason = trip.value if reason is None else reason
         self.trip_detail = detail
         self._enter(State.ESTOP, t, f"trip {trip.name}: {detail}", ERROR)

@@ -1,4 +1,4 @@
-"""Ctrl-C and SIGTERM end a real-time ``hil sim`` with a controlled stop: zero current,
+"""Ctrl-C, SIGTERM and SIGHUP end a real-time ``hil sim`` with a controlled stop: zero current,
 the drive disabled, the log closed (a subprocess, so real signals reach a real run)."""
 
 from __future__ import annotations
@@ -54,12 +54,19 @@ def wait_for(p: subprocess.Popen[str], needle: str, timeout: float = 60.0) -> li
     raise AssertionError(f"never saw {needle!r}: {''.join(lines)}")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_is_a_controlled_stop_and_the_log_is_complete(tmp_path: Path, sig: int) -> None:
+@pytest.mark.parametrize(("sig", "repeat"), [(signal.SIGINT, 1), (signal.SIGTERM, 1),
+                                           (signal.SIGHUP, 1), (signal.SIGINT, 8)],
+                         ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGINT x8"])
+def test_signal_is_a_controlled_stop_and_the_log_is_complete(tmp_path: Path, sig: int,
+                                                             repeat: int) -> None:
+    # (x8: an impatient operator; the later ones land in the safe stop and the log's
+    # close, which must still complete)
     p, log = start_sim(tmp_path)
     wait_for(p, "RUNNING")
     time.sleep(0.3)  # let it balance for a moment
-    p.send_signal(sig)
+    for _ in range(repeat):  # (5 ms apart: in the stop, the safe stop and the log's close)
+        p.send_signal(sig)
+        time.sleep(0.005)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err
     assert "STOPPED: controlled stop" in err

@@ -132,6 +132,20 @@ def test_hil_run_without_the_key_never_arms(
     assert status == 0
     assert "ARMING" not in err and "checks passed; waiting for the operator" in err
     assert rig.released_at is None
+    assert "standard input is closed, no more keys (Ctrl-C stops safely)" in err
+
+
+def test_hil_run_without_standard_input_says_so_and_runs(
+    rig: VirtualRig, channel: str, profile: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setattr("sys.stdin", None)  # e.g. started by a service manager
+    status = main(["run", "--profile", str(profile), "--interface", "virtual", "--channel",
+                   channel, "--ignore-can-config", "--duration", "1.0", "--no-log"])
+    err = capsys.readouterr().err
+    assert status == 0, err
+    assert "no standard input, no keys (Ctrl-C stops safely)" in err
+    assert "STOPPED: controlled stop" in err and rig.released_at is None
 
 
 def test_bad_profile_is_one_clear_line(capsys: pytest.CaptureFixture[str]) -> None:

@@ -312,6 +312,15 @@ def test_a_reset_pulses_the_fault_reset_while_the_drive_refuses_it_then_gives_up
     r.run_until(State.WAIT_CAPTURE)
 
 
+def test_a_preflight_that_ends_in_an_estop_has_not_passed() -> None:
+    r = Rig(SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, auto_arm=False))
+    for _ in range(100):
+        r.cycle()
+    assert r.sup.checks_ok
+    r.cycle(estop_frame=int(EstopReason.BUTTON))
+    assert r.sup.state is State.ESTOP and not r.sup.checks_ok
+
+
 def test_manual_arming_needs_an_operator_request() -> None:
     r = Rig(SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, auto_arm=False))
     for _ in range(500):
