@@ -185,9 +185,13 @@ def _operator_keys(session: Session, stream: TextIO | None,
                    out: TextIO) -> threading.Thread | None:
     """Read operator commands from ``stream``: a(rm), s(top), r(eset), q(uit)."""
     bridge = session.bridge
+    if stream is None:  # no standard input at all (a daemon, a closed descriptor)
+        out.write("keys: no standard input, no keys (Ctrl-C stops safely)\n")
+        return None
+    keys = stream
 
     def reader() -> None:
-        for line in stream:
+        for line in keys:
             key = line.strip().lower()[:1]
             if key == "a":
                 bridge.command("arm")
@@ -202,9 +206,6 @@ def _operator_keys(session: Session, stream: TextIO | None,
                 out.write("keys: a = arm, s = stop, r = reset after an e-stop, q = quit\n")
         out.write("keys: standard input is closed, no more keys (Ctrl-C stops safely)\n")
 
-    if stream is None:  # no standard input at all (a daemon, a closed descriptor)
-        out.write("keys: no standard input, no keys (Ctrl-C stops safely)\n")
-        return None
     t = threading.Thread(target=reader, name="operator-keys", daemon=True)
     t.start()
     return t
