@@ -571,7 +571,8 @@ class Bridge:
                         log.put("/controller", t_ns, tuple(cmd))
                     limit_a = d.current_limit
                     log.put("/command", t_ns, (f_req, u_force, i_req, i_out, limited,
-                                               drive_cal.force_for_current(limit_a), limit_a))
+                                               abs(drive_cal.force_for_current(limit_a)),
+                                               limit_a))
                     if truth is not None:
                         tr = truth()
                         if tr is not None:

@@ -325,9 +325,11 @@ CHANNELS: tuple[ChannelSpec, ...] = (
         "/measurement", "hil.Measurement", "Encoder frame decoded to SI",
         (
             Field("theta", _N, "pendulum angle from upright, rad (+ leaning towards -x)"),
-            Field("theta_dot", _N, "pendulum rate, rad/s (null when not measured)"),
+            Field("theta_dot", _N, "pendulum rate, rad/s: the supervisor's tracking"
+                  " differentiator on theta (held when there is no sample)"),
             Field("x", _N, "cart position from track centre, m"),
-            Field("x_dot", _N, "cart velocity, m/s (null when not measured)"),
+            Field("x_dot", _N, "cart velocity, m/s: the supervisor's tracking"
+                  " differentiator on x (held when there is no sample)"),
             Field("angle_counts", _I, "raw angle encoder counts"),
             Field("cart_counts", _I, "raw cart encoder counts"),
             Field("status", _I, "encoder status flags (drivers.protocol.EncoderStatus)"),
@@ -353,7 +355,8 @@ CHANNELS: tuple[ChannelSpec, ...] = (
             Field("current_cmd", _N, "current for force_cmd, force_cmd / K_f, A"),
             Field("current", _N, "current sent to the drive, A"),
             Field("limited", _B, "a limit changed the command this cycle"),
-            Field("force_limit", _N, "force limit in force this cycle, N"),
+            Field("force_limit", _N, "force limit in force this cycle, N (a magnitude,"
+                  " whatever the drive's sign)"),
             Field("current_limit", _N, "current limit in force this cycle, A"),
         ),
     ),
