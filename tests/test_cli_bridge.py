@@ -81,7 +81,8 @@ def test_hil_check_passes_and_never_enables(rig: VirtualRig, channel: str, profi
     assert rig.drive.commands > 0  # it talked to the drive (watchdog fed)...
     assert rig.released_at is None  # ...but never pushed: the pole is still held
     cmds = [decode_current_cmd(m.data) for m in frames if m.arbitration_id == CURRENT_CMD_ID]
-    assert len(cmds) == rig.drive.commands  # the monitor saw every command...
+    # the monitor saw every command (the rig's thread may not have taken the last ones)...
+    assert len(cmds) >= rig.drive.commands > 0
     assert not any(c is None or c.enable or c.current_mA for c in cmds)  # ...none enables
     assert rig.drive.state != DriveState.OPERATION_ENABLED
 
