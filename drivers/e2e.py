@@ -12,12 +12,17 @@ as signals so cantools decodes it:
 
 A receiver judges the counter by ``delta = (counter - last) mod 16``: 0 is a repeated
 frame (stale or replayed), 1 is the expected successor, and ``d > 1`` means ``d - 1``
-frames were lost. With the default ``max_delta = 1`` a jump is rejected (and the
-receiver resynchronises on it, so the next frame is accepted); a larger ``max_delta``
-accepts small gaps while still counting them. The e-stop frames are events, so their
-receivers accept any step but a repeat (``max_delta = 15``): a stop is never ignored
-because an earlier stop was lost or the sender restarted. Sixteen frames lost in a row look like a
-repeat: only a timeout on the receiving side can see that, which is the supervisor's job.
+frames were lost, or that the frame is an old one from the past. With the default
+``max_delta = 1`` a jump is rejected; if the next frame follows on from the one that
+jumped, the jump was real (frames were lost) and the receiver goes on from there, so a
+loss costs one rejected frame. If the next frame follows on from the last accepted one
+instead, the jumping frame was a late or replayed one and the stream simply goes on: an
+old frame cannot knock a good stream out of step. A larger ``max_delta`` accepts small
+gaps while still counting them. The e-stop frames are events, so their receivers accept
+any step and a repeat as well (``max_delta = 15``, ``accept_repeat``): a stop is never
+ignored because an earlier stop was lost, or because a restarted sender's counter
+happens to equal the last one heard. Sixteen frames lost in a row look like a repeat:
+only a timeout on the receiving side can see that, which is the supervisor's job.
 """
 
 from __future__ import annotations
@@ -147,10 +152,13 @@ class StreamHealth:
         rejected: frames refused for any of the reasons below (except an accepted jump).
         wrong_dlc: payload length differs from the DBC's DLC.
         bad_crc: E2E CRC mismatch (also what garbage bytes of the right length produce).
-        repeated_counter: alive counter equal to the last accepted one (stale or replayed).
-        counter_jumps: alive counter advanced by more than one (a gap; rejected unless
-            the gap is within the receiver's ``max_delta``).
-        lost_frames: sum of the gaps, i.e. how many frames never arrived.
+        repeated_counter: alive counter equal to the last accepted one (stale or replayed;
+            rejected, except on event streams).
+        counter_jumps: alive counter advanced by more than one (a gap, or an old frame
+            from the past; rejected unless the gap is within the receiver's
+            ``max_delta``).
+        lost_frames: sum of the gaps, i.e. how many frames never arrived (a gap that
+            an old frame seemed to open is taken back when the stream goes on without it).
         invalid_value: CRC and counter good but a field holds a value the DBC forbids.
     """
 
@@ -254,9 +262,11 @@ class E2EReceiverState:
     It counts into a :class:`StreamHealth` and never raises.
     """
 
-    __slots__ = ("_last", "health", "max_delta", "seed")
+    __slots__ = ("_cand_lost", "_candidate", "_last", "accept_repeat", "health", "max_delta",
+                 "seed")
 
-    def __init__(self, data_id: int, health: StreamHealth, max_delta: int = 1) -> None:
+    def __init__(self, data_id: int, health: StreamHealth, max_delta: int = 1,
+                 accept_repeat: bool = False) -> None:
         """Prepare the check.
 
         Args:
@@ -264,6 +274,8 @@ class E2EReceiverState:
             health: where to count.
             max_delta: largest counter step still accepted (1..15); steps 2..max_delta are
                 accepted but counted as jumps with their lost frames.
+            accept_repeat: accept a frame whose counter repeats the last one (counted as
+                ``repeated_counter``): for event frames whose every copy must be acted on.
 
         Raises:
             ValueError: if ``max_delta`` is outside 1..15 or ``data_id`` outside 0..65535.
@@ -273,7 +285,10 @@ class E2EReceiverState:
         self.seed = data_id_seed(data_id)
         self.health = health
         self.max_delta = max_delta
+        self.accept_repeat = accept_repeat
         self._last = -1
+        self._candidate = -1  # the counter of the last frame rejected for a jump
+        self._cand_lost = 0  # the frames its jump counted as lost
 
     def reset(self) -> None:
         """Forget the last counter: the next frame with a good CRC is accepted as is.
@@ -281,6 +296,7 @@ class E2EReceiverState:
         Call after a deliberate pause (e.g. a node restart) so it is not counted as loss.
         """
         self._last = -1
+        self._candidate = -1
 
     def check(self, data: bytes | bytearray) -> bool:
         """Check CRC and alive counter of a payload of the right length.
@@ -298,21 +314,50 @@ class E2EReceiverState:
             return False
         counter = data[1] & 0x0F
         last = self._last
-        if last >= 0:
-            delta = (counter - last) % ALIVE_COUNTER_MODULO
-            if delta == 0:
-                # Keep _last: the replayed frame says nothing new about the sequence.
-                health.repeated_counter += 1
-                health.rejected += 1
-                return False
+        if last < 0:
+            self._last = counter
+            return True
+        mod = ALIVE_COUNTER_MODULO
+        max_delta = self.max_delta
+        delta = (counter - last) % mod
+        cand = self._candidate
+        if 1 <= delta <= max_delta:  # the successor, or a small gap (accepted, counted)
             if delta > 1:
                 health.counter_jumps += 1
                 health.lost_frames += delta - 1
-                # Resynchronise on the jump so one lost frame costs one rejection, not all.
-                self._last = counter
-                if delta > self.max_delta:
-                    health.rejected += 1
-                    return False
+            if cand >= 0:  # the frame that jumped was an old one: nothing was lost
+                health.lost_frames -= self._cand_lost
+                self._candidate = -1
+            self._last = counter
+            return True
+        if cand >= 0 and 1 <= (counter - cand) % mod <= max_delta:
+            # It follows on from the frame that jumped: the jump was real (frames were
+            # lost, counted then); go on from here, so a loss costs one rejection.
+            step = (counter - cand) % mod
+            if step > 1:
+                health.counter_jumps += 1
+                health.lost_frames += step - 1
+            self._last = counter
+            self._candidate = -1
+            return True
+        if delta == 0:
+            # Keep _last: the replayed frame says nothing new about the sequence.
+            health.repeated_counter += 1
+            if self.accept_repeat:
                 return True
-        self._last = counter
-        return True
+            health.rejected += 1
+            return False
+        if cand >= 0:  # a second jump in a row: the first one's frame is the reference
+            last = self._last = cand
+            delta = (counter - last) % mod
+            if delta == 0:
+                health.repeated_counter += 1
+                health.rejected += 1
+                return False
+        # A jump: frames lost, or an old frame; the next one tells which.
+        health.counter_jumps += 1
+        health.lost_frames += delta - 1
+        health.rejected += 1
+        self._candidate = counter
+        self._cand_lost = delta - 1
+        return False

@@ -156,8 +156,9 @@ class FrameReceiver:
             max_delta: largest alive-counter step accepted on cyclic messages; see
                 :class:`drivers.e2e.E2EReceiverState`.
             event_max_delta: the same for event messages (ESTOP_*). The default, 15,
-                accepts any step but a repeat (gaps are still counted): a stop must not
-                be ignored because an earlier one was lost or its sender restarted.
+                accepts any step (gaps are still counted), and event messages accept a
+                repeated counter too: a stop must not be ignored because an earlier one
+                was lost or its sender restarted.
 
         Raises:
             ValueError: if a name is not a message of the DBC, or ``max_delta`` or
@@ -174,11 +175,13 @@ class FrameReceiver:
         for name in chosen:
             spec = MESSAGES_BY_NAME[name]
             stream_health = self.health.stream(name)
-            delta = max_delta if spec.cycle_time_s is not None else event_max_delta
+            event = spec.cycle_time_s is None
             e2e = (
                 None
                 if spec.data_id is None
-                else E2EReceiverState(spec.data_id, stream_health, delta)
+                else E2EReceiverState(spec.data_id, stream_health,
+                                      event_max_delta if event else max_delta,
+                                      accept_repeat=event)
             )
             self._streams[spec.frame_id] = _Stream(
                 name,

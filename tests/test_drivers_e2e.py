@@ -392,12 +392,47 @@ def test_estop_after_a_gap_or_sender_restart_is_accepted_but_counted() -> None:
     health = rx.health.stream("ESTOP_BUTTON")
     assert (health.good, health.rejected, health.counter_jumps) == (3, 0, 2)
     assert health.lost_frames == 4 + 10  # 0 → 5 lost 4; 5 → 0 looks like 10 lost
-    # An exact replay is still refused, and so is a bad CRC.
-    assert rx.receive(restarted) is None
+    # A repeated counter is acted on too (counted): a restarted sender's first stop may
+    # carry the very counter heard last, and a stop acted on twice is still a stop. A bad
+    # CRC is refused.
+    assert rx.receive(restarted) is not None
     corrupted = bytearray(restarted.data)
     corrupted[2] ^= 0x01
     assert rx.receive(make_message(ESTOP_BUTTON_ID, bytes(corrupted))) is None
-    assert (health.repeated_counter, health.bad_crc) == (1, 1)
+    assert (health.repeated_counter, health.bad_crc, health.rejected) == (1, 1, 1)
+
+
+def test_a_restarted_senders_stop_with_the_last_heard_counter_is_acted_on() -> None:
+    rx = FrameReceiver(["ESTOP_HOST"])
+    before = FrameTransmitter()
+    for _ in range(3):
+        assert rx.receive(before.estop(ESTOP_HOST_ID, 1)[0]) is not None  # counters 0, 1, 2
+    after = FrameTransmitter()  # the host restarted: 0, 1, 2 again
+    got = [rx.receive(after.estop(ESTOP_HOST_ID, 1)[0]) for _ in range(3)]
+    assert all(f is not None for f in got)  # counter 2 repeats the last one heard
+
+
+def test_a_late_old_frame_does_not_knock_a_good_stream_out_of_step() -> None:
+    rx = FrameReceiver(["ENCODER"])
+    frames = encoder_frames(10)
+    for f in frames[:6]:
+        assert rx.receive(f) is not None
+    assert rx.receive(frames[3]) is None  # an old frame arrives late (a jump back)
+    for f in frames[6:]:  # the genuine stream goes on, every frame accepted
+        assert rx.receive(f) is not None
+    health = rx.health.stream("ENCODER")
+    assert (health.good, health.rejected, health.lost_frames) == (10, 1, 0)
+
+
+def test_every_frame_echoed_late_leaves_the_genuine_stream_accepted() -> None:
+    rx = FrameReceiver(["ENCODER"])
+    frames = encoder_frames(30)
+    accepted = 0
+    for k, f in enumerate(frames):
+        accepted += rx.receive(f) is not None
+        if k > 0:
+            assert rx.receive(frames[k - 1]) is None  # the echo of the one before
+    assert accepted == 30
 
 
 def test_event_streams_can_be_made_strict() -> None:
