@@ -39,7 +39,7 @@ class RigDriveAdapter(DriveAdapter):
         stale_after_s: float = 3.5 * _STATUS_PERIOD_S,
         clock: Callable[[], float] = time.monotonic,
         health: LinkHealth | None = None,
-        max_delta: int = 1,
+        max_delta: int = 2,
         send_timeout_s: float | None = None,
     ) -> None:
         """Attach to a bus.
@@ -51,7 +51,9 @@ class RigDriveAdapter(DriveAdapter):
                 periods, so one lost DRIVE_STATUS does not count as stale.
             clock: monotonic time source in s.
             health: link counts to share (default: a new one with a DRIVE_STATUS entry).
-            max_delta: largest DRIVE_STATUS alive-counter step accepted.
+            max_delta: largest DRIVE_STATUS alive-counter step accepted (default 2: a
+                lost report is counted and the next one accepted, so one loss leaves a
+                20 ms gap, well inside ``stale_after_s``, not 30 ms).
             send_timeout_s: passed to ``bus.send``; None uses the backend's default.
 
         Raises:

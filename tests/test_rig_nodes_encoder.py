@@ -104,6 +104,10 @@ def test_non_finite_or_out_of_range_samples_set_the_error_bits() -> None:
     assert (angle, cart) == (0, 0)
     status, _, _ = node.counts(0.0, 9.0)  # 9 m is beyond the 24-bit field at 1 µm/count
     assert status == EncoderStatus.CART_ERROR
+    # a diverged simulation: finite, but too large for any count (OverflowError inside)
+    status, angle, cart = node.counts(1e306, 1e303)
+    assert status == EncoderStatus.ANGLE_ERROR | EncoderStatus.CART_ERROR
+    assert (angle, cart) == (0, 0)
 
 
 def test_a_cart_offset_outside_the_field_is_a_clear_error() -> None:

@@ -38,6 +38,7 @@ def test_the_section_is_optional(tmp_path: Path) -> None:
         ("overcurrent_margin = 0.5", "overcurrent_margin = -1", "overcurrent_margin = -1"),
         ("e2e_error_limit = 10", "e2e_error_limit = -1", "0 (check off)"),
         ("button_repeat = 0.01", "button_rate = 0.01", "unknown key"),
+        ("estop_hold = 0.05", "estop_hold = 0.01", "must be longer than button_repeat"),
     ],
 )
 def test_bad_node_values_are_named(tmp_path: Path, old: str, new: str, fragment: str) -> None:
@@ -54,6 +55,8 @@ def test_node_params_built_in_code_are_checked() -> None:
         NodeParams(command_delay=-1e-4)
     with pytest.raises(ValueError, match="watchdog_periods"):
         NodeParams(watchdog_periods=0)
+    with pytest.raises(ValueError, match=r"estop_hold .* must be longer than button_repeat"):
+        NodeParams(estop_hold=0.01, button_repeat=0.02)
 
 
 @pytest.mark.parametrize("delay", [5e-4, 3e-4])

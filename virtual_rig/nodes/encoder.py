@@ -145,12 +145,12 @@ class EncoderNode(Node):
             x += self._rng.gauss(0.0, self._cart_noise)
         try:
             angle = self.angle_cal.to_counts(theta)
-        except ValueError:  # non-finite
+        except (ValueError, OverflowError):  # non-finite, or too large for any count
             angle = 0
             status |= _ANGLE_ERROR
         try:
             cart = self.cart_cal.to_counts(x)
-        except ValueError:
+        except (ValueError, OverflowError):
             cart = 0
             status |= _CART_ERROR
         if not CART_COUNTS_MIN <= cart <= CART_COUNTS_MAX:

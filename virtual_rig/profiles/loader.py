@@ -392,4 +392,10 @@ class _Validator:
                 )
         if "overcurrent_margin" in sec:
             values["overcurrent_margin"] = self._nonneg(sec, n, "overcurrent_margin", "A")
+        hold = values.get("estop_hold", defaults.estop_hold)
+        repeat = values.get("button_repeat", defaults.button_repeat)
+        if not hold > repeat:
+            raise self._fail(n, "estop_hold", hold, f"must be longer than button_repeat ="
+                             f" {repeat} s (else a fault reset could pass between two repeats"
+                             " of a button still held)")
         return replace(defaults, **values)

@@ -253,6 +253,12 @@ class NodeParams:
             _require(0.0 < getattr(self, name) < math.inf, f"NodeParams.{name} must be > 0")
         _require(self.overcurrent_margin >= 0.0, "NodeParams.overcurrent_margin must be >= 0")
         _require(self.e2e_error_limit >= 0, "NodeParams.e2e_error_limit must be >= 0")
+        _require(
+            self.estop_hold > self.button_repeat,
+            f"NodeParams.estop_hold ({self.estop_hold} s) must be longer than button_repeat"
+            f" ({self.button_repeat} s): else a fault reset could pass between two repeats of"
+            " a button still held",
+        )
 
 
 @dataclass(frozen=True, slots=True)
