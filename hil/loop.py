@@ -395,6 +395,7 @@ class Bridge:
         clock.start()
         t_clock0 = clock.time_of(0)
         self.t0 = t_clock0
+        self._tx_failures = 0
         self._t_ns0 = int(t_clock0 * 1e9)
         # The last cycle's /timing record waits for its overrun flag: a cycle overran if
         # all its work (logging included) ended after the next deadline, which is known
