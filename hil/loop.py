@@ -87,9 +87,10 @@ class Peer(Protocol):
 
 class Recorder(Protocol):
     """Where cycle records go (``hil.runlog.RunLog`` has this shape). A recorder whose
-    ``caller_ships`` attribute is true also has ``ship()``, which the loop calls after a
-    cycle's command has gone out (every :data:`REALTIME_SHIP_INTERVAL_S` in real time,
-    every :data:`LOCKSTEP_SHIP_EVERY` cycles in lockstep)."""
+    ``caller_ships`` attribute is true also has ``ship(block)``, which the loop calls
+    after a cycle's command has gone out (every :data:`REALTIME_SHIP_INTERVAL_S` in real
+    time, never waiting for a writer that fell behind: ``block=False``; every
+    :data:`LOCKSTEP_SHIP_EVERY` cycles in lockstep, where it may wait)."""
 
     def put(self, topic: str, t_ns: int, record: object) -> None:
         """Hand one record over; must not block."""
@@ -368,7 +369,7 @@ class Bridge:
         peer = self.peer
         truth = self.truth
         perf = time.perf_counter
-        ship: Callable[[], None] | None = (
+        ship: Callable[[bool], None] | None = (
             log.ship if log is not None and getattr(log, "caller_ships", False)  # type: ignore[attr-defined]
             else None)
         ship_every = (max(1, round(REALTIME_SHIP_INTERVAL_S / period)) if realtime
@@ -594,7 +595,7 @@ class Bridge:
                             on_event(ev)
                     sup.events.clear()
                 if ship is not None and cycles % ship_every == 0:
-                    ship()  # the command is out: hand the records to the writer now
+                    ship(not realtime)  # the command is out: hand the records over now
                 logs.append(perf() - t_log)
                 # ---- timing bookkeeping -------------------------------------------------
                 if realtime:

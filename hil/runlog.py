@@ -48,7 +48,12 @@ Why it is shaped like this:
   log is open: the loop calls :meth:`RunLog.ship` after a cycle's command has gone out
   (:class:`hil.loop.Bridge` does, every 10 ms in real time, every 64 cycles in
   lockstep), so no other thread of the process ever takes the GIL in the middle of a
-  cycle. A SIGKILL then loses what was queued since the last call (10 ms).
+  cycle. A SIGKILL then loses what was queued since the last call (10 ms). In real time
+  it ships with ``block=False``: a batch the pipe has no room for (the writer starved of
+  CPU, stopped, or stuck on a slow disk) waits in the loop's process and goes out later,
+  in order, while :meth:`RunLog.put` drops beyond ``max_queue``; the loop never waits for
+  its log. (A writer that stays behind that long also loses more than 10 ms to a SIGKILL
+  of the loop's process: what waited.)
 * **Bounded queue, newest dropped.** ``put`` never blocks: when ``max_queue`` records are
   queued (waiting in the deque plus shipped and not yet written by the writer, known from
   a shared counter) it drops the record and counts it per topic (:attr:`RunStats.dropped`).
@@ -98,6 +103,7 @@ and advances by virtual time. The mapping is written to the ``clock`` metadata r
 
 from __future__ import annotations
 
+import array
 import atexit
 import collections
 import contextlib
@@ -252,6 +258,12 @@ def _writer_cpus(requested: Iterable[int] | None) -> tuple[int, ...] | None:
     return tuple(sorted(rest)) if rest else None
 
 
+#: The pipe buffer the loop's side asks for (Linux).
+_PIPE_BYTES = 1 << 20
+#: Room a non-blocking ship leaves unused in the pipe (its pages are partly filled).
+_PIPE_MARGIN = 1 << 16
+
+
 def _enlarge_pipe(fd: int) -> None:
     """Ask for a 1 MiB pipe buffer (Linux), so the shipper rarely waits on a write."""
     import fcntl
@@ -259,7 +271,23 @@ def _enlarge_pipe(fd: int) -> None:
     setsz = getattr(fcntl, "F_SETPIPE_SZ", None)
     if setsz is not None:
         with contextlib.suppress(OSError):
-            fcntl.fcntl(fd, setsz, 1 << 20)
+            fcntl.fcntl(fd, setsz, _PIPE_BYTES)
+
+
+def _pipe_room(fd: int) -> tuple[int, int] | None:
+    """(bytes a write to pipe ``fd`` can take now without blocking, its capacity), on
+    Linux (the capacity less what is unread); None where that cannot be known."""
+    try:
+        import fcntl
+        import termios
+
+        getsz = getattr(fcntl, "F_GETPIPE_SZ", 1032)
+        size = int(fcntl.fcntl(fd, getsz))
+        unread = array.array("i", [0])
+        fcntl.ioctl(fd, termios.FIONREAD, unread)
+        return size - unread[0], size
+    except (ImportError, OSError, AttributeError):
+        return None
 
 
 class _PortablePickler(pickle.Pickler):
@@ -417,6 +445,12 @@ class RunLog:
         self._encode_errors = 0
         self._first_encode_error: str | None = None
         self._shipped = 0
+        # Caller mode, ship(block=False): pickled batches waiting for room in the pipe
+        # (in order), and how many records they hold.
+        self._pending: collections.deque[tuple[memoryview, list[_Item]]] = collections.deque()
+        self._pending_n = 0
+        self._deferred_ships = 0
+        self._block = True
         self._shipper_cpu_ns = 0
         self._caller_ship_ns = 0  # time spent in ship() by the owner (caller mode)
         self._caller_ships = shipper == "caller"
@@ -643,18 +677,32 @@ class RunLog:
         return self._flushed_messages()
 
     @property
+    def deferred_ships(self) -> int:
+        """Batches that a non-blocking :meth:`ship` found no room for in the pipe, kept
+        and sent later (a writer that fell behind)."""
+        return self._deferred_ships
+
+    @property
     def caller_ships(self) -> bool:
         """Whether the owner ships (``shipper="caller"``): then it calls :meth:`ship`."""
         return self._caller_ships
 
-    def ship(self) -> None:
+    def ship(self, block: bool = True) -> None:
         """Caller mode: move everything queued to the writer process now, on this thread.
 
         For a loop that has slack after its cycle's work (the bridge calls it every 10 ms
         in real time, every 64 cycles in lockstep): no other thread of the process
         then wants the GIL in the middle of a cycle. The cost is the pickling (~0.3 µs a
-        record) and one pipe write, which blocks only while the pipe is full (the writer
-        reads it eagerly).
+        record) and one pipe write.
+
+        Args:
+            block: a full pipe (the writer behind: no CPU for it, stopped, a slow disk)
+                makes the write wait (lockstep: the loop goes no faster than its log).
+                With False (real time) it never waits: a batch the pipe has no room for
+                is kept, in order, and goes out at a later call with room (or at close);
+                while batches wait, what they hold counts against ``max_queue``, so a
+                writer that stays behind makes :meth:`put` drop (counted), never the
+                loop wait. Where the room cannot be known (not Linux), it blocks.
 
         Raises:
             RunLogError: if this log ships on its own thread (``shipper="thread"``).
@@ -662,12 +710,16 @@ class RunLog:
         if not self._caller_ships:
             raise RunLogError(f"RunLog.ship(): {self.path.name} ships on its own thread "
                               "(shipper='thread'); ship() is for shipper='caller'")
-        if self._closing or not self._q:
+        if self._closing or not (self._q or self._pending):
             return
         t0 = time.perf_counter_ns()
-        self._poll_status()
-        self._ship()
-        self._caller_ship_ns += time.perf_counter_ns() - t0
+        self._block = block
+        try:
+            self._poll_status()
+            self._ship()
+        finally:
+            self._block = True
+            self._caller_ship_ns += time.perf_counter_ns() - t0
 
     # --- the shipper thread -------------------------------------------------------------
 
@@ -688,10 +740,12 @@ class RunLog:
 
     def _ship(self) -> None:
         """Move everything queued to the writer process (or count it lost)."""
+        if self._pending:
+            self._send_pending()
         q = self._q
         n = len(q)
         consumed = self._counter(SLOT_CONSUMED)
-        queued = n + self._shipped - consumed
+        queued = n + self._shipped - consumed + self._pending_n
         if queued > self._high_water:
             self._high_water = queued
         if n:
@@ -714,7 +768,8 @@ class RunLog:
                     step = n
                 lo = hi
         if not self._closing and self._dead is None:
-            self._cap = max(0, self._capacity - (self._shipped - self._counter(SLOT_CONSUMED)))
+            self._cap = max(0, self._capacity - (self._shipped - self._counter(SLOT_CONSUMED))
+                            - self._pending_n)
 
     def _send_items(self, part: list[_Item]) -> float:
         """Convert, pickle and write one batch; returns the seconds the write took
@@ -739,16 +794,58 @@ class RunLog:
             buf = _dumps(len(part), ("batch", part))
         now = time.perf_counter()
         self._holds.append(now - start)  # the GIL is released in the write
+        if self._pending or not self._room_for(len(buf)):
+            self._pending.append((buf, part))  # after those already waiting: in order
+            self._pending_n += len(part)
+            self._deferred_ships += 1
+            self._hold_start = time.perf_counter()
+            return 0.0
+        if not self._write(buf, part):
+            return 0.0
+        self._hold_start = done = time.perf_counter()
+        return done - now
+
+    def _room_for(self, nbytes: int) -> bool:
+        """A blocking ship always has room; a non-blocking one if the pipe can take the
+        batch now (and always for a batch larger than the pipe: it must wait anyway)."""
+        if self._block:
+            return True
+        pipe = _pipe_room(self._data.fileno())
+        if pipe is None:
+            return True
+        room, size = pipe
+        # the byte count is not the whole truth: the pipe holds whole pages, so keep a
+        # margin of 16 of them
+        need = nbytes + 8 + _PIPE_MARGIN
+        return need <= room or need > size
+
+    def _write(self, buf: memoryview, part: list[_Item]) -> bool:
         try:
             self._data.send_bytes(buf)
         except OSError as e:
             # its pipe broke: name the exit code if it died (whichever way it was noticed)
             self._writer_gone(None, f"the writer process is gone ({e.__class__.__name__})")
             self._count_lost(part)
-            return 0.0
+            return False
         self._shipped += len(part)
-        self._hold_start = done = time.perf_counter()
-        return done - now
+        return True
+
+    def _send_pending(self) -> None:
+        """Write the batches that waited for room, in order, as far as there is room
+        (all of them when blocking: at close, or a blocking ship)."""
+        pending = self._pending
+        while pending:
+            buf, part = pending[0]
+            if self._dead is not None:
+                pending.popleft()
+                self._pending_n -= len(part)
+                self._count_lost(part)
+                continue
+            if not self._room_for(len(buf)):
+                return
+            pending.popleft()
+            self._pending_n -= len(part)
+            self._write(buf, part)
 
     def _codec(self, topic: str) -> ChannelCodec | None:
         # Only for ChannelCodec.values(): its encoders are never compiled in this process.

@@ -740,6 +740,44 @@ def test_caller_mode_runs_no_thread_and_ships_on_ship(tmp_path: Path) -> None:
     assert [m["cycle"] for m in read_run(log.path).messages("/timing")] == [0, 1, 2, 3, 4, 6]
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pipe room: Linux only")
+def test_a_non_blocking_ship_never_waits_for_a_writer_that_is_behind(tmp_path: Path) -> None:
+    # The writer is stopped (SIGSTOP: no CPU for it, a stuck disk): its pipe fills. A
+    # real-time loop's ship(block=False) keeps the batches instead of waiting; put()
+    # drops once max_queue is reached; after the writer resumes, close() sends what
+    # waited, in order.
+    log = RunLog(tmp_path / "behind.mcap", shipper="caller", max_queue=8_000)
+    payload = "x" * 200  # ~250 B a record: ~4 MB in all, far beyond the 1 MiB pipe
+    done = threading.Event()
+    shipped_before: list[int] = []
+
+    def loop() -> None:
+        for k in range(16_000):
+            log.put("/supervisor/log", k, (2, payload, "test", "f", k))
+            if k % 100 == 99:
+                log.ship(block=False)
+        shipped_before.append(log.shipped)
+        done.set()
+
+    os.kill(log.writer_pid, signal.SIGSTOP)
+    try:
+        t = threading.Thread(target=loop, daemon=True)
+        t.start()
+        # liveness, not timing: a ship that waited on the stopped writer never ends
+        assert done.wait(60.0), "ship(block=False) waited for the stopped writer"
+    finally:
+        os.kill(log.writer_pid, signal.SIGCONT)
+    assert log.deferred_ships > 0 and shipped_before[0] < 16_000
+    st = log.close()
+    assert st.complete
+    kept = [m["line"] for m in read_run(log.path).messages("/supervisor/log")]
+    assert kept == list(range(len(kept)))  # in order, nothing missing before the drops
+    dropped = st.dropped.get("/supervisor/log", 0)
+    assert len(kept) + dropped == 16_000
+    # what waited for room counted against max_queue: put() dropped, the loop never waited
+    assert dropped > 0 and len(kept) <= 8_000
+
+
 def test_ship_is_refused_when_a_thread_ships(tmp_path: Path) -> None:
     with RunLog(tmp_path / "thread.mcap") as log:
         assert not log.caller_ships
