@@ -451,6 +451,8 @@ class RunLog:
         self._pending_n = 0
         self._deferred_ships = 0
         self._block = True
+        self._ship_lock = threading.Lock()
+        self._ship_thread: int | None = None  # the thread inside ship(), if any
         self._shipper_cpu_ns = 0
         self._caller_ship_ns = 0  # time spent in ship() by the owner (caller mode)
         self._caller_ships = shipper == "caller"
@@ -713,13 +715,18 @@ class RunLog:
         if self._closing or not (self._q or self._pending):
             return
         t0 = time.perf_counter_ns()
-        self._block = block
-        try:
-            self._poll_status()
-            self._ship()
-        finally:
-            self._block = True
-            self._caller_ship_ns += time.perf_counter_ns() - t0
+        with self._ship_lock:  # a close() on another thread waits for this ship
+            if self._closing:
+                return
+            self._ship_thread = threading.get_ident()
+            self._block = block
+            try:
+                self._poll_status()
+                self._ship()
+            finally:
+                self._block = True
+                self._ship_thread = None
+                self._caller_ship_ns += time.perf_counter_ns() - t0
 
     # --- the shipper thread -------------------------------------------------------------
 
@@ -1049,11 +1056,14 @@ class RunLog:
               timeout_s: float | None = None) -> RunStats:
         """Stop logging, let the writer drain, write the end-of-run stats and the footer.
 
-        Idempotent: later calls return the first call's result. Safe from a ``finally``
-        or a signal handler (a call that interrupts a running close returns the stats so
-        far at once). Never raises for a failed writer: a writer process that died is
-        reported in :attr:`RunStats.writer_error` (and logged); the file then keeps what
-        was flushed and has no footer, like a killed run.
+        Idempotent: later calls return the first call's result. Safe from a ``finally``,
+        from another thread (it waits for a :meth:`ship` in progress), or from a signal
+        handler that interrupts a running close (that call returns the stats so far at
+        once). Not from a signal handler that interrupts :meth:`ship` on its own thread:
+        that raises :class:`RunLogError` (set a flag there, and close from the loop's
+        ``finally``, as :mod:`hil.app` does). Never raises for a failed writer: a writer
+        process that died is reported in :attr:`RunStats.writer_error` (and logged); the
+        file then keeps what was flushed and has no footer, like a killed run.
 
         Args:
             stats: the end-of-run statistics (values written with ``str``) for the
@@ -1070,16 +1080,22 @@ class RunLog:
             shipper CPU per record).
 
         Raises:
-            RunLogError: if called from the shipper thread itself.
+            RunLogError: if called from the shipper thread itself, or while this thread is
+                inside :meth:`ship` (a signal handler).
         """
         if threading.current_thread() is getattr(self, "_shipper", None):
             raise RunLogError("RunLog.close() called from its own shipper thread")
+        if self._ship_thread == threading.get_ident():
+            raise RunLogError(f"RunLog.close() on {self.path.name} interrupted ship() on the"
+                              " same thread (a signal handler?): close it from the loop's"
+                              " finally instead")
         with self._close_lock:
             if self._result is not None:
                 return self._result
             if self._closing:  # re-entered, e.g. from a signal handler during close
                 return self._snapshot(False, "close() interrupted while closing")
-            self._closing = True
+            with self._ship_lock:  # a ship() in progress on another thread ends first
+                self._closing = True
             self._cap = 0  # from now on put() drops
             self._close_stats = str_map(stats) if stats is not None else None
             self._stop.set()

@@ -65,6 +65,8 @@ SLOT_CONSUMED = 0
 SLOT_FLUSHED = 1
 SLOT_CHANNELS = 2
 
+#: MCAP times are unsigned 64-bit ns.
+_MAX_LOG_TIME = 1 << 64
 END_CLOSE = "close"
 END_PARENT_EOF = "parent-eof"
 
@@ -294,7 +296,11 @@ class _Writer:
         off = self.offset
         for k in range(lo, hi):
             topic, t, rec = items[k]
-            ch = channels.get(topic)
+            try:
+                ch = channels.get(topic)
+            except TypeError:  # an unhashable topic: no channel can have it
+                self.encode_error(repr(topic), f"{topic!r}: not a topic (a str is)")
+                continue
             if ch is None:
                 if topic is None:
                     self._control(t, rec)
@@ -308,6 +314,8 @@ class _Writer:
                     log_time = int(t) + off
                 if log_time < 0:
                     raise ValueError(f"t_ns = {t!r} maps to a log time before 1970")
+                if log_time >= _MAX_LOG_TIME:
+                    raise ValueError(f"t_ns = {t!r} maps to a log time beyond MCAP's 64 bits")
                 data = ch.encode(rec, log_time)
             except Exception as e:  # a bad record must not stop the log
                 self._bad_record(ch, rec, e)
@@ -324,7 +332,7 @@ class _Writer:
         self.encode_error(ch.topic, f"{ch.topic}: {type(e).__name__}: {e}")
 
     def _register(self, topic: str) -> _Channel | None:
-        found = self.specs.get(topic)
+        found = self.specs.get(topic) if isinstance(topic, str) else None
         if found is None:
             self.encode_error(str(topic), f"{topic}: no such channel in the channel table")
             return None
@@ -342,8 +350,9 @@ class _Writer:
         elif kind == "metadata":
             name, data = payload
             self.w.add_metadata(name, data)
-        else:  # pragma: no cover - the parent sends no other kind
-            raise AssertionError(f"unknown control item {kind!r}")
+        else:  # a record put with topic None (the parent's control items have a kind)
+            self.encode_error("None", f"None: not a topic (a record put with topic None, t ="
+                              f" {kind!r})")
 
     def encode_error(self, topic: str, text: str, n: int = 1) -> None:
         self.encode_errors += n

@@ -700,6 +700,20 @@ def test_attach_after_close_is_refused(tmp_path: Path) -> None:
         log.add_metadata("x", {"a": 1})
 
 
+def test_records_the_writer_cannot_place_are_counted_and_it_carries_on(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "odd.mcap", epoch_offset_ns=0) as log:
+        rec = (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0)
+        log.put("/timing", 2**64, rec)  # beyond MCAP's 64-bit times
+        log.put(None, 5, rec)  # type: ignore[arg-type]  # no topic
+        log.put(["/timing"], 5, rec)  # type: ignore[arg-type]  # not even hashable
+        log.put(7, 5, rec)  # type: ignore[arg-type]
+        log.put("/timing", 10, rec)
+    st = log.close()
+    assert st.complete and st.writer_error is None
+    assert st.messages == {"/timing": 1} and st.encode_errors == 4
+    assert read_run(log.path).times("/timing") == [10]
+
+
 def test_times_are_taken_as_integer_ns(tmp_path: Path) -> None:
     with RunLog(tmp_path / "t.mcap", epoch_offset_ns=0) as log:
         log.put("/timing", 1.5e9, (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))  # type: ignore[arg-type]
@@ -819,3 +833,53 @@ def test_a_bridge_run_log_validates_against_its_own_schemas(tmp_path: Path) -> N
         check_schema(schema)
         for _, m in messages:
             validate(schema, m, topic)
+
+
+def test_close_from_a_signal_handler_inside_ship_is_a_clear_error(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "sig.mcap", shipper="caller")
+    errors: list[str] = []
+    send = log._send_items  # the write inside ship(), where a signal can land
+
+    def interrupted(part: Any) -> float:
+        try:
+            log.close()  # what a signal handler calling close() would do here
+        except RunLogError as e:
+            errors.append(str(e))
+        return send(part)
+
+    log._send_items = interrupted  # type: ignore[method-assign]
+    log.put("/timing", 1, (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    log.ship()
+    assert errors and "interrupted ship() on the same thread" in errors[0]
+    st = log.close()  # the loop's finally: a whole, good file
+    assert st.complete and st.messages == {"/timing": 1}
+
+
+def test_close_from_another_thread_waits_for_a_ship_in_progress(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "thr.mcap", shipper="caller")
+    in_ship = threading.Event()
+    go_on = threading.Event()
+    send = log._send_items
+
+    def slow(part: Any) -> float:
+        in_ship.set()
+        assert go_on.wait(30.0)
+        return send(part)
+
+    log._send_items = slow  # type: ignore[method-assign]
+    for k in range(100):
+        log.put("/timing", k, (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    shipper = threading.Thread(target=log.ship)
+    shipper.start()
+    assert in_ship.wait(30.0)
+    result: list[Any] = []
+    closer = threading.Thread(target=lambda: result.append(log.close()))
+    closer.start()
+    closer.join(0.2)
+    assert closer.is_alive()  # waiting for the ship, not writing beside it
+    go_on.set()
+    shipper.join(30.0)
+    closer.join(60.0)
+    st = result[0]
+    assert st.complete and st.messages == {"/timing": 100}
+    assert [m["cycle"] for m in read_run(log.path).messages("/timing")] == list(range(100))
