@@ -256,8 +256,8 @@ def run(session: Session, duration: float | None = None,
     if session.log is not None:
         session.log.add_metadata("realtime_knobs", session.knobs.results)
     # The handlers stay until the session is closed: a signal during the log's drain
-    # (bounded by its own timeout) must not cut the close short and leave the rig, the
-    # bus and the knobs behind.
+    # (which ends when the writer is done, or after 30 s without progress) must not cut
+    # the close short and leave the rig, the bus and the knobs behind.
     with stop_on_signals(session.bridge.stop_event):
         try:
             stats = session.bridge.run(cfg.run.duration if duration is None else duration,

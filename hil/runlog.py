@@ -623,7 +623,8 @@ class RunLog:
         return t_ns + self.epoch_offset_ns
 
     def attach(self, name: str, data: bytes, media_type: str, create_time_ns: int = 0) -> None:
-        """Add an attachment (written by the writer process, never dropped).
+        """Add an attachment (written by the writer process; never dropped for a full
+        queue; if the writer died it is lost, counted as ``(attach)`` in the drops).
 
         Args:
             name: its name in the file, e.g. ``"config.toml"``.
@@ -640,7 +641,8 @@ class RunLog:
                          bytes(data))))
 
     def add_metadata(self, name: str, data: Mapping[str, object]) -> None:
-        """Add a metadata record (values written with ``str``; never dropped).
+        """Add a metadata record (values written with ``str``; never dropped for a full
+        queue; if the writer died it is lost, counted as ``(metadata)`` in the drops).
 
         Raises:
             RunLogError: after :meth:`close`.
@@ -907,9 +909,9 @@ class RunLog:
 
     def _count_lost(self, items: Iterable[_Item]) -> None:
         lost = self._lost
-        for topic, _, _ in items:
-            if topic is not None:
-                lost[topic] = lost.get(topic, 0) + 1
+        for topic, kind, _ in items:
+            name = topic if topic is not None else f"({kind})"  # an attachment, metadata
+            lost[name] = lost.get(name, 0) + 1
 
     def _poll_status(self) -> None:
         st = self._status
@@ -1100,7 +1102,10 @@ class RunLog:
             self._close_stats = str_map(stats) if stats is not None else None
             self._stop.set()
             if self._caller_ships:  # the final drain and the close, on the thread
-                self._shipper.start()
+                try:
+                    self._shipper.start()
+                except RuntimeError:  # at interpreter exit (3.12+ starts no new threads)
+                    self._ship_main()  # drain and close here instead
             gave_up = self._wait_for_writer(timeout_s)
             final = self._final
             if final is not None and gave_up is None:

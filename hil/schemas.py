@@ -138,6 +138,8 @@ def _string(v: Any) -> str:
 def _hex(v: Any) -> str:
     if isinstance(v, str):
         return v
+    if isinstance(v, int):  # bytes(8) would be eight zero bytes, not a payload
+        raise TypeError(f"payload bytes expected, got the int {v!r}")
     return bytes(v).hex()
 
 
@@ -466,7 +468,11 @@ def _j_string(v: Any) -> str:
 
 
 def _j_hex(v: Any) -> str:
-    return _json_str(v) if isinstance(v, str) else '"' + bytes(v).hex() + '"'
+    if isinstance(v, str):
+        return _json_str(v)
+    if isinstance(v, int):  # bytes(8) would be eight zero bytes, not a payload
+        raise TypeError(f"payload bytes expected, got the int {v!r}")
+    return '"' + bytes(v).hex() + '"'
 
 
 def _j_level(v: Any) -> str:

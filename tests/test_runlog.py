@@ -484,11 +484,13 @@ def test_killed_writer_is_reported_and_close_does_not_hang(tmp_path: Path) -> No
     _wait_for(lambda: log.error is not None, "the shipper to notice the dead writer")
     for k in range(1000):  # must neither block nor raise
         log.put("/timing", k, (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+    log.attach("late.txt", b"x", "text/plain")  # lost too, and counted
+    log.add_metadata("late", {"a": 1})
     st = log.close({"cycles": 1})
     assert not st.complete and st.end == ""
     assert st.writer_error is not None and "died (exit code -9)" in st.writer_error
     assert "were not flushed" not in st.writer_error  # all it had was in the file
-    assert st.dropped == {"/timing": 1000}
+    assert st.dropped == {"/timing": 1000, "(attach)": 1, "(metadata)": 1}
     # What the writer had flushed is known to the parent and is what the file holds.
     assert st.messages == {t: 3 for t in {t for t, _, _ in SAMPLES}}
     assert log.close() is st
@@ -714,6 +716,16 @@ def test_records_the_writer_cannot_place_are_counted_and_it_carries_on(tmp_path:
     assert read_run(log.path).times("/timing") == [10]
 
 
+def test_an_int_where_payload_bytes_belong_is_an_error_not_zero_bytes(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "int.mcap", epoch_offset_ns=0) as log:
+        log.put("/can/rx", 1, (0.0, 0x181, False, 8, 8, False, False))  # 8 is not 8 bytes
+        log.put("/can/rx", 2, (0.0, 0x181, False, 8, bytes(range(8)), False, False))
+    st = log.close()
+    assert st.messages == {"/can/rx": 1} and st.encode_errors == 1
+    assert "int 8" in (st.first_encode_error or "")
+    assert [m["data"] for m in read_run(log.path).messages("/can/rx")] == ["0001020304050607"]
+
+
 def test_times_are_taken_as_integer_ns(tmp_path: Path) -> None:
     with RunLog(tmp_path / "t.mcap", epoch_offset_ns=0) as log:
         log.put("/timing", 1.5e9, (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))  # type: ignore[arg-type]
@@ -883,3 +895,19 @@ def test_close_from_another_thread_waits_for_a_ship_in_progress(tmp_path: Path) 
     st = result[0]
     assert st.complete and st.messages == {"/timing": 100}
     assert [m["cycle"] for m in read_run(log.path).messages("/timing")] == list(range(100))
+
+
+def test_close_drains_on_its_own_thread_when_no_thread_can_start(tmp_path: Path) -> None:
+    # Python 3.12+ starts no new thread at interpreter exit, where atexit closes a log
+    log = RunLog(tmp_path / "exit.mcap", shipper="caller")
+    for k in range(50):
+        log.put("/timing", k, (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
+
+    def refuse() -> None:
+        raise RuntimeError("can't create new thread at interpreter shutdown")
+
+    log._shipper.start = refuse  # type: ignore[method-assign]
+    st = log.close({"cycles": 50})
+    assert st.complete and st.messages == {"/timing": 50}
+    run = read_run(log.path)
+    assert not run.truncated and run.metadata["stats"]["cycles"] == "50"
