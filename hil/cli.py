@@ -150,7 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         status: int = args.func(args)
         return status
-    except (ValueError, HilError) as exc:  # user errors: one clear line, no traceback
+    except (ValueError, HilError, FileNotFoundError, IsADirectoryError,
+            PermissionError) as exc:  # user errors: one clear line, no traceback
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # before a run started (a run turns Ctrl-C into a stop)

@@ -393,6 +393,8 @@ class Bridge:
         cycles = 0
         t_run0 = perf()
         error: BaseException | None = None
+        if ship is not None:  # what was queued before the loop (metadata, attachments)
+            ship(True)  # goes now, not in the first cycle
         clock.start()
         t_clock0 = clock.time_of(0)
         self.t0 = t_clock0

@@ -267,7 +267,12 @@ def replay(path: str | Path) -> ReplayResult:
             recorded_tx[t].append(bytes.fromhex(m["data"]))
     replayed_tx = {t: [bytes(x.data) for x in msgs if x.arbitration_id == CURRENT_CMD_ID]
                    for t, msgs in bus.sent.items()}
-    for c in cycles:
+    # A run that did not close (cut short, or its process killed) lacks the end of its last
+    # logged cycle (that cycle's /timing goes out with the next one) and its safe stop;
+    # the replay ends with one of its own there. Its last cycle is not compared.
+    closed = not data.truncated and "stats" in data.metadata
+    compared = cycles if closed else cycles[:-1]
+    for c in compared:
         rec, rep = recorded_tx.get(c.t_ns, []), replayed_tx.get(c.t_ns, [])
         res.commands += len(rec)
         if rec != rep:
@@ -282,19 +287,24 @@ def replay(path: str | Path) -> ReplayResult:
                 res.max_current_dev_mA = max(res.max_current_dev_mA,
                                              abs(fa.current_mA - fb.current_mA))
     recorded_cmd = [m for _, m in data.channels.get("/command", [])]
-    if len(recorded_cmd) != len(tap.commands):
+    replayed_cmd = tap.commands
+    if not closed:  # one /command a cycle, in cycle order: those of the compared cycles
+        recorded_cmd, replayed_cmd = recorded_cmd[:len(compared)], replayed_cmd[:len(compared)]
+    if len(recorded_cmd) != len(replayed_cmd):
         res.identical = False
         res.notes.append(f"{len(recorded_cmd)} /command records recorded, "
-                         f"{len(tap.commands)} replayed")
-    for m, r in zip(recorded_cmd, tap.commands, strict=False):
+                         f"{len(replayed_cmd)} replayed")
+    for m, r in zip(recorded_cmd, replayed_cmd, strict=False):
         f_rec = m["force"] if m["force"] is not None else math.nan
         dev = abs(float(r[1]) - f_rec)
         if dev > 0 or (math.isnan(f_rec) != math.isnan(float(r[1]))):
             res.identical = False
         if math.isfinite(dev):
             res.max_force_dev_N = max(res.max_force_dev_N, dev)
-    if data.truncated:
-        res.notes.append("the file was cut short; the replay covers the cycles it holds")
+    if not closed:
+        how = "the file was cut short" if data.truncated else "the run did not close its log"
+        res.notes.append(f"{how}: compared the {len(compared)} cycles before its last logged"
+                         " one (whose end and safe stop are not in the file)")
     if cfg.run.clock == "realtime" and not res.identical:
         jit = [m["jitter_us"] for _, m in data.channels["/timing"] if m["jitter_us"]]
         res.notes.append(

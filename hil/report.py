@@ -67,7 +67,7 @@ ESTOP_NAMES = {ESTOP_HOST_ID: "ESTOP_HOST", ESTOP_BUTTON_ID: "ESTOP_BUTTON",
                ESTOP_DRIVE_ID: "ESTOP_DRIVE"}
 #: |current| within this of the limit counts as at the limit: the wire carries whole mA.
 SATURATION_TOLERANCE_A = 0.0005
-_TRIP = re.compile(r"^ESTOP: trip (?P<trip>[A-Z_]+): ?(?P<detail>.*)$", re.DOTALL)
+_TRIP = re.compile(r"^ESTOP: trip (?P<trip>[A-Z][A-Z0-9_]*): ?(?P<detail>.*)$", re.DOTALL)
 
 SATURATION_DEFINITION = (
     "share of the RUNNING window's cycles in which /command.limited is true (the limiter"
@@ -601,12 +601,15 @@ def format_summary(s: dict[str, Any]) -> str:
     if link is None:
         lines.append(f"  {'link health':<28} — (no end-of-run statistics)")
     else:
-        bad = {k: v for k, v in link.items() if v and "good" not in k.split(".")[-1]
-               and isinstance(v, int)}
+        # refused frames (every reason, counted once: 'rejected') and failed sends; the
+        # reasons beside, from the totals (not again per message; 'ignored' is no error)
         good = link.get("good", 0)
-        lines.append(f"  {'link health':<28} good {good}, problems {sum(bad.values())}"
-                     + ("  (" + ", ".join(f"{k} {v}" for k, v in bad.items()) + ")"
-                        if bad else ""))
+        problems = int(link.get("rejected", 0) or 0) + int(link.get("tx_failed", 0) or 0)
+        why = {k: v for k, v in link.items() if v and isinstance(v, int) and "." not in k
+               and k not in ("good", "rejected", "ignored")}
+        lines.append(f"  {'link health':<28} good {good}, problems {problems}"
+                     + ("  (" + ", ".join(f"{k} {v}" for k, v in why.items()) + ")"
+                        if why else ""))
     for e in s["estops"]:
         lines.append(f"  {'ESTOP':<28} {e['t_s']:.3f} s  {e['trip']}: {e['detail']}")
     for f in s["estop_frames"]:

@@ -274,19 +274,24 @@ def _enlarge_pipe(fd: int) -> None:
             fcntl.fcntl(fd, setsz, _PIPE_BYTES)
 
 
+try:  # for _pipe_room (imported here: not in the first real-time cycle)
+    import fcntl as _fcntl
+    import termios as _termios
+except ImportError:  # pragma: no cover - not POSIX
+    _fcntl = _termios = None  # type: ignore[assignment]
+
+
 def _pipe_room(fd: int) -> tuple[int, int] | None:
     """(bytes a write to pipe ``fd`` can take now without blocking, its capacity), on
     Linux (the capacity less what is unread); None where that cannot be known."""
+    if _fcntl is None:
+        return None
     try:
-        import fcntl
-        import termios
-
-        getsz = getattr(fcntl, "F_GETPIPE_SZ", 1032)
-        size = int(fcntl.fcntl(fd, getsz))
+        size = int(_fcntl.fcntl(fd, getattr(_fcntl, "F_GETPIPE_SZ", 1032)))
         unread = array.array("i", [0])
-        fcntl.ioctl(fd, termios.FIONREAD, unread)
+        _fcntl.ioctl(fd, _termios.FIONREAD, unread)
         return size - unread[0], size
-    except (ImportError, OSError, AttributeError):
+    except (OSError, AttributeError):
         return None
 
 

@@ -42,6 +42,22 @@ def test_a_lockstep_run_replays_bit_identically(tmp_path: Path, profile: str,
     assert "bit-identical" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("fraction", [0.4, 0.7])
+def test_a_run_cut_short_replays_bit_identically_up_to_its_last_cycle(
+        tmp_path: Path, fraction: float) -> None:
+    whole = record(tmp_path, "sim", "lockstep", 3.0)
+    cut = tmp_path / "cut.mcap"
+    raw = whole.read_bytes()
+    cut.write_bytes(raw[: int(fraction * len(raw))])
+    data = read_run(cut)
+    assert data.truncated and 0 < len(data.channels["/timing"]) < 3000
+    res = replay(cut)
+    assert res.identical, res
+    assert res.commands >= len(data.channels["/timing"]) - 1
+    assert any("cut short" in n for n in res.notes), res.notes
+    assert main(["replay", str(cut)]) == 0
+
+
 def test_a_run_with_faults_and_a_trip_replays_bit_identically(tmp_path: Path) -> None:
     faults = tmp_path / "f.toml"
     # random drops and corrupted status frames once it runs (CHECKING would, rightly,
@@ -104,3 +120,12 @@ def test_a_log_without_what_a_replay_needs_is_a_clear_error(tmp_path: Path) -> N
     with pytest.raises(ReplayError, match=r"effective-config\.json"):
         replay(p)
     assert main(["replay", str(p)]) == 2
+
+
+def test_a_missing_file_is_one_clear_line(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["replay", str(tmp_path / "nope.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hil replay: error: ") and "nope.mcap" in err
+    assert main(["replay", str(tmp_path)]) == 2  # a directory
+    assert "Is a directory" in capsys.readouterr().err

@@ -556,3 +556,23 @@ def test_python_m_hil_report_runs(runs: dict[str, Path], tmp_path: Path) -> None
     proc = subprocess.run([sys.executable, "-m", "hil.report", str(tmp_path / "nope.mcap")],
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 2 and "no such file" in proc.stderr
+
+
+def test_a_link_error_trip_is_named_and_its_problems_counted_once(tmp_path: Path) -> None:
+    from hil.report import format_summary
+
+    faults = tmp_path / "dup.toml"  # every ENCODER twice from 1 s: the copies are refused
+    faults.write_text('[[fault]]\nfault = "duplicate"\nmessage = "ENCODER"\nstart_s = 1.0\n')
+    log = tmp_path / "e2e.mcap"
+    s = app.build(load_config("sim", {
+        "run": {"clock": "lockstep", "duration": 2.0},
+        "bus": {"channel": _channel(), "ignore_config": True},
+        "log": {"path": str(log)}, "rig": {"faults": str(faults)}}))
+    stats = app.run(s)
+    assert stats.trip == "E2E_ERRORS"
+    summary = summarize(load(log))
+    assert [e["trip"] for e in summary["estops"]] == ["E2E_ERRORS"]  # a digit in the name
+    text = format_summary(summary)
+    problems = int(re.search(r"link health +good \d+, problems (\d+)", text)[1])  # type: ignore[index]
+    assert problems == stats.link["rejected"] + stats.link["tx_failed"] > 0
+    assert "ignored" not in text.split("link health")[1].split("\n")[0]
