@@ -530,18 +530,40 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     """The comparison of two summaries: B − A and B / A of every number of either.
 
     Returns:
-        ``{"a": a, "b": b, "delta": {key: b - a}, "ratio": {key: b / a}}``; a delta is
-        None when either side is unknown, a ratio also when A is 0.
+        ``{"a": a, "b": b, "delta": {key: b - a}, "ratio": {key: b / a}, "notes": [..]}``;
+        a delta is None when either side is unknown, a ratio also when A is 0. Wall-clock
+        timing (jitter, period) is not compared when either run is lockstep (it has no
+        deadlines). ``notes`` says what makes the two less comparable: different clocks,
+        RUNNING windows of different lengths or ends (the ISE and ITAE integrate over
+        them), a run cut short.
     """
     na, nb = numbers(a), numbers(b)
     keys = list(na) + [k for k in nb if k not in na]
+    lockstep = "lockstep" in (a.get("clock"), b.get("clock"))
     delta: dict[str, float | None] = {}
     ratio: dict[str, float | None] = {}
     for k in keys:
         va, vb = na.get(k), nb.get(k)
+        if lockstep and k.startswith(("jitter", "period")):
+            va = vb = None
         delta[k] = None if va is None or vb is None else vb - va
         ratio[k] = None if va is None or vb is None or va == 0 else vb / va
-    return {"a": a, "b": b, "delta": delta, "ratio": ratio}
+    notes: list[str] = []
+    if a.get("clock") != b.get("clock"):
+        notes.append(f"A ran {a.get('clock')}, B {b.get('clock')}: wall-clock timing is not"
+                     " compared")
+    wa, wb = a.get("window") or {}, b.get("window") or {}
+    ra, rb = na.get("running_s"), nb.get("running_s")
+    if ra is None or rb is None:
+        notes.append("a run never reached RUNNING: its metrics are unknown")
+    elif abs(ra - rb) > 0.01 * max(ra, rb) or wa.get("ended_by") != wb.get("ended_by"):
+        notes.append(f"the RUNNING windows differ (A {ra:.3g} s, ended by "
+                     f"{wa.get('ended_by')}; B {rb:.3g} s, ended by {wb.get('ended_by')}):"
+                     " ISE and ITAE integrate over different spans")
+    for name, r in (("A", a), ("B", b)):
+        if r.get("truncated"):
+            notes.append(f"{name} was cut short: it covers the cycles the file holds")
+    return {"a": a, "b": b, "delta": delta, "ratio": ratio, "notes": notes}
 
 
 # --- text output ---------------------------------------------------------------------
@@ -636,6 +658,8 @@ def format_comparison(c: dict[str, Any]) -> str:
         r = c["ratio"][k]
         lines.append(f"  {k:<26} {_fmt(na.get(k)):>13} {_fmt(nb.get(k)):>13} {_fmt(d):>13}"
                      f" {_fmt(r):>10}")
+    for n in c.get("notes", []):
+        lines.append(f"  note: {n}")
     return "\n".join(lines) + "\n"
 
 

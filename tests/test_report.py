@@ -536,7 +536,8 @@ def test_comparison_overlays_and_deltas_equal_b_minus_a(runs: dict[str, Path],
     nb = dict(sb["metrics"], **{f"link.{k}": v for k, v in sb["link"].items()})
     assert set(c["delta"]) == set(na) == set(nb)
     for k, d in c["delta"].items():
-        if na[k] is None or nb[k] is None:
+        # lockstep runs have no wall-clock timing to compare
+        if na[k] is None or nb[k] is None or k.startswith(("jitter", "period")):
             assert d is None and c["ratio"][k] is None, k
             continue
         assert d == nb[k] - na[k], k
@@ -545,6 +546,16 @@ def test_comparison_overlays_and_deltas_equal_b_minus_a(runs: dict[str, Path],
     assert c["delta"]["ise_theta"] != 0
     table = format_comparison(c)
     assert "B − A" in table and f"{c['delta']['ise_theta']:.6g}" in table
+
+
+def test_a_comparison_says_when_the_running_windows_differ(runs: dict[str, Path]) -> None:
+    from hil.report import compare
+
+    c = compare(summarize(load(runs["doshftsm"])), summarize(load(runs["trip"])))
+    assert any("RUNNING windows differ" in n and "ESTOP" in n for n in c["notes"]), c["notes"]
+    assert "note: the RUNNING windows differ" in format_comparison(c)
+    same = compare(summarize(load(runs["doshftsm"])), summarize(load(runs["hsm"])))
+    assert not any("RUNNING windows" in n for n in same["notes"]), same["notes"]
 
 
 def test_python_m_hil_report_runs(runs: dict[str, Path], tmp_path: Path) -> None:
