@@ -29,7 +29,7 @@ from typing import Any
 import can
 
 from drivers.codec import decode_current_cmd
-from drivers.protocol import CURRENT_CMD_ID, SYNC_ID
+from drivers.protocol import CURRENT_CMD_ID, ESTOP_HOST_ID, SYNC_ID
 from hil.app import EFFECTIVE_CONFIG, HilError, make_bridge
 from hil.clock import Clock, Tick
 from hil.config import Config, from_mapping
@@ -172,6 +172,14 @@ class _CommandTap:
             self.commands.append(record)
 
 
+#: The host's frames a replay compares: its commands and its e-stops.
+_COMPARED_IDS = frozenset({CURRENT_CMD_ID, ESTOP_HOST_ID})
+
+
+def _frames_text(frames: list[tuple[int, bytes]]) -> str:
+    return " ".join(("estop:" if i == ESTOP_HOST_ID else "") + b.hex() for i, b in frames)
+
+
 def _frame(m: dict[str, Any]) -> can.Message:
     return can.Message(timestamp=m["timestamp"] or 0.0, arbitration_id=m["arbitration_id"],
                        is_extended_id=bool(m["is_extended_id"]),
@@ -261,11 +269,13 @@ def replay(path: str | Path) -> ReplayResult:
     rs.bridge(tap).run(duration=rs.duration)
 
     res = ReplayResult(cycles=len(cycles), clock=cfg.run.clock)
-    recorded_tx: dict[int, list[bytes]] = defaultdict(list)
+    # the host's commands and e-stops, in send order per cycle
+    recorded_tx: dict[int, list[tuple[int, bytes]]] = defaultdict(list)
     for t, m in data.channels.get("/can/tx", []):
-        if m["arbitration_id"] == CURRENT_CMD_ID:
-            recorded_tx[t].append(bytes.fromhex(m["data"]))
-    replayed_tx = {t: [bytes(x.data) for x in msgs if x.arbitration_id == CURRENT_CMD_ID]
+        if m["arbitration_id"] in _COMPARED_IDS:
+            recorded_tx[t].append((m["arbitration_id"], bytes.fromhex(m["data"])))
+    replayed_tx = {t: [(x.arbitration_id, bytes(x.data)) for x in msgs
+                       if x.arbitration_id in _COMPARED_IDS]
                    for t, msgs in bus.sent.items()}
     # A run that did not close (cut short, or its process killed) lacks the end of its last
     # logged cycle (that cycle's /timing goes out with the next one) and its safe stop;
@@ -274,15 +284,15 @@ def replay(path: str | Path) -> ReplayResult:
     compared = cycles if closed else cycles[:-1]
     for c in compared:
         rec, rep = recorded_tx.get(c.t_ns, []), replayed_tx.get(c.t_ns, [])
-        res.commands += len(rec)
+        res.commands += sum(i == CURRENT_CMD_ID for i, _ in rec)
         if rec != rep:
             res.identical = False
             res.frame_mismatches += 1
             if res.first_mismatch is None:
-                res.first_mismatch = (c.k, " ".join(b.hex() for b in rec),
-                                      " ".join(b.hex() for b in rep))
-        for a, b in zip(rec, rep, strict=False):
-            fa, fb = decode_current_cmd(a), decode_current_cmd(b)
+                res.first_mismatch = (c.k, _frames_text(rec), _frames_text(rep))
+        for (ia, a), (ib, b) in zip(rec, rep, strict=False):
+            fa = decode_current_cmd(a) if ia == CURRENT_CMD_ID else None
+            fb = decode_current_cmd(b) if ib == CURRENT_CMD_ID else None
             if fa is not None and fb is not None:
                 res.max_current_dev_mA = max(res.max_current_dev_mA,
                                              abs(fa.current_mA - fb.current_mA))
@@ -323,7 +333,8 @@ def main(path: str, as_json: bool = False) -> int:
     else:
         print(f"replay of {path}: {res.cycles} cycles ({res.clock}), {res.commands} commands")
         if res.identical:
-            print("  bit-identical: every CURRENT_CMD frame and every logged force matches")
+            print("  bit-identical: every CURRENT_CMD and ESTOP_HOST frame and every logged"
+                  " force matches")
         else:
             print(f"  NOT identical: {res.frame_mismatches} cycles differ; largest deviation "
                   f"{res.max_current_dev_mA:.0f} mA on the wire, {res.max_force_dev_N:.3g} N "

@@ -111,6 +111,34 @@ def test_a_replay_notices_a_different_controller(tmp_path: Path) -> None:
     assert res.max_current_dev_mA > 0
 
 
+def test_a_replay_compares_the_e_stops_too(tmp_path: Path) -> None:
+    """A run that tripped on the cart's soft limit, replayed with a wider limit: the
+    commands match until the recorded trip, where the recorded ESTOP_HOST has no twin."""
+    log = record(tmp_path, "sim", "lockstep", 2.0, supervisor={"cart_soft_limit": 0.3})
+    data = read_run(log)
+    assert "ESTOP" in [m["state"] for _, m in data.channels["/supervisor/state"]]
+    import hil.replay as rp
+
+    original = rp.from_mapping
+
+    def wider(mapping: dict, *a: object, **k: object) -> object:
+        mapping = json.loads(json.dumps(mapping))
+        mapping["supervisor"]["cart_soft_limit"] = 3.0
+        return original(mapping, *a, **k)  # type: ignore[arg-type]
+
+    rp.from_mapping = wider  # type: ignore[assignment]
+    try:
+        res = replay(log)
+    finally:
+        rp.from_mapping = original
+    assert not res.identical and res.first_mismatch is not None
+    k, recorded, replayed = res.first_mismatch
+    trip = next(m["cycle"] for _, m in data.channels["/supervisor/state"]
+                if m["state"] == "ESTOP")
+    assert k == trip  # the commands matched up to the recorded trip
+    assert "estop:" in recorded and "estop:" not in replayed, res.first_mismatch
+
+
 def test_a_log_without_what_a_replay_needs_is_a_clear_error(tmp_path: Path) -> None:
     from hil.runlog import RunLog
 
