@@ -406,14 +406,21 @@ class Bridge:
         pending: tuple[Any, ...] | None = None
         pending_tick: Tick | None = None
         pending_t_ns = 0
+
+        def end_cycle(tick: Tick, rec: tuple[Any, ...] | None, t_ns: int,
+                      clock: Clock = clock, log: Recorder | None = log) -> bool:
+            """The cycle of ``tick`` is done: did it overrun? Logs its /timing record.
+            (Arguments, not a closure: the loop's own locals stay fast locals.)"""
+            late = clock.overran(tick)
+            if log is not None and rec is not None:
+                log.put("/timing", t_ns, (*rec, late, tick.missed))
+            return late
+
         try:
             while not self.stop_event.is_set():
                 if pending_tick is not None:
-                    last_overrun = clock.overran(pending_tick)
+                    last_overrun = end_cycle(pending_tick, pending, pending_t_ns)
                     overruns += last_overrun
-                    if log is not None and pending is not None:
-                        log.put("/timing", pending_t_ns,
-                                (*pending, last_overrun, pending_tick.missed))
                     pending_tick = None
                 if n_cycles is not None and cycles >= n_cycles:
                     break
@@ -622,10 +629,7 @@ class Bridge:
             raise
         finally:
             if pending_tick is not None:  # the last cycle's work is done
-                late = clock.overran(pending_tick)
-                overruns += late
-                if log is not None and pending is not None:
-                    log.put("/timing", pending_t_ns, (*pending, late, pending_tick.missed))
+                overruns += end_cycle(pending_tick, pending, pending_t_ns)
             self._safe_stop(error, on_event)
             elapsed = perf() - t_run0
             self.stats = self._finish_stats(cycles, elapsed, jitter, wakes, enc_cmd, reads,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -87,26 +88,31 @@ def test_a_real_time_run_replays_and_reports(tmp_path: Path) -> None:
         assert res.first_mismatch is not None and res.notes
 
 
+def _replay_with(log: Path, section: str, key: str, value: object) -> Any:
+    """Replay ``log`` with one key of its effective configuration changed."""
+    import hil.replay as rp
+
+    original = rp.from_mapping
+
+    def changed(mapping: dict, *a: object, **k: object) -> object:
+        mapping = json.loads(json.dumps(mapping))
+        mapping[section][key] = value
+        return original(mapping, *a, **k)  # type: ignore[arg-type]
+
+    rp.from_mapping = changed  # type: ignore[assignment]
+    try:
+        return replay(log)
+    finally:
+        rp.from_mapping = original
+
+
 def test_a_replay_notices_a_different_controller(tmp_path: Path) -> None:
     """The comparison is real: the same frames through HSM instead of DOSHFTSM differ."""
     log = record(tmp_path, "sim", "lockstep", 2.0)
     data = read_run(log)
     eff = json.loads(data.attachments["effective-config.json"].data)
     assert eff["controller"]["name"] == "doshftsm"
-    import hil.replay as rp
-
-    original = rp.from_mapping
-
-    def as_hsm(mapping: dict, *a: object, **k: object) -> object:
-        mapping = json.loads(json.dumps(mapping))
-        mapping["controller"]["name"] = "hsm"
-        return original(mapping, *a, **k)  # type: ignore[arg-type]
-
-    rp.from_mapping = as_hsm  # type: ignore[assignment]
-    try:
-        res = replay(log)
-    finally:
-        rp.from_mapping = original
+    res = _replay_with(log, "controller", "name", "hsm")
     assert not res.identical and res.frame_mismatches > 100
     assert res.max_current_dev_mA > 0
 
@@ -117,20 +123,7 @@ def test_a_replay_compares_the_e_stops_too(tmp_path: Path) -> None:
     log = record(tmp_path, "sim", "lockstep", 2.0, supervisor={"cart_soft_limit": 0.3})
     data = read_run(log)
     assert "ESTOP" in [m["state"] for _, m in data.channels["/supervisor/state"]]
-    import hil.replay as rp
-
-    original = rp.from_mapping
-
-    def wider(mapping: dict, *a: object, **k: object) -> object:
-        mapping = json.loads(json.dumps(mapping))
-        mapping["supervisor"]["cart_soft_limit"] = 3.0
-        return original(mapping, *a, **k)  # type: ignore[arg-type]
-
-    rp.from_mapping = wider  # type: ignore[assignment]
-    try:
-        res = replay(log)
-    finally:
-        rp.from_mapping = original
+    res = _replay_with(log, "supervisor", "cart_soft_limit", 3.0)
     assert not res.identical and res.first_mismatch is not None
     k, recorded, replayed = res.first_mismatch
     trip = next(m["cycle"] for _, m in data.channels["/supervisor/state"]
