@@ -25,6 +25,14 @@ from virtual_rig.rig import VirtualRig
 
 _channels = itertools.count()
 
+#: The loop period of these tests, s. A rig on a thread of the test's own process must
+#: get the GIL and a CPU to answer each SYNC; on a loaded 2-core machine that takes
+#: milliseconds now and then, so a 1 kHz host would never see its pre-flight condition
+#: "the encoder answered every SYNC" hold (the checks are right to refuse). At 200 Hz it
+#: has 4 ms to answer, and the controller balances the rig at that rate too. These tests
+#: are about the commands and the operator's keys; timing has its own tests.
+PERIOD = 0.005
+
 
 @pytest.fixture
 def channel() -> str:
@@ -39,7 +47,8 @@ def rig(channel: str) -> Iterator[VirtualRig]:
     base = load_profile("rig")
     profile = replace(base, nodes=replace(base.nodes, watchdog_periods=1000))
     r = VirtualRig(bus, profile, clock="realtime", initial=(math.radians(3.0), 0.0, 0.0, 0.0),
-                   scenario=PaperScenario.scenario_1(), own_bus=True, hold=True)
+                   scenario=PaperScenario.scenario_1(), own_bus=True, hold=True,
+                   period=PERIOD)
     r.start()
     try:
         yield r
@@ -49,14 +58,15 @@ def rig(channel: str) -> Iterator[VirtualRig]:
 
 @pytest.fixture
 def profile(tmp_path: Path) -> Path:
-    """rig-sim with room for a rig on a thread of this process (the GIL hand-over to it
-    takes a few hundred µs on a loaded machine): a 0.9 ms answer window, and overrun and
-    staleness trips out of reach (this is about the commands, not timing)."""
-    text = re.sub(r"(?m)^(overrun_(streak|window_max)|stale_periods) = .*$", "",
-                  profile_path("rig-sim").read_text())
+    """rig-sim with room for a rig on a thread of this process (see PERIOD): 200 Hz with
+    a 4 ms answer window, and overrun and staleness trips out of reach (this is about the
+    commands, not timing)."""
+    text = re.sub(r"(?m)^(overrun_(streak|window_max)|stale_periods|period|read_timeout)"
+                  r" = .*$", "", profile_path("rig-sim").read_text())
     text = text.replace("[supervisor]\n", "[supervisor]\noverrun_streak = 100000\n"
                         "overrun_window_max = 1000\nstale_periods = 50\n")
-    text = text.replace("[run]\n", "[run]\nread_timeout = 0.0009\n")
+    text = text.replace("[run]\n", f"[run]\nperiod = {PERIOD}\n"
+                        f"read_timeout = {0.8 * PERIOD}\n")
     p = tmp_path / "rig-sim-thread.toml"
     p.write_text(text)
     return p
@@ -103,22 +113,29 @@ def test_hil_run_arms_on_the_operator_key_and_balances(
     monkeypatch.setattr("sys.stdin", io.StringIO("a\n"))
     log = tmp_path / "run.mcap"
     status = main(["run", "--profile", str(profile), "--interface", "virtual", "--channel",
-                   channel, "--ignore-can-config", "--duration", "4", "--log", str(log)])
+                   channel, "--ignore-can-config", "--duration", "6", "--log", str(log)])
     captured = capsys.readouterr()
     assert status == 0, captured.err
     assert "press a + Enter to arm" in captured.err
     assert "RUNNING" in captured.err and "STOPPED: controlled stop" in captured.err
     assert rig.released_at is not None
-    assert abs(rig.truth().theta) < math.radians(10)
     data = read_run(log)
-    assert [m["state"] for _, m in data.channels["/supervisor/state"]][-1] == "STOPPED"
+    states = data.channels["/supervisor/state"]
+    assert [m["state"] for _, m in states][-1] == "STOPPED"
+    # balanced while it ran, to the stop (the rig's thread goes on after it: from then on
+    # the disabled drive lets the pole fall, so its truth after the run says nothing)
+    t_run = next(t for t, m in states if m["state"] == "RUNNING")
+    t_stop = states[-1][0]
+    running = [m["theta"] for t, m in data.channels["/measurement"] if t_run <= t <= t_stop]
+    assert len(running) * PERIOD > 2.0, len(running)  # the operator armed early enough
+    assert max(abs(th) for th in running) < math.radians(10)
     assert "/truth/state" not in data.channels  # an external rig's truth is not ours
     # the operator's key is in the log, so a replay repeats it at the same cycle
     assert any(m["message"] == "operator: arm" for _, m in data.channels["/supervisor/log"])
     from hil.replay import replay
 
     res = replay(log)
-    assert res.commands > 1000
+    assert res.commands > 0.5 * 6 / PERIOD
     assert res.identical or (res.first_mismatch is not None and res.notes), res
 
 
