@@ -359,9 +359,11 @@ class RunLog:
             inherit from a real-time thread).
         writer_idle: run the writer under SCHED_IDLE (Linux; then ``writer_nice`` does not
             apply): it gets only CPU time nothing else wants, so a waking loop never waits
-            for it. On a machine whose cores other processes keep busy it starves: it lags,
-            the queue fills, and close() waits long for the drain (the test suite under two
-            CPU hogs: 150 s instead of 12). Pass False there (nice ``writer_nice``).
+            for it. On a machine whose cores other processes keep busy it starves while the
+            loop runs: it lags and the queue fills (pass False there: nice
+            ``writer_nice``). close() lifts it to SCHED_OTHER for the final drain where
+            Linux allows (CAP_SYS_NICE or RLIMIT_NICE): a 2 s lockstep ``hil sim`` under two
+            CPU hogs then closes in 2 s instead of 60.
         writer_cpus: the CPUs the writer may use; default those the calling thread is not
             pinned to (all, if it is not pinned).
         ship_batch: records per pickle when a shipper wake-up finds at most 1024 queued
@@ -507,6 +509,7 @@ class RunLog:
         )
         self._shared: memoryview | None = None
         self._counts_at_release: list[int] = []
+        self._writer_idle = writer_idle
         try:
             self._start_writer(cfg, startup_timeout_s)
         except BaseException:
@@ -1030,6 +1033,18 @@ class RunLog:
             shipper_hold_max_us=self._hold_stats()[1],
         )
 
+    def _writer_to_foreground(self) -> None:
+        """The loop is done: a SCHED_IDLE writer takes SCHED_OTHER for its final drain, so
+        that on a machine whose cores other processes keep busy the close does not wait
+        for idle CPU time (minutes under two CPU hogs). Linux lets a process leave
+        SCHED_IDLE only with CAP_SYS_NICE or a high enough RLIMIT_NICE (``ulimit -e``);
+        without them the writer stays idle, as it was."""
+        if not self._writer_idle:
+            return
+        with contextlib.suppress(OSError, AttributeError):
+            if os.sched_getscheduler(self._proc.pid) == os.SCHED_IDLE:
+                os.sched_setscheduler(self._proc.pid, os.SCHED_OTHER, os.sched_param(0))
+
     def _wait_for_writer(self, timeout_s: float | None) -> str | None:
         """Wait for the shipper to hand over everything and the writer to finish.
 
@@ -1106,6 +1121,7 @@ class RunLog:
             self._cap = 0  # from now on put() drops
             self._close_stats = str_map(stats) if stats is not None else None
             self._stop.set()
+            self._writer_to_foreground()
             if self._caller_ships:  # the final drain and the close, on the thread
                 try:
                     self._shipper.start()

@@ -911,3 +911,47 @@ def test_close_drains_on_its_own_thread_when_no_thread_can_start(tmp_path: Path)
     assert st.complete and st.messages == {"/timing": 50}
     run = read_run(log.path)
     assert not run.truncated and run.metadata["stats"]["cycles"] == "50"
+
+
+def _may_leave_sched_idle() -> bool:
+    """Linux lets a process leave SCHED_IDLE with CAP_SYS_NICE (root here) or a high
+    enough RLIMIT_NICE for its nice value."""
+    if os.geteuid() == 0:
+        return True
+    limit = resource.getrlimit(resource.RLIMIT_NICE)[0]
+    return limit == resource.RLIM_INFINITY or limit >= 20 - os.getpriority(os.PRIO_PROCESS, 0)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_the_idle_writer_drains_at_normal_priority_once_the_loop_is_done(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    log = RunLog(tmp_path / "idle.mcap")  # writer_idle by default
+    pid = log.writer_pid
+    assert pid is not None
+    assert os.sched_getscheduler(pid) == os.SCHED_IDLE  # while the loop runs
+    seen: list[int] = []
+    wait = log._wait_for_writer
+
+    def record_then_wait(timeout_s: float | None) -> str | None:
+        seen.append(os.sched_getscheduler(pid))  # the writer's policy for its final drain
+        return wait(timeout_s)
+
+    monkeypatch.setattr(log, "_wait_for_writer", record_then_wait)
+    log.put("/supervisor/log", 0, (2, "hello", "test", "test.py", 0))
+    result = log.close()
+    assert result.writer_error is None
+    if not _may_leave_sched_idle():
+        pytest.skip("this process may not lift a SCHED_IDLE process (no CAP_SYS_NICE, "
+                    "RLIMIT_NICE too low): the writer drains idle, as before")
+    assert seen == [os.SCHED_OTHER]
+
+
+def test_a_writer_not_idle_keeps_its_policy_at_close(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    log = RunLog(tmp_path / "nice.mcap", writer_idle=False, writer_nice=3)
+    pid = log.writer_pid
+    assert pid is not None
+    calls: list[object] = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a))
+    log.close()
+    assert calls == []  # nothing to lift: it ran at nice +3 under SCHED_OTHER throughout
