@@ -72,6 +72,10 @@ class CommandResult(NamedTuple):
     current_mA: int
 
 
+_FAULT_STATES = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+_NO_FAULTS = DriveFault(0)
+
+
 class DriveStatus(NamedTuple):
     """The drive as last reported.
 
@@ -100,10 +104,8 @@ class DriveStatus(NamedTuple):
     @property
     def faulted(self) -> bool:
         """True if the drive is in a fault state or reports any latched fault."""
-        return self.state in (
-            DriveState.FAULT,
-            DriveState.FAULT_REACTION_ACTIVE,
-        ) or self.faults != DriveFault(0)
+        # read every control cycle: compared with constants, not a DriveFault(0) built
+        return self.state in _FAULT_STATES or self.faults != _NO_FAULTS
 
 
 class DriveAdapter(ABC):

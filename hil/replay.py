@@ -7,8 +7,8 @@ a replay clock that repeats the recorded cycles. Operator commands logged during
 are repeated at the same cycles. The commands that come out are compared with the
 recorded ones:
 
-* a lockstep run must replay **bit-identically** (every CURRENT_CMD byte, every logged
-  force and current);
+* a lockstep run must replay **bit-identically** (every CURRENT_CMD and ESTOP_HOST byte,
+  every logged force, and the supervisor's state changes in order, each at its cycle);
 * a real-time run usually does too, but its cycle times come from the wall clock and the
   log keeps them to the ns, and the drive status's age was judged against wall time;
   any deviation is reported (the largest, where, and the recorded timing around it).
@@ -144,7 +144,13 @@ class ReplayResult:
         frame_mismatches: cycles whose CURRENT_CMD bytes differ.
         max_current_dev_mA: largest |replayed − recorded| current on the wire, mA.
         max_force_dev_N: largest |replayed − recorded| logged force after limiting, N.
-        first_mismatch: (cycle, recorded, replayed) of the first difference, or None.
+        first_mismatch: (cycle, recorded, replayed) frames of the first cycle whose
+            commands or e-stops differ, or None.
+        first_force_mismatch: (cycle, recorded, replayed) logged force of the first cycle
+            where they differ, N, or None.
+        state_changes: supervisor state changes compared.
+        first_state_mismatch: (index, recorded, replayed) of the first state change that
+            differs (``"STATE@cycle"``, ``"-"`` if one side has no more), or None.
         clock: the recorded run's clock (``lockstep``/``realtime``).
         notes: explanations.
     """
@@ -156,20 +162,28 @@ class ReplayResult:
     max_current_dev_mA: float = 0.0
     max_force_dev_N: float = 0.0
     first_mismatch: tuple[int, str, str] | None = None
+    first_force_mismatch: tuple[int, float, float] | None = None
+    state_changes: int = 0
+    first_state_mismatch: tuple[int, str, str] | None = None
     clock: str = ""
     notes: list[str] = field(default_factory=list)
 
 
 class _CommandTap:
-    """Collects the replayed /command records (the loop's own logging hook)."""
+    """Collects the replayed /command and /supervisor/state records (the loop's own
+    logging hook)."""
 
     def __init__(self) -> None:
         self.commands: list[tuple[Any, ...]] = []
+        self.states: list[tuple[Any, ...]] = []
 
     def put(self, topic: str, t_ns: int, record: object) -> None:
         if topic == "/command":  # one a cycle, in cycle order
             assert isinstance(record, tuple)
             self.commands.append(record)
+        elif topic == "/supervisor/state":  # (state, previous, reason, cycle)
+            assert isinstance(record, tuple)
+            self.states.append(record)
 
 
 #: The host's frames a replay compares: its commands and its e-stops.
@@ -304,13 +318,17 @@ def replay(path: str | Path) -> ReplayResult:
         res.identical = False
         res.notes.append(f"{len(recorded_cmd)} /command records recorded, "
                          f"{len(replayed_cmd)} replayed")
-    for m, r in zip(recorded_cmd, replayed_cmd, strict=False):
+    for c, m, r in zip(compared, recorded_cmd, replayed_cmd, strict=False):
         f_rec = m["force"] if m["force"] is not None else math.nan
-        dev = abs(float(r[1]) - f_rec)
-        if dev > 0 or (math.isnan(f_rec) != math.isnan(float(r[1]))):
+        f_rep = float(r[1])
+        dev = abs(f_rep - f_rec)
+        if dev > 0 or (math.isnan(f_rec) != math.isnan(f_rep)):
             res.identical = False
+            if res.first_force_mismatch is None:
+                res.first_force_mismatch = (c.k, f_rec, f_rep)
         if math.isfinite(dev):
             res.max_force_dev_N = max(res.max_force_dev_N, dev)
+    _compare_states(res, data, tap.states, compared[-1].k if compared else -1, closed)
     if not closed:
         how = "the file was cut short" if data.truncated else "the run did not close its log"
         res.notes.append(f"{how}: compared the {len(compared)} cycles before its last logged"
@@ -325,6 +343,24 @@ def replay(path: str | Path) -> ReplayResult:
     return res
 
 
+def _compare_states(res: ReplayResult, data: RunData, replayed: list[tuple[Any, ...]],
+                    last_k: int, closed: bool) -> None:
+    """The supervisor's state changes, in order, each with its cycle: those of the
+    compared cycles (all of them for a run that closed; the safe stop after the last cycle
+    is logged at cycle -1)."""
+    rec = [f"{m['state']}@{m['cycle']}" for _, m in data.channels.get("/supervisor/state", [])
+           if closed or 0 <= int(m["cycle"]) <= last_k]
+    rep = [f"{r[0]}@{r[3]}" for r in replayed if closed or 0 <= int(r[3]) <= last_k]
+    res.state_changes = len(rec)
+    for i in range(max(len(rec), len(rep))):
+        a = rec[i] if i < len(rec) else "-"
+        b = rep[i] if i < len(rep) else "-"
+        if a != b:
+            res.identical = False
+            res.first_state_mismatch = (i, a, b)
+            return
+
+
 def main(path: str, as_json: bool = False) -> int:
     """Run a replay and print its verdict; exit 0 when identical (lockstep) or reported."""
     res = replay(path)
@@ -333,8 +369,8 @@ def main(path: str, as_json: bool = False) -> int:
     else:
         print(f"replay of {path}: {res.cycles} cycles ({res.clock}), {res.commands} commands")
         if res.identical:
-            print("  bit-identical: every CURRENT_CMD and ESTOP_HOST frame and every logged"
-                  " force matches")
+            print("  bit-identical: every CURRENT_CMD and ESTOP_HOST frame, every logged"
+                  f" force and the {res.state_changes} supervisor state changes match")
         else:
             print(f"  NOT identical: {res.frame_mismatches} cycles differ; largest deviation "
                   f"{res.max_current_dev_mA:.0f} mA on the wire, {res.max_force_dev_N:.3g} N "
@@ -342,6 +378,14 @@ def main(path: str, as_json: bool = False) -> int:
             if res.first_mismatch is not None:
                 k, a, b = res.first_mismatch
                 print(f"  first at cycle {k}: recorded {a or '-'}, replayed {b or '-'}")
+            if res.first_force_mismatch is not None:
+                k, fa, fb = res.first_force_mismatch
+                print(f"  logged force first differs at cycle {k}: recorded {fa:.6g} N, "
+                      f"replayed {fb:.6g} N")
+            if res.first_state_mismatch is not None:
+                i, a, b = res.first_state_mismatch
+                print(f"  supervisor state change #{i + 1} differs: recorded {a}, "
+                      f"replayed {b}")
         for n in res.notes:
             print(f"  note: {n}")
     if res.clock == "lockstep" and not res.identical:

@@ -150,3 +150,30 @@ def test_a_missing_file_is_one_clear_line(tmp_path: Path,
     assert err.startswith("hil replay: error: ") and "nope.mcap" in err
     assert main(["replay", str(tmp_path)]) == 2  # a directory
     assert "Is a directory" in capsys.readouterr().err
+
+
+def test_a_replay_compares_the_supervisor_states_and_says_where_forces_differ(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A longer pre-flight check in the replay: the commands stay zero and disabled, the
+    same as recorded, through CHECKING, but the supervisor leaves CHECKING later; the
+    state comparison sees it first, at the recorded change's cycle."""
+    log = record(tmp_path, "sim", "lockstep", 2.0)
+    data = read_run(log)
+    recorded = [(m["state"], m["cycle"]) for _, m in data.channels["/supervisor/state"]]
+    i, (state, k_change) = next((i, sc) for i, sc in enumerate(recorded)
+                                if sc[0] == "WAIT_CAPTURE")
+    eff = json.loads(data.attachments["effective-config.json"].data)
+    res = _replay_with(log, "supervisor", "check_time",
+                       eff["supervisor"]["check_time"] + 0.05)
+    assert not res.identical and res.state_changes == len(recorded)
+    assert res.first_state_mismatch is not None
+    j, a, b = res.first_state_mismatch
+    assert (j, a) == (i, f"WAIT_CAPTURE@{k_change}"), res.first_state_mismatch
+    assert b.startswith("WAIT_CAPTURE@") and int(b.split("@")[1]) > k_change
+    # the frames and forces part later, once the recorded run armed
+    assert res.first_mismatch is not None and res.first_mismatch[0] > k_change
+    assert res.first_force_mismatch is not None
+    assert res.first_force_mismatch[0] >= res.first_mismatch[0]
+    assert main(["replay", str(log)]) == 0  # the unchanged replay still matches
+    out = capsys.readouterr().out
+    assert f"the {len(recorded)} supervisor state changes match" in out
