@@ -137,6 +137,8 @@ def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
         out.write(f"  {'':<32} {sum(ls.messages.values())} messages"
                   + (f", {dropped} dropped" if dropped else "")
                   + ("" if ls.complete else " (INCOMPLETE: " + str(ls.writer_error) + ")") + "\n")
+        if ls.writer_priority:  # the writer fell behind while the loop ran
+            out.write(f"  {'':<32} writer {ls.writer_priority}\n")
     out.flush()
 
 

@@ -359,13 +359,16 @@ class RunLog:
             inherit from a real-time thread).
         writer_idle: run the writer under SCHED_IDLE (Linux; then ``writer_nice`` does not
             apply): it gets only CPU time nothing else wants, so a waking loop never waits
-            for it. On a machine whose cores other processes keep busy it starves while the
-            loop runs: it lags and the queue fills (pass False there: nice
-            ``writer_nice``). close() lifts it to SCHED_OTHER for the final drain where
-            Linux allows (CAP_SYS_NICE or RLIMIT_NICE): a 2 s lockstep ``hil sim`` under two
-            CPU hogs then closes in 2 s instead of 60.
+            for it. On a machine whose cores other processes keep busy it would starve:
+            once it is ``lift_after_s`` behind, and for the final drain at close(), it is
+            raised to SCHED_OTHER at nice ``writer_nice`` where Linux allows (CAP_SYS_NICE
+            or RLIMIT_NICE; otherwise it stays idle and a warning says so). A 2 s lockstep
+            ``hil sim`` under two CPU hogs closed in 60 s without that, 2 s with it.
         writer_cpus: the CPUs the writer may use; default those the calling thread is not
             pinned to (all, if it is not pinned).
+        lift_after_s: how far behind (s) a SCHED_IDLE writer may fall before it is raised
+            to SCHED_OTHER (``writer_idle``); None: only for the final drain at close().
+            The default keeps a SIGKILL's loss near the flush window on a busy machine.
         ship_batch: records per pickle when a shipper wake-up finds at most 1024 queued
             (real-time rates); bounds how long one step holds the loop process's GIL
             (~0.3 µs a record, ~1 µs on a core that was idle). At lockstep rates a wake-up
@@ -407,6 +410,7 @@ class RunLog:
         writer_cpus: Iterable[int] | None = None,
         ship_batch: int = 32,
         shipper: str = "thread",
+        lift_after_s: float | None = 0.1,
     ) -> None:
         for name, v in (("flush_interval_s", flush_interval_s),
                         ("poll_interval_s", poll_interval_s),
@@ -415,6 +419,9 @@ class RunLog:
                 raise ValueError(f"RunLog {name} = {v!r}: must be a finite number of s > 0")
         if max_queue < 1:
             raise ValueError(f"RunLog max_queue = {max_queue!r}: must be >= 1")
+        if lift_after_s is not None and not (math.isfinite(lift_after_s) and lift_after_s > 0):
+            raise ValueError(f"RunLog lift_after_s = {lift_after_s!r}: a finite number of s > 0"
+                             ", or None (never)")
         if ship_batch < 1:
             raise ValueError(f"RunLog ship_batch = {ship_batch!r}: must be >= 1")
         if shipper not in ("thread", "caller"):
@@ -468,6 +475,12 @@ class RunLog:
         self._holds: collections.deque[float] = collections.deque(maxlen=10_000)
         self._hold_start = 0.0
         self._dead: str | None = None
+        # A SCHED_IDLE writer that falls behind is raised to SCHED_OTHER (see _check_lag):
+        # (when, records handed over by then) marks not yet consumed, oldest first.
+        self._lift_after_s = lift_after_s
+        self._lag_marks: collections.deque[tuple[float, int]] = collections.deque()
+        self._t_open = time.perf_counter()
+        self._writer_priority = ""  # what happened to the writer's policy, for the stats
         self._final: RunStats | None = None
         self._abort = False
         self._stop = threading.Event()
@@ -510,6 +523,8 @@ class RunLog:
         self._shared: memoryview | None = None
         self._counts_at_release: list[int] = []
         self._writer_idle = writer_idle
+        self._writer_nice = writer_nice
+        self._lifting = writer_idle and lift_after_s is not None and hasattr(os, "SCHED_IDLE")
         try:
             self._start_writer(cfg, startup_timeout_s)
         except BaseException:
@@ -765,6 +780,8 @@ class RunLog:
         queued = n + self._shipped - consumed + self._pending_n
         if queued > self._high_water:
             self._high_water = queued
+        if self._lifting:
+            self._check_lag(consumed)
         if n:
             self._hold_start = time.perf_counter()
             pop = q.popleft
@@ -787,6 +804,57 @@ class RunLog:
         if not self._closing and self._dead is None:
             self._cap = max(0, self._capacity - (self._shipped - self._counter(SLOT_CONSUMED))
                             - self._pending_n)
+            if self._lifting:
+                handed = self._shipped + self._pending_n
+                marks = self._lag_marks
+                if not marks or marks[-1][1] < handed:
+                    marks.append((time.perf_counter(), handed))
+
+    def _check_lag(self, consumed: int) -> None:
+        """A SCHED_IDLE writer gets only CPU time nothing else wants: on a machine whose
+        cores other processes keep busy it may get none, and a SIGKILL would then lose
+        far more than the last flush window (or nothing of the run would reach the file).
+        Once records handed to it more than ``lift_after_s`` ago are still not consumed,
+        it is raised to SCHED_OTHER at nice ``writer_nice`` for the rest of the run."""
+        marks = self._lag_marks
+        while marks and marks[0][1] <= consumed:
+            marks.popleft()
+        if marks:
+            behind = time.perf_counter() - marks[0][0]
+            if behind > self._lift_after_s:  # type: ignore[operator]
+                self._lifting = False
+                marks.clear()
+                self._lift_writer(f"{behind * 1e3:.0f} ms behind", during_run=True)
+
+    def _lift_writer(self, why: str, during_run: bool) -> None:
+        """SCHED_IDLE → SCHED_OTHER at nice ``writer_nice`` (Linux allows leaving
+        SCHED_IDLE with CAP_SYS_NICE or a high enough RLIMIT_NICE, ``ulimit -e``). During
+        the run it is said in the log and kept for the stats (``writer_priority``)."""
+        self._lifting = False
+        pid = self._proc.pid
+        at = f"{time.perf_counter() - self._t_open:.1f} s"
+        try:
+            if os.sched_getscheduler(pid) != os.SCHED_IDLE:
+                return
+            os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, AttributeError) as e:
+            if during_run:
+                self._writer_priority = (f"SCHED_IDLE; {why} at {at}, could not be raised "
+                                         f"({e})")
+                _log.warning("run log %s: the writer is %s and stays SCHED_IDLE (%s; raising "
+                             "it needs CAP_SYS_NICE or RLIMIT_NICE): records may be dropped",
+                             self.path.name, why, e)
+            return
+        nice = ""
+        if self._writer_nice > 0:
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, pid,
+                               os.getpriority(os.PRIO_PROCESS, pid) + self._writer_nice)
+                nice = f" nice +{self._writer_nice}"
+        if during_run:
+            self._writer_priority = f"SCHED_IDLE, then SCHED_OTHER{nice} ({why} at {at})"
+            _log.warning("run log %s: the writer was %s under SCHED_IDLE: raised to "
+                         "SCHED_OTHER%s for the rest of the run", self.path.name, why, nice)
 
     def _send_items(self, part: list[_Item]) -> float:
         """Convert, pickle and write one batch; returns the seconds the write took
@@ -1031,19 +1099,8 @@ class RunLog:
             shipper_cpu_us_per_record=self._shipper_cpu_us(),
             shipper_hold_p99_us=self._hold_stats()[0],
             shipper_hold_max_us=self._hold_stats()[1],
+            writer_priority=self._writer_priority,
         )
-
-    def _writer_to_foreground(self) -> None:
-        """The loop is done: a SCHED_IDLE writer takes SCHED_OTHER for its final drain, so
-        that on a machine whose cores other processes keep busy the close does not wait
-        for idle CPU time (minutes under two CPU hogs). Linux lets a process leave
-        SCHED_IDLE only with CAP_SYS_NICE or a high enough RLIMIT_NICE (``ulimit -e``);
-        without them the writer stays idle, as it was."""
-        if not self._writer_idle:
-            return
-        with contextlib.suppress(OSError, AttributeError):
-            if os.sched_getscheduler(self._proc.pid) == os.SCHED_IDLE:
-                os.sched_setscheduler(self._proc.pid, os.SCHED_OTHER, os.sched_param(0))
 
     def _wait_for_writer(self, timeout_s: float | None) -> str | None:
         """Wait for the shipper to hand over everything and the writer to finish.
@@ -1121,7 +1178,10 @@ class RunLog:
             self._cap = 0  # from now on put() drops
             self._close_stats = str_map(stats) if stats is not None else None
             self._stop.set()
-            self._writer_to_foreground()
+            if self._writer_idle and not self._writer_priority:
+                # the loop is done: the final drain need not wait for idle CPU time
+                # (minutes under two CPU hogs)
+                self._lift_writer("closing", during_run=False)
             if self._caller_ships:  # the final drain and the close, on the thread
                 try:
                     self._shipper.start()
@@ -1131,7 +1191,8 @@ class RunLog:
             final = self._final
             if final is not None and gave_up is None:
                 late = self._merged_drops()  # also what put() dropped while closing
-                result = dataclasses.replace(final, path=self.path, dropped=late)
+                result = dataclasses.replace(final, path=self.path, dropped=late,
+                                             writer_priority=self._writer_priority)
             else:
                 error = gave_up or self._dead or "the writer process did not finish the file"
                 unflushed = self._shipped - self._counter(SLOT_FLUSHED)

@@ -113,6 +113,9 @@ class RunStats:
             process's GIL (popping, converting and pickling one batch), p99 and maximum
             over the last 10 000 steps, µs: what logging can add to a wake-up of the loop
             thread (the OS descheduling the shipper in a step counts too).
+        writer_priority: "" if the writer kept its scheduling policy while the loop ran
+            (a SCHED_IDLE writer is raised for the final drain at close, not said here);
+            else what happened: raised when it fell behind, or could not be.
         end: how the file ended: ``"close"`` (:meth:`~hil.runlog.RunLog.close`),
             ``"parent-eof"`` (the writer finished it after its parent died; the parent's
             counts, drops and high water, are then unknown and 0), or ``""`` (not
@@ -134,6 +137,7 @@ class RunStats:
     end: str = ""
     shipper_hold_p99_us: float = 0.0
     shipper_hold_max_us: float = 0.0
+    writer_priority: str = ""
 
     @property
     def total_messages(self) -> int:

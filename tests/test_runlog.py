@@ -955,3 +955,87 @@ def test_a_writer_not_idle_keeps_its_policy_at_close(tmp_path: Path,
     monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a))
     log.close()
     assert calls == []  # nothing to lift: it ran at nice +3 under SCHED_OTHER throughout
+
+
+def _stalled_writer_log(tmp_path: Path, name: str) -> tuple[RunLog, int]:
+    """A log whose SCHED_IDLE writer gets no CPU at all (stopped, as under CPU hogs that
+    leave it no idle time), with records waiting for it."""
+    log = RunLog(tmp_path / name, lift_after_s=0.05)
+    pid = log.writer_pid
+    assert pid is not None and os.sched_getscheduler(pid) == os.SCHED_IDLE
+    os.kill(pid, signal.SIGSTOP)
+    _wait_for(lambda: _stopped(pid), "the writer to stop")
+    return log, pid
+
+
+def _put_for(log: RunLog, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    k = 0
+    while time.monotonic() < end:
+        log.put("/timing", k, (k, 1000.0, 0.0, 1.0, 1.0, 1.0, False, 0))
+        k += 1
+        time.sleep(0.001)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_a_starved_idle_writer_is_raised_once_it_falls_behind(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    if not _may_leave_sched_idle():
+        pytest.skip("this process may not lift a SCHED_IDLE process (no CAP_SYS_NICE, "
+                    "RLIMIT_NICE too low); the refusal has its own test")
+    log, pid = _stalled_writer_log(tmp_path, "starved.mcap")
+    nice0 = os.getpriority(os.PRIO_PROCESS, pid)
+    try:
+        _put_for(log, 0.3)  # the shipper sees the oldest records wait > 50 ms
+        _wait_for(lambda: os.sched_getscheduler(pid) == os.SCHED_OTHER, "the lift")
+        assert os.getpriority(os.PRIO_PROCESS, pid) == nice0 + 5  # writer_nice
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    st = log.close()
+    assert st.complete and st.total_dropped == 0
+    assert re.fullmatch(r"SCHED_IDLE, then SCHED_OTHER nice \+5 \(\d+ ms behind at [\d.]+ s\)",
+                        st.writer_priority), st.writer_priority
+    assert any("raised to SCHED_OTHER" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_a_writer_that_cannot_be_raised_is_said_and_the_run_goes_on(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    log, pid = _stalled_writer_log(tmp_path, "refused.mcap")
+
+    def refuse(*args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    try:
+        _put_for(log, 0.3)
+        _wait_for(lambda: bool(log._writer_priority), "the attempt")
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    st = log.close()
+    assert st.complete and st.total_dropped == 0  # slower, nothing lost
+    assert st.writer_priority.startswith("SCHED_IDLE; ") and "could not be raised" in \
+        st.writer_priority, st.writer_priority
+    warned = [r.getMessage() for r in caplog.records if "stays SCHED_IDLE" in r.getMessage()]
+    assert len(warned) == 1 and "CAP_SYS_NICE" in warned[0]
+
+
+def test_a_writer_that_keeps_up_stays_idle(tmp_path: Path) -> None:
+    # a wrong reckoning of what is consumed would lift any writer after lift_after_s; one
+    # that keeps up is never a second behind, even on a noisy machine
+    log = RunLog(tmp_path / "keeps-up.mcap", lift_after_s=1.0)
+    pid = log.writer_pid
+    assert pid is not None
+    _put_for(log, 1.5)
+    _wait_for(lambda: log._counter(1) > 0, "the first flush")
+    if hasattr(os, "SCHED_IDLE"):
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+    st = log.close()
+    assert st.complete and st.writer_priority == ""
+
+
+def test_lift_after_must_be_a_positive_time(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="lift_after_s = 0"):
+        RunLog(tmp_path / "x.mcap", lift_after_s=0)
