@@ -160,8 +160,8 @@ def test_a_replay_compares_the_supervisor_states_and_says_where_forces_differ(
     log = record(tmp_path, "sim", "lockstep", 2.0)
     data = read_run(log)
     recorded = [(m["state"], m["cycle"]) for _, m in data.channels["/supervisor/state"]]
-    i, (state, k_change) = next((i, sc) for i, sc in enumerate(recorded)
-                                if sc[0] == "WAIT_CAPTURE")
+    i, k_change = next((i, k) for i, (state, k) in enumerate(recorded)
+                       if state == "WAIT_CAPTURE")
     eff = json.loads(data.attachments["effective-config.json"].data)
     res = _replay_with(log, "supervisor", "check_time",
                        eff["supervisor"]["check_time"] + 0.05)
