@@ -213,10 +213,11 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
 
 
 @contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
+def stop_on_signals(stop: threading.Event, after: Any = None) -> Iterator[list[int]]:
     """SIGINT, SIGTERM and SIGHUP (a closed terminal or ssh session) set ``stop`` (a
-    controlled stop) instead of raising; the previous handlers come back afterwards.
-    Yields the signals received."""
+    controlled stop) instead of raising; afterwards the previous handlers come back, or
+    ``after`` (e.g. ``signal.SIG_IGN``) is left in their place. Yields the signals
+    received."""
     got: list[int] = []
     previous: dict[signal.Signals, Any] = {}
 
@@ -231,7 +232,7 @@ def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
         yield got
     finally:
         for s, h in previous.items():
-            signal.signal(s, h)
+            signal.signal(s, h if after is None else after)
 
 
 def run(session: Session, duration: float | None = None,

@@ -159,5 +159,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """The ``hil`` program: :func:`main`, then exit with its status. A SIGINT, SIGTERM or
+    SIGHUP after the run of ``hil sim``, ``run`` or ``check`` has stopped safely (an
+    impatient operator's last Ctrl-C) is ignored, so the exit status stays the run's
+    (:data:`hil.commands.AFTER_RUN`); ``main`` called as a function keeps the caller's
+    handlers, and the other commands keep Python's Ctrl-C."""
+    import signal
+
+    from hil import commands
+
+    commands.AFTER_RUN = signal.SIG_IGN
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

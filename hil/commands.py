@@ -151,12 +151,21 @@ def _load(args: argparse.Namespace, flags: dict[str, dict[str, str]] | None = No
     return load_config(args.profile, overrides(args, **extra), named)
 
 
+#: What SIGINT, SIGTERM and SIGHUP do after a command's run: None brings the caller's
+#: handlers back (``main`` called as a function, as the tests do). The ``hil`` program
+#: (:func:`hil.cli.entry`) sets ``signal.SIG_IGN``: by then the run has stopped safely, its
+#: log is closed and its summary printed, and the process is about to exit with the run's
+#: status; an impatient operator's last Ctrl-C must not make that "interrupted" (130) or a
+#: death by signal.
+AFTER_RUN: Any = None
+
+
 def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
              prepare: Callable[[Session], None] | None = None) -> tuple[Session, LoopStats]:
     """Build, run and print the summary. Ctrl-C, SIGTERM and SIGHUP stop the run safely
     and are harmless after it (in the safe stop, the log's close, the summary)."""
     session = build(cfg, with_rig=with_rig)
-    with stop_on_signals(session.bridge.stop_event):
+    with stop_on_signals(session.bridge.stop_event, after=AFTER_RUN):
         status = StatusLine(out)
         if prepare is not None:
             prepare(session)
@@ -258,7 +267,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     def event(ev: Event) -> None:
         out.write(f"[{ev.t:7.3f} s] {ev.message}\n")
 
-    with stop_on_signals(bridge.stop_event):
+    with stop_on_signals(bridge.stop_event, after=AFTER_RUN):
         run(session, on_status=watch, on_event=event)
     if sup.checks_ok and sup.state is not State.ESTOP:
         out.write("pre-flight: all checks passed (the drive was never enabled)\n")

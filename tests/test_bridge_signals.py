@@ -81,3 +81,47 @@ def test_signal_is_a_controlled_stop_and_the_log_is_complete(tmp_path: Path, sig
     states = [m["state"] for _, m in data.channels["/supervisor/state"]]
     assert states[-1] == "STOPPED" and "RUNNING" in states
     assert "stats" in data.metadata and int(data.metadata["stats"]["cycles"]) > 300
+
+
+#: ``hil`` as the program runs it (``hil.cli.entry``), with signals sent to itself right
+#: after the run of ``hil sim`` has ended (its safe stop done, its log closed, its summary
+#: printed): an impatient operator's last presses.
+LATE_SIGNALS = """
+import os, signal, sys
+from hil import cli, commands
+
+execute = commands._execute
+
+def execute_then_signals(*args, **kwargs):
+    result = execute(*args, **kwargs)
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        os.kill(os.getpid(), s)
+    print("signals sent", flush=True)
+    return result
+
+commands._execute = execute_then_signals
+sys.argv = ["hil", *sys.argv[1:]]
+cli.entry()
+"""
+
+
+def test_signals_after_the_run_leave_its_exit_status_alone(tmp_path: Path) -> None:
+    script = tmp_path / "late.py"
+    script.write_text(LATE_SIGNALS)
+    p = subprocess.run(
+        [sys.executable, str(script), "sim", "--lockstep", "--duration", "0.5", "--no-log",
+         "--channel", f"late-{uuid.uuid4().hex}", "--ignore-can-config"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert p.returncode == 0, p.stderr  # not 130 ("interrupted") nor killed by SIGINT
+    assert "signals sent" in p.stdout and "Run summary" in p.stdout
+    assert "interrupted" not in p.stderr and "Traceback" not in p.stderr
+
+
+def test_main_as_a_function_gives_the_callers_handlers_back() -> None:
+    from hil.cli import main
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    assert main(["sim", "--lockstep", "--duration", "0.2", "--no-log", "--channel",
+                 f"late-{uuid.uuid4().hex}", "--ignore-can-config"]) == 0
+    assert {s: signal.getsignal(s) for s in before} == before
