@@ -294,7 +294,9 @@ KILLED_RUN = textwrap.dedent("""
 
 
 def _has_running(log: Path) -> bool:
-    """The live file's flushed part has a RUNNING state change and a record after it."""
+    """The live file's flushed part has a RUNNING state change and 0.5 s of records after
+    it (enough for the figures to show the swing-up; a writer lagging under load has
+    flushed less when the RUNNING change first appears)."""
     try:
         data = read_run(log)
     except Exception:  # not even the header and the first chunk yet
@@ -302,7 +304,7 @@ def _has_running(log: Path) -> bool:
     changes = data.channels.get("/supervisor/state", [])
     running = [t for t, m in changes if m["state"] == "RUNNING"]
     timing = data.channels.get("/timing", [])
-    return bool(running) and bool(timing) and timing[-1][0] > running[0]
+    return bool(running) and bool(timing) and timing[-1][0] > running[0] + 500_000_000
 
 
 def _kill_mid_run(tmp_path: Path) -> Path:
