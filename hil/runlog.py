@@ -780,7 +780,7 @@ class RunLog:
         queued = n + self._shipped - consumed + self._pending_n
         if queued > self._high_water:
             self._high_water = queued
-        if self._lifting:
+        if self._lifting and self._dead is None:  # (a dead writer is reported as such)
             self._check_lag(consumed)
         if n:
             self._hold_start = time.perf_counter()

@@ -490,6 +490,7 @@ def test_killed_writer_is_reported_and_close_does_not_hang(tmp_path: Path) -> No
     assert not st.complete and st.end == ""
     assert st.writer_error is not None and "died (exit code -9)" in st.writer_error
     assert "were not flushed" not in st.writer_error  # all it had was in the file
+    assert st.writer_priority == ""  # a dead writer is not one to raise
     assert st.dropped == {"/timing": 1000, "(attach)": 1, "(metadata)": 1}
     # What the writer had flushed is known to the parent and is what the file holds.
     assert st.messages == {t: 3 for t in {t for t, _, _ in SAMPLES}}
