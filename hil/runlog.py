@@ -165,6 +165,10 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
+#: How long a lagging writer's CPU and run-queue times are watched before it is judged
+#: starved (see :meth:`RunLog._starved`), s.
+STARVED_WINDOW_S = 0.05
+
 #: Media types of the attachments the logger adds itself.
 TOML_MEDIA_TYPE = "application/toml"
 DBC_MEDIA_TYPE = "text/x-dbc"
@@ -366,9 +370,10 @@ class RunLog:
             ``hil sim`` under two CPU hogs closed in 60 s without that, 2 s with it.
         writer_cpus: the CPUs the writer may use; default those the calling thread is not
             pinned to (all, if it is not pinned).
-        lift_after_s: how far behind (s) a SCHED_IDLE writer may fall before it is raised
-            to SCHED_OTHER (``writer_idle``); None: only for the final drain at close().
-            The default keeps a SIGKILL's loss near the flush window on a busy machine.
+        lift_after_s: how far behind (s) a SCHED_IDLE writer may fall, waiting for a CPU
+            rather than working, before it is raised to SCHED_OTHER (``writer_idle``);
+            None: only for the final drain at close(). The default keeps a SIGKILL's loss
+            near the flush window on a machine whose cores other processes keep busy.
         ship_batch: records per pickle when a shipper wake-up finds at most 1024 queued
             (real-time rates); bounds how long one step holds the loop process's GIL
             (~0.3 µs a record, ~1 µs on a core that was idle). At lockstep rates a wake-up
@@ -479,6 +484,7 @@ class RunLog:
         # (when, records handed over by then) marks not yet consumed, oldest first.
         self._lift_after_s = lift_after_s
         self._lag_marks: collections.deque[tuple[float, int]] = collections.deque()
+        self._sched_sample: tuple[float, int, int] | None = None  # (when, ran, waited)
         self._t_open = time.perf_counter()
         self._writer_priority = ""  # what happened to the writer's policy, for the stats
         self._final: RunStats | None = None
@@ -814,17 +820,48 @@ class RunLog:
         """A SCHED_IDLE writer gets only CPU time nothing else wants: on a machine whose
         cores other processes keep busy it may get none, and a SIGKILL would then lose
         far more than the last flush window (or nothing of the run would reach the file).
-        Once records handed to it more than ``lift_after_s`` ago are still not consumed,
-        it is raised to SCHED_OTHER at nice ``writer_nice`` for the rest of the run."""
+        Once records handed to it more than ``lift_after_s`` ago are still not consumed
+        and it is starved (:meth:`_starved`: not merely busy, as at its cold start), it is
+        raised to SCHED_OTHER at nice ``writer_nice`` for the rest of the run."""
         marks = self._lag_marks
         while marks and marks[0][1] <= consumed:
             marks.popleft()
-        if marks:
-            behind = time.perf_counter() - marks[0][0]
-            if behind > self._lift_after_s:  # type: ignore[operator]
-                self._lifting = False
-                marks.clear()
-                self._lift_writer(f"{behind * 1e3:.0f} ms behind", during_run=True)
+        if not marks:
+            self._sched_sample = None  # caught up: a later lag is judged afresh
+            return
+        behind = time.perf_counter() - marks[0][0]
+        if behind > self._lift_after_s and self._starved():  # type: ignore[operator]
+            self._lifting = False
+            marks.clear()
+            self._lift_writer(f"{behind * 1e3:.0f} ms behind", during_run=True)
+
+    def _sched_times(self) -> tuple[int, int] | None:
+        """The writer's time on a CPU and time runnable but waiting for one, ns (Linux
+        ``/proc/<pid>/schedstat``), or None where that cannot be read."""
+        try:
+            with open(f"/proc/{self._proc.pid}/schedstat", "rb") as f:
+                ran, waited = f.read().split()[:2]
+            return int(ran), int(waited)
+        except (OSError, ValueError):
+            return None
+
+    def _starved(self) -> bool:
+        """Whether the lagging writer waited for a CPU longer than it ran, over at least
+        :data:`STARVED_WINDOW_S` (the first call starts the window). A writer that is
+        behind because it is busy (its cold start, a burst) runs instead: raising it
+        would not help. Where the times cannot be read, the lag alone decides."""
+        times = self._sched_times()
+        if times is None:
+            return True
+        now = time.perf_counter()
+        prev = self._sched_sample
+        if prev is None:
+            self._sched_sample = (now, *times)
+            return False
+        if now - prev[0] < STARVED_WINDOW_S:
+            return False
+        self._sched_sample = (now, *times)
+        return times[1] - prev[2] > times[0] - prev[1]
 
     def _lift_writer(self, why: str, during_run: bool) -> None:
         """SCHED_IDLE → SCHED_OTHER at nice ``writer_nice`` (Linux allows leaving

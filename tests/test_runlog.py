@@ -490,7 +490,8 @@ def test_killed_writer_is_reported_and_close_does_not_hang(tmp_path: Path) -> No
     assert not st.complete and st.end == ""
     assert st.writer_error is not None and "died (exit code -9)" in st.writer_error
     assert "were not flushed" not in st.writer_error  # all it had was in the file
-    assert st.writer_priority == ""  # a dead writer is not one to raise
+    # a dead writer is not one to raise (one starved before, on a loaded machine, was)
+    assert "could not be raised" not in st.writer_priority
     assert st.dropped == {"/timing": 1000, "(attach)": 1, "(metadata)": 1}
     # What the writer had flushed is known to the parent and is what the file holds.
     assert st.messages == {t: 3 for t in {t for t, _, _ in SAMPLES}}
@@ -958,14 +959,23 @@ def test_a_writer_not_idle_keeps_its_policy_at_close(tmp_path: Path,
     assert calls == []  # nothing to lift: it ran at nice +3 under SCHED_OTHER throughout
 
 
-def _stalled_writer_log(tmp_path: Path, name: str) -> tuple[RunLog, int]:
-    """A log whose SCHED_IDLE writer gets no CPU at all (stopped, as under CPU hogs that
-    leave it no idle time), with records waiting for it."""
+def _stalled_writer_log(tmp_path: Path, name: str, starved: bool = True,
+                        ) -> tuple[RunLog, int]:
+    """A log whose SCHED_IDLE writer consumes nothing (stopped), as if CPU hogs left it no
+    idle time (``starved``: its scheduler times say it waited for a CPU all along, as
+    /proc/<pid>/schedstat does then) or as if it were busy (it ran all along)."""
     log = RunLog(tmp_path / name, lift_after_s=0.05)
     pid = log.writer_pid
     assert pid is not None and os.sched_getscheduler(pid) == os.SCHED_IDLE
     os.kill(pid, signal.SIGSTOP)
     _wait_for(lambda: _stopped(pid), "the writer to stop")
+    t0 = time.perf_counter_ns()
+
+    def times() -> tuple[int, int]:
+        dt = time.perf_counter_ns() - t0
+        return (0, dt) if starved else (dt, 0)
+
+    log._sched_times = times  # type: ignore[method-assign]
     return log, pid
 
 
@@ -997,6 +1007,30 @@ def test_a_starved_idle_writer_is_raised_once_it_falls_behind(
     assert re.fullmatch(r"SCHED_IDLE, then SCHED_OTHER nice \+5 \(\d+ ms behind at [\d.]+ s\)",
                         st.writer_priority), st.writer_priority
     assert any("raised to SCHED_OTHER" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_a_writer_behind_but_busy_is_left_idle(tmp_path: Path) -> None:
+    """Behind because it works (its cold start, a burst): raising it would not help."""
+    log, pid = _stalled_writer_log(tmp_path, "busy.mcap", starved=False)
+    try:
+        _put_for(log, 0.4)
+        assert log._lag_marks and time.perf_counter() - log._lag_marks[0][0] > 0.2
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    st = log.close()
+    assert st.complete and st.writer_priority == ""
+
+
+def test_the_writer_s_scheduler_times_are_read_where_linux_has_them(tmp_path: Path) -> None:
+    log = RunLog(tmp_path / "times.mcap")
+    times = log._sched_times()
+    log.close()
+    if not Path("/proc/self/schedstat").exists():
+        assert times is None
+    else:
+        assert times is not None and times[0] > 0  # it ran: it opened the file
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
