@@ -484,7 +484,8 @@ class RunLog:
         # (when, records handed over by then) marks not yet consumed, oldest first.
         self._lift_after_s = lift_after_s
         self._lag_marks: collections.deque[tuple[float, int]] = collections.deque()
-        self._sched_sample: tuple[float, int, int] | None = None  # (when, ran, waited)
+        self._sched_sample: tuple[float, int] | None = None  # (when, CPU ns so far)
+        self._starved_seen = False  # the verdict of the last complete window
         self._t_open = time.perf_counter()
         self._writer_priority = ""  # what happened to the writer's policy, for the stats
         self._final: RunStats | None = None
@@ -828,40 +829,50 @@ class RunLog:
             marks.popleft()
         if not marks:
             self._sched_sample = None  # caught up: a later lag is judged afresh
+            self._starved_seen = False
             return
         behind = time.perf_counter() - marks[0][0]
-        if behind > self._lift_after_s and self._starved():  # type: ignore[operator]
+        limit: float = self._lift_after_s  # type: ignore[assignment]
+        # the scheduler times are watched from half the limit on, so that the verdict is
+        # there when the lag reaches it
+        if behind > 0.5 * limit and self._starved() and behind > limit:
             self._lifting = False
             marks.clear()
             self._lift_writer(f"{behind * 1e3:.0f} ms behind", during_run=True)
 
-    def _sched_times(self) -> tuple[int, int] | None:
-        """The writer's time on a CPU and time runnable but waiting for one, ns (Linux
-        ``/proc/<pid>/schedstat``), or None where that cannot be read."""
+    def _sched_times(self) -> tuple[int, bool] | None:
+        """The writer's CPU time so far, ns (``/proc/<pid>/schedstat``), and whether it is
+        runnable now (state R in ``/proc/<pid>/stat``: running, or waiting for a CPU), or
+        None where Linux's /proc cannot tell."""
+        pid = self._proc.pid
         try:
-            with open(f"/proc/{self._proc.pid}/schedstat", "rb") as f:
-                ran, waited = f.read().split()[:2]
-            return int(ran), int(waited)
-        except (OSError, ValueError):
+            with open(f"/proc/{pid}/schedstat", "rb") as f:
+                ran = int(f.read().split()[0])
+            with open(f"/proc/{pid}/stat", "rb") as f:
+                state = f.read().rsplit(b")", 1)[1].split()[0]
+            return ran, state == b"R"
+        except (OSError, ValueError, IndexError):
             return None
 
     def _starved(self) -> bool:
-        """Whether the lagging writer waited for a CPU longer than it ran, over at least
-        :data:`STARVED_WINDOW_S` (the first call starts the window). A writer that is
-        behind because it is busy (its cold start, a burst) runs instead: raising it
-        would not help. Where the times cannot be read, the lag alone decides."""
+        """Whether the lagging writer is runnable but got less than half of a CPU over the
+        last complete window of at least :data:`STARVED_WINDOW_S` (the first call starts
+        one; until one is complete, False). A writer that is behind because it is busy
+        (its cold start, a burst) runs instead, and one blocked on the disk is not
+        runnable: raising either would not help. Where /proc cannot tell, the lag alone
+        decides. (Its run-queue wait is no measure: Linux adds it up only when the task
+        gets a CPU, which a starved one does not.)"""
         times = self._sched_times()
         if times is None:
             return True
         now = time.perf_counter()
         prev = self._sched_sample
         if prev is None:
-            self._sched_sample = (now, *times)
-            return False
-        if now - prev[0] < STARVED_WINDOW_S:
-            return False
-        self._sched_sample = (now, *times)
-        return times[1] - prev[2] > times[0] - prev[1]
+            self._sched_sample = (now, times[0])
+        elif now - prev[0] >= STARVED_WINDOW_S:
+            self._sched_sample = (now, times[0])
+            self._starved_seen = times[1] and (times[0] - prev[1]) < 0.5e9 * (now - prev[0])
+        return self._starved_seen
 
     def _lift_writer(self, why: str, during_run: bool) -> None:
         """SCHED_IDLE → SCHED_OTHER at nice ``writer_nice`` (Linux allows leaving

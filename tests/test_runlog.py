@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import logging
@@ -962,8 +963,8 @@ def test_a_writer_not_idle_keeps_its_policy_at_close(tmp_path: Path,
 def _stalled_writer_log(tmp_path: Path, name: str, starved: bool = True,
                         ) -> tuple[RunLog, int]:
     """A log whose SCHED_IDLE writer consumes nothing (stopped), as if CPU hogs left it no
-    idle time (``starved``: its scheduler times say it waited for a CPU all along, as
-    /proc/<pid>/schedstat does then) or as if it were busy (it ran all along)."""
+    idle time (``starved``: /proc says it is runnable and gets no CPU time, as it does
+    then) or as if it were busy (runnable, and running all along)."""
     log = RunLog(tmp_path / name, lift_after_s=0.05)
     pid = log.writer_pid
     assert pid is not None and os.sched_getscheduler(pid) == os.SCHED_IDLE
@@ -971,9 +972,8 @@ def _stalled_writer_log(tmp_path: Path, name: str, starved: bool = True,
     _wait_for(lambda: _stopped(pid), "the writer to stop")
     t0 = time.perf_counter_ns()
 
-    def times() -> tuple[int, int]:
-        dt = time.perf_counter_ns() - t0
-        return (0, dt) if starved else (dt, 0)
+    def times() -> tuple[int, bool]:
+        return (0 if starved else time.perf_counter_ns() - t0), True
 
     log._sched_times = times  # type: ignore[method-assign]
     return log, pid
@@ -1031,6 +1031,7 @@ def test_the_writer_s_scheduler_times_are_read_where_linux_has_them(tmp_path: Pa
         assert times is None
     else:
         assert times is not None and times[0] > 0  # it ran: it opened the file
+        assert times[1] is False  # now it sleeps, waiting for records
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
@@ -1057,18 +1058,24 @@ def test_a_writer_that_cannot_be_raised_is_said_and_the_run_goes_on(
     assert len(warned) == 1 and "CAP_SYS_NICE" in warned[0]
 
 
-def test_a_writer_that_keeps_up_stays_idle(tmp_path: Path) -> None:
-    # a wrong reckoning of what is consumed would lift any writer after lift_after_s; one
-    # that keeps up is never a second behind, even on a noisy machine
-    log = RunLog(tmp_path / "keeps-up.mcap", lift_after_s=1.0)
+def test_a_writer_that_keeps_up_is_never_judged_behind(tmp_path: Path) -> None:
+    """A wrong reckoning of what the writer consumed would lift any writer once
+    lift_after_s passed. Here the scheduler times always say "starved", so the lag
+    reckoning alone decides; and the writer gets a fair share of the CPU (SCHED_OTHER,
+    where this process may set it), so that it keeps up even on a loaded machine."""
+    log = RunLog(tmp_path / "keeps-up.mcap", lift_after_s=0.3)
     pid = log.writer_pid
     assert pid is not None
+    lifts: list[str] = []
+    log._lift_writer = lambda why, during_run: lifts.append(why)  # type: ignore[method-assign]
+    log._sched_times = lambda: (0, True)  # type: ignore[method-assign]
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
     _put_for(log, 1.5)
     _wait_for(lambda: log._counter(1) > 0, "the first flush")
-    if hasattr(os, "SCHED_IDLE"):
-        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
     st = log.close()
-    assert st.complete and st.writer_priority == ""
+    assert st.complete and st.total_dropped == 0
+    assert lifts in ([], ["closing"]), lifts  # (close lifts an idle writer for its drain)
 
 
 def test_lift_after_must_be_a_positive_time(tmp_path: Path) -> None:
