@@ -170,7 +170,10 @@ def test_sigkill_of_the_loop_process_leaves_a_complete_file(tmp_path: Path,
     cycles = [m["cycle"] for m in run.messages("/timing")]
     assert cycles == list(range(len(cycles))), "the kept part must be contiguous from cycle 0"
     t_file = run.times("/timing")[-1]
-    assert cycles[-1] <= k_last and t_file <= t_last
+    # the loop logs a cycle, then prints it: the kill may fall in between (seen under load)
+    assert cycles[-1] <= k_last + 1
+    if cycles[-1] <= k_last:
+        assert t_file <= t_last
     lost_ns = t_last - t_file
     assert lost_ns <= PARENT_BOUND_NS, (
         f"lost the last {lost_ns / 1e6:.1f} ms of the run (bound "
