@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 import uuid
+from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -22,11 +23,17 @@ from hil.runread import read_run
 
 def start_sim(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
     log = tmp_path / "run.mcap"
-    # The sim profile, with overrun trips out of reach: this test is about signals, and a
-    # loaded CI machine must not turn it into an overrun trip first.
+    # The sim profile, with overrun trips out of reach and a virtual drive whose watchdog
+    # waits 1 s, not 10 ms: this test is about signals, and a loaded CI machine must not
+    # turn it into an overrun trip or a stalled-host watchdog trip first.
+    rig = tmp_path / "paper-patient-watchdog.toml"
+    rig.write_text(resources.files("virtual_rig.profiles").joinpath("paper.toml").read_text()
+                   .replace("[nodes]\n", "[nodes]\nwatchdog_periods = 1000\n"))
     text = re.sub(r"(?m)^overrun_(streak|window_max) = .*$", "", profile_path("sim").read_text())
     text = text.replace("[supervisor]\n",
                         "[supervisor]\noverrun_streak = 100000\noverrun_window_max = 1000\n")
+    assert '[rig]\nprofile = "paper"\n' in text
+    text = text.replace('[rig]\nprofile = "paper"\n', f'[rig]\nprofile = "{rig}"\n')
     prof = tmp_path / "sim-signals.toml"
     prof.write_text(text)
     p = subprocess.Popen(
