@@ -836,7 +836,6 @@ class RunLog:
         # the scheduler times are watched from half the limit on, so that the verdict is
         # there when the lag reaches it
         if behind > 0.5 * limit and self._starved() and behind > limit:
-            self._lifting = False
             marks.clear()
             self._lift_writer(f"{behind * 1e3:.0f} ms behind", during_run=True)
 
