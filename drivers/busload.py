@@ -13,7 +13,7 @@ them once more, as a stricter reading of the formula does, gives 31.48 %.) DRIVE
 at 1 kHz would take the schedule to 40.0 % with no room left for e-stops or error
 retransmissions, which is why it runs at 100 Hz. E-stop frames (85 bits) are events and
 not part of the figure.
-``tests/test_drivers_busload.py`` recomputes these numbers from the DBC.
+``tests/drivers/test_drivers_busload.py`` recomputes these numbers from the DBC.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The DBC file is the source of truth; this module repeats the few numbers the hot path
 needs (identifiers, DLCs, E2E data IDs, value tables, field ranges) so that encoding a
-frame never touches cantools. ``tests/test_drivers_dbc.py`` checks every constant here
+frame never touches cantools. ``tests/drivers/test_drivers_dbc.py`` checks every constant here
 against the DBC, so the two cannot drift apart silently.
 """
 

@@ -35,4 +35,5 @@ def unavailable_reason() -> str | None:
 REASON = unavailable_reason()
 
 #: ``pytestmark`` for a module of SocketCAN tests.
-MARKS = [pytest.mark.socketcan, pytest.mark.skipif(REASON is not None, reason=REASON or "")]
+MARKS = [pytest.mark.socketcan, pytest.mark.realtime,
+         pytest.mark.skipif(REASON is not None, reason=REASON or "")]

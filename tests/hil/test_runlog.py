@@ -590,6 +590,7 @@ def test_writer_keeps_up_without_drops_at_loop_rates(tmp_path: Path) -> None:
     assert st.writer_cpu_us_per_message > 0 and st.shipper_cpu_us_per_record > 0
 
 
+@pytest.mark.slow
 def test_close_drains_a_large_backlog(tmp_path: Path) -> None:
     # A lockstep-like burst: far more records than the writer encodes in the time it
     # takes to put them; close() waits for all of them (it gives up only on no progress).
@@ -1058,6 +1059,7 @@ def test_a_writer_that_cannot_be_raised_is_said_and_the_run_goes_on(
     assert len(warned) == 1 and "CAP_SYS_NICE" in warned[0]
 
 
+@pytest.mark.slow
 def test_a_writer_that_keeps_up_is_never_judged_behind(tmp_path: Path) -> None:
     """A wrong reckoning of what the writer consumed would lift any writer once
     lift_after_s passed. Here the scheduler times always say "starved", so the lag

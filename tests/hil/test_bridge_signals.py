@@ -20,6 +20,8 @@ from drivers.protocol import CURRENT_CMD_ID
 from hil.config import profile_path
 from hil.runread import read_run
 
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+
 
 def start_sim(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
     log = tmp_path / "run.mcap"

@@ -70,6 +70,7 @@ records = st.builds(
 )
 
 
+@pytest.mark.slow
 @given(records, st.integers(0, 2**63 - 1))
 def test_any_record_encodes_to_strict_json(rec: Rec, t_ns: int) -> None:
     for form in (rec, tuple(rec), rec._asdict(),

@@ -33,6 +33,7 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     return json.loads(p.stdout), out
 
 
+@pytest.mark.slow
 def test_paper_json_has_every_scenario_controller_and_index(paper_run: tuple[dict, Path]) -> None:
     doc, _ = paper_run
     assert set(doc["results"]) == {"s1", "s2"}
@@ -47,6 +48,7 @@ def test_paper_json_has_every_scenario_controller_and_index(paper_run: tuple[dic
     assert doc["settings"]["dt_s"] == 1e-3
 
 
+@pytest.mark.slow
 def test_paper_numbers_equal_an_independent_run(paper_run: tuple[dict, Path]) -> None:
     doc, _ = paper_run
     r = simulate(make_controller("doshftsm", CartPoleParams.paper(), 1e-3), SCENARIO_1,
@@ -57,6 +59,7 @@ def test_paper_numbers_equal_an_independent_run(paper_run: tuple[dict, Path]) ->
     assert got["tv_u"] == pytest.approx(metrics.total_variation(r.u), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_paper_writes_every_figure_as_a_decodable_png(paper_run: tuple[dict, Path]) -> None:
     doc, out = paper_run
     expected = {f"{num}_{s}_{kind}.png" for s, kinds in FIGURES.items()
@@ -68,6 +71,7 @@ def test_paper_writes_every_figure_as_a_decodable_png(paper_run: tuple[dict, Pat
         assert np.std(img) > 0.01  # not a blank canvas
 
 
+@pytest.mark.slow
 def test_paper_text_table_lists_ours_beside_the_papers() -> None:
     p = run_hil("paper", "--no-figures", "--duration", "3", "--workers", "1")
     assert p.returncode == 0, p.stderr
@@ -76,6 +80,7 @@ def test_paper_text_table_lists_ours_beside_the_papers() -> None:
     assert "DOSHFTSM" in p.stdout and "LQR" in p.stdout
 
 
+@pytest.mark.slow
 def test_paper_sampled_mode_and_options_reach_the_simulation() -> None:
     p = run_hil("paper", "--json", "--no-figures", "--mode", "sampled", "--dt", "0.0005",
                 "--control-period", "0.002", "--duration", "2", "--workers", "1")
@@ -98,6 +103,7 @@ def test_paper_rejects_non_positive_numbers() -> None:
     assert "must be a finite number > 0" in p.stderr
 
 
+@pytest.mark.slow
 def test_bench_quick_json_reports_every_target() -> None:
     p = run_hil("bench", "--quick", "--json")
     assert p.returncode == 0, p.stderr

@@ -81,6 +81,7 @@ def test_same_code_same_result_as_the_offline_sampled_simulation() -> None:
     np.testing.assert_allclose(x3_hil, x3_off, rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_realistic_rig_stays_balanced_for_30_s() -> None:
     """rig-sim: quantised encoders, current loop with limits, friction, end stops; rates
     from the TDs; 5° start under the paper's scenario 1 disturbances."""

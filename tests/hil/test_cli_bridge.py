@@ -72,6 +72,7 @@ def profile(tmp_path: Path) -> Path:
     return p
 
 
+@pytest.mark.realtime
 def test_hil_check_passes_and_never_enables(rig: VirtualRig, channel: str, profile: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     # a bus monitor on the same bus (a candump): every frame the host sent
@@ -97,6 +98,7 @@ def test_hil_check_passes_and_never_enables(rig: VirtualRig, channel: str, profi
     assert rig.drive.state != DriveState.OPERATION_ENABLED
 
 
+@pytest.mark.realtime
 def test_hil_check_fails_clearly_without_a_rig(channel: str, profile: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     status = main(["check", "--profile", str(profile), "--interface", "virtual", "--channel",
@@ -106,6 +108,8 @@ def test_hil_check_fails_clearly_without_a_rig(channel: str, profile: Path,
     assert "FAILED, waiting for the encoder to answer every SYNC" in out
 
 
+@pytest.mark.slow
+@pytest.mark.realtime
 def test_hil_run_arms_on_the_operator_key_and_balances(
     rig: VirtualRig, channel: str, profile: Path, tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
@@ -139,6 +143,7 @@ def test_hil_run_arms_on_the_operator_key_and_balances(
     assert res.identical or (res.first_mismatch is not None and res.notes), res
 
 
+@pytest.mark.realtime
 def test_hil_run_without_the_key_never_arms(
     rig: VirtualRig, channel: str, profile: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
@@ -153,6 +158,7 @@ def test_hil_run_without_the_key_never_arms(
     assert "standard input is closed, no more keys (Ctrl-C stops safely)" in err
 
 
+@pytest.mark.realtime
 def test_hil_run_without_standard_input_says_so_and_runs(
     rig: VirtualRig, channel: str, profile: Path, monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],

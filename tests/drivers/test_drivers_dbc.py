@@ -225,7 +225,7 @@ def test_cantools_decode_command_reads_our_frames() -> None:
 
 
 def test_readme_message_table_matches_the_dbc() -> None:
-    readme = (Path(__file__).parents[1] / "drivers" / "README.md").read_text()
+    readme = (Path(__file__).parents[2] / "drivers" / "README.md").read_text()
     rows = re.findall(
         r"^\| ([A-Z_]+) \| 0x([0-9A-F]{3}) \| (\d) \| ([A-Z_]+) \| ([^|]+) \|", readme, re.M
     )

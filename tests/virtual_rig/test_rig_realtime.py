@@ -16,6 +16,8 @@ from drivers.protocol import DriveFault, DriveState, EstopReason
 from virtual_rig.probe import HostProbe
 from virtual_rig.rig import VirtualRig
 
+pytestmark = [pytest.mark.realtime]
+
 WAIT = 5.0  # s: an upper bound, never a timing assertion
 
 

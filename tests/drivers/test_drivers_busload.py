@@ -141,6 +141,6 @@ def test_documented_figures_match_bus_load(where: str) -> None:
 
 
 def test_readme_states_the_same_figure() -> None:
-    readme = (Path(__file__).parents[1] / "drivers" / "README.md").read_text()
+    readme = (Path(__file__).parents[2] / "drivers" / "README.md").read_text()
     load = bus_load(RATE_HZ, BITRATE, schedule_from_dbc())
     assert f"**{percent(load)} %**" in readme

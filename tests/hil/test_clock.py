@@ -121,6 +121,7 @@ def test_spin_of_a_whole_period_never_sleeps() -> None:
     assert tick.deadline == pytest.approx(t0 + 4e-3)
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("spin", [4e-4, 1e-3])
 def test_the_wait_does_not_starve_another_thread(spin: float) -> None:
     # A thread of the loop's process (an in-process rig on its own thread) that wakes up

@@ -182,6 +182,7 @@ def _assert_matches_log(summary: dict[str, Any], data: RunData) -> None:
 # --- one run --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_report_writes_every_figure_and_a_summary_that_matches_the_log(
         runs: dict[str, Path], tmp_path: Path) -> None:
     status, out, err = _report([runs["doshftsm"]], tmp_path / "rep")
@@ -214,12 +215,14 @@ def test_report_writes_every_figure_and_a_summary_that_matches_the_log(
     assert f"{m['ise_theta']:.6g}" in out
 
 
+@pytest.mark.slow
 def test_json_flag_prints_the_summary(runs: dict[str, Path], tmp_path: Path) -> None:
     status, out, _ = _report([runs["doshftsm"]], tmp_path / "rep", as_json=True)
     assert status == 0
     assert json.loads(out) == json.loads((tmp_path / "rep" / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_estop_trip_and_frames_are_reported(runs: dict[str, Path], tmp_path: Path) -> None:
     status, out, err = _report([runs["trip"]], tmp_path / "rep")
     assert status == 0, err
@@ -243,6 +246,7 @@ def test_estop_trip_and_frames_are_reported(runs: dict[str, Path], tmp_path: Pat
     assert "CART_LIMIT" in out and "ESTOP_HOST" in out
 
 
+@pytest.mark.slow
 def test_a_button_estop_and_an_operator_reset_are_reported(tmp_path: Path) -> None:
     log = tmp_path / "button.mcap"
     cfg = load_config("sim", {"run": {"clock": "lockstep", "duration": 2.0},
@@ -348,6 +352,8 @@ def _kill_mid_run(tmp_path: Path) -> Path:
     return log
 
 
+@pytest.mark.slow
+@pytest.mark.realtime
 def test_a_sigkilled_run_is_reported_as_truncated(tmp_path: Path) -> None:
     log = _kill_mid_run(tmp_path)
     data = read_run(log)
@@ -370,6 +376,7 @@ def test_a_sigkilled_run_is_reported_as_truncated(tmp_path: Path) -> None:
     assert status == 0 and json.loads(out)["truncated"] is True
 
 
+@pytest.mark.slow
 def test_a_copy_cut_in_its_data_is_reported_up_to_its_last_chunk(
         runs: dict[str, Path], tmp_path: Path) -> None:
     whole = runs["doshftsm"].read_bytes()
@@ -389,6 +396,7 @@ def test_a_copy_cut_in_its_data_is_reported_up_to_its_last_chunk(
         _assert_png(tmp_path / "rep" / name)
 
 
+@pytest.mark.slow
 def test_a_copy_cut_before_any_data_is_a_clear_error(runs: dict[str, Path],
                                                        tmp_path: Path) -> None:
     cut = tmp_path / "stub.mcap"
@@ -414,6 +422,7 @@ def _mcap_without_our_channels(path: Path) -> None:
         w.finish()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["png", "random", "empty", "mcap-magic-then-junk",
                                   "foreign-mcap", "missing", "directory"])
 def test_foreign_files_are_a_clear_error_with_status_2(runs: dict[str, Path], tmp_path: Path,
@@ -451,6 +460,7 @@ def test_foreign_files_are_a_clear_error_with_status_2(runs: dict[str, Path], tm
             load(p)
 
 
+@pytest.mark.slow
 def test_one_or_two_files_only(runs: dict[str, Path], tmp_path: Path) -> None:
     status, _, err = _report([], tmp_path / "o")
     assert status == 2 and "one run log, or two" in err
@@ -458,6 +468,7 @@ def test_one_or_two_files_only(runs: dict[str, Path], tmp_path: Path) -> None:
     assert status == 2 and "got 3" in err
 
 
+@pytest.mark.slow
 def test_a_bad_second_file_fails_the_comparison(runs: dict[str, Path], tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not mcap at all")
@@ -468,6 +479,7 @@ def test_a_bad_second_file_fails_the_comparison(runs: dict[str, Path], tmp_path:
 # --- limits from the attached config, and a run that never ran -----------------------
 
 
+@pytest.mark.slow
 def test_limits_come_from_the_effective_config_then_the_toml(runs: dict[str, Path]) -> None:
     data = read_run(runs["trip"])
     assert Run(data).limits()[0]["cart_soft_limit"] == 0.3
@@ -496,6 +508,7 @@ def test_limits_come_from_the_effective_config_then_the_toml(runs: dict[str, Pat
     assert any("no config attached" in n for n in s["notes"])
 
 
+@pytest.mark.slow
 def test_a_run_that_never_ran_still_gets_its_figures(runs: dict[str, Path],
                                                       tmp_path: Path) -> None:
     data = read_run(runs["doshftsm"])
@@ -516,6 +529,7 @@ def test_a_run_that_never_ran_still_gets_its_figures(runs: dict[str, Path],
 # --- comparison -----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_comparison_overlays_and_deltas_equal_b_minus_a(runs: dict[str, Path],
                                                         tmp_path: Path) -> None:
     a, b = runs["doshftsm"], runs["hsm"]
@@ -550,6 +564,7 @@ def test_comparison_overlays_and_deltas_equal_b_minus_a(runs: dict[str, Path],
     assert "B − A" in table and f"{c['delta']['ise_theta']:.6g}" in table
 
 
+@pytest.mark.slow
 def test_a_comparison_says_when_the_running_windows_differ(runs: dict[str, Path]) -> None:
     from hil.report import compare
 
@@ -560,6 +575,7 @@ def test_a_comparison_says_when_the_running_windows_differ(runs: dict[str, Path]
     assert not any("RUNNING windows" in n for n in same["notes"]), same["notes"]
 
 
+@pytest.mark.slow
 def test_python_m_hil_report_runs(runs: dict[str, Path], tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "hil.report", str(runs["trip"]), "--out",
                            str(tmp_path / "rep"), "--json"], capture_output=True, text=True,
@@ -571,6 +587,7 @@ def test_python_m_hil_report_runs(runs: dict[str, Path], tmp_path: Path) -> None
     assert proc.returncode == 2 and "no such file" in proc.stderr
 
 
+@pytest.mark.slow
 def test_a_link_error_trip_is_named_and_its_problems_counted_once(tmp_path: Path) -> None:
     from hil.report import format_summary
 

@@ -136,6 +136,7 @@ def _start_child(*args: str) -> subprocess.Popen[str]:
     return child
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_the_process_cleanly(tmp_path: Path, signum: int) -> None:
     log = tmp_path / "truth.mcap"
@@ -152,6 +153,7 @@ def test_a_signal_stops_the_process_cleanly(tmp_path: Path, signum: int) -> None
     assert topics == {}  # nobody sent SYNC
 
 
+@pytest.mark.realtime
 def test_duration_ends_a_real_time_run(tmp_path: Path) -> None:
     child = _start_child("--interface", "virtual", "--channel", "alone2", "--duration", "0.2")
     _, err = child.communicate(timeout=WAIT)

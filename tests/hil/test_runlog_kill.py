@@ -37,6 +37,8 @@ from mcap.reader import NonSeekingReader
 
 from hil.runread import has_valid_footer, read_run
 
+pytestmark = [pytest.mark.realtime]
+
 FLUSH_S = 0.05
 POLL_S = 0.01
 #: The issue's contract: a SIGKILLed run loses at most the last 100 ms. By design it

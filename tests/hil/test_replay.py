@@ -43,6 +43,7 @@ def test_a_lockstep_run_replays_bit_identically(tmp_path: Path, profile: str,
     assert "bit-identical" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fraction", [0.4, 0.7])
 def test_a_run_cut_short_replays_bit_identically_up_to_its_last_cycle(
         tmp_path: Path, fraction: float) -> None:
@@ -59,6 +60,7 @@ def test_a_run_cut_short_replays_bit_identically_up_to_its_last_cycle(
     assert main(["replay", str(cut)]) == 0
 
 
+@pytest.mark.slow
 def test_a_run_with_faults_and_a_trip_replays_bit_identically(tmp_path: Path) -> None:
     faults = tmp_path / "f.toml"
     # random drops and corrupted status frames once it runs (CHECKING would, rightly,
@@ -78,6 +80,8 @@ def test_a_run_with_faults_and_a_trip_replays_bit_identically(tmp_path: Path) ->
     assert res.identical, res
 
 
+@pytest.mark.slow
+@pytest.mark.realtime
 def test_a_real_time_run_replays_and_reports(tmp_path: Path) -> None:
     log = record(tmp_path, "sim", "realtime", 1.5)
     res = replay(log)
@@ -117,6 +121,7 @@ def test_a_replay_notices_a_different_controller(tmp_path: Path) -> None:
     assert res.max_current_dev_mA > 0
 
 
+@pytest.mark.slow
 def test_a_replay_compares_the_e_stops_too(tmp_path: Path) -> None:
     """A run that tripped on the cart's soft limit, replayed with a wider limit: the
     commands match until the recorded trip, where the recorded ESTOP_HOST has no twin."""
@@ -152,6 +157,7 @@ def test_a_missing_file_is_one_clear_line(tmp_path: Path,
     assert "Is a directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_replay_compares_the_supervisor_states_and_says_where_forces_differ(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A longer pre-flight check in the replay: the commands stay zero and disabled, the

@@ -4,7 +4,7 @@ These need a kernel with SocketCAN and a ``vcan0`` interface. This machine has n
 run them inside the vcan VM::
 
     /work/shared/tools/vcan-vm/run-in-vcan-vm -- \\
-        .venv/bin/python -m pytest -q -m socketcan tests/test_rig_socketcan.py
+        .venv/bin/python -m pytest -q -m socketcan tests/virtual_rig/test_rig_socketcan.py
 
 Elsewhere they skip, saying so. Marker: ``socketcan``. Everything runs in lockstep
 (the host's SYNC is the clock), except one real-time smoke test that checks only that

@@ -11,12 +11,14 @@ from pathlib import Path
 from typing import Any
 
 import can
+import pytest
 
 from hil import app
 from hil.config import load_config
 from hil.runread import read_run
 
 
+@pytest.mark.slow
 def test_the_loop_ships_its_log_and_no_logging_thread_runs(tmp_path: Path) -> None:
     cfg = load_config("sim", {
         "run": {"clock": "lockstep", "duration": 0.0},
