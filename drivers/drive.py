@@ -1,17 +1,40 @@
 """The drive adapter contract: one small abstract class, one subclass per drive protocol.
 
-Shaped like python-can's ``BusABC``: the public methods live in :class:`DriveAdapter`
-and hold the shared behaviour (command state, current limiting, non-finite guarding,
-status freshness); a protocol implements two hooks, :meth:`DriveAdapter._write` (put one
-command on the bus) and :meth:`DriveAdapter._parse` (turn one received frame into drive
-feedback, or None). The rig protocol is :class:`drivers.rig_drive.RigDriveAdapter`; a
-CiA 402 (CANopen) drive would map the same :class:`DriveCommand` onto a controlword and a
-target-current PDO and its statusword back onto :class:`DriveState`.
+A drive adapter is the host's side of one rig protocol, shaped like a ros2_control
+*system* hardware component: it has a **lifecycle** (:class:`Lifecycle`: ``configure``
+brings the drive to a known state, ``activate`` makes it take part in the control
+cycle, ``deactivate`` ends that with the safe command) and, while active, the
+three-phase cycle's hardware side:
+
+* ``sync(k)`` starts cycle k (the host is the protocol's SYNC producer);
+* ``on_frame(msg)`` is offered **every** received frame; the adapter takes what belongs
+  to its protocol: the drive's status, this cycle's sensor :class:`Sample` (the answer to
+  the SYNC), an e-stop frame of another node; it counts what is bad and ignores the rest;
+* ``write(request, current_A)`` executes the supervisor's decision: it owns the enable
+  and disable edges, the fault-reset pulse, the e-stop frame and the quantisation of the
+  current (what was really sent is in the :class:`CommandResult`).
+
+So the bridge's loop knows no frame identifier, no layout and no status bit of any
+protocol. Shaped like python-can's ``BusABC``: the public methods live in
+:class:`DriveAdapter` and hold the shared behaviour (lifecycle, command state, current
+limiting, non-finite guarding, status freshness, the cycle's sample); a protocol
+implements four hooks: :meth:`DriveAdapter._sync` (send SYNC), :meth:`DriveAdapter._parse`
+(judge one received frame and report what it says: a status report through
+:meth:`DriveAdapter._report_status`, this cycle's :class:`Sample` and another node's
+e-stop into :attr:`DriveAdapter.sample` and :attr:`DriveAdapter.estop_frame`, as a
+ros2_control ``read()`` fills its state interfaces), :meth:`DriveAdapter._write` (put one
+command on the bus) and :meth:`DriveAdapter._estop` (put the host's e-stop on the bus),
+and may override
+:meth:`DriveAdapter._configure` and :meth:`DriveAdapter._activate` (a CANopen drive's
+NMT and SDO set-up). The rig protocol is :class:`drivers.rig_drive.RigDriveAdapter`;
+protocols are picked by configuration name in :mod:`drivers.adapters`.
 
 No method here raises for a value or a frame: out-of-range currents are clamped and
 flagged, bad frames are counted in :attr:`DriveAdapter.health`, bus send failures are
 counted and reported as ``False``. Sending the zero-current disabled command
-(:meth:`DriveAdapter.disable`) is possible in every state.
+(:meth:`DriveAdapter.disable`, :meth:`DriveAdapter.deactivate`) is possible in every
+state. Only a lifecycle call out of order raises (:class:`LifecycleError`): that is a
+programming error, not something the bus can cause.
 """
 
 from __future__ import annotations
@@ -20,13 +43,27 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import NamedTuple
+from enum import Enum
+from typing import ClassVar, NamedTuple, Protocol
 
 import can
 
 from drivers.calibration import amps_to_mA, mA_to_amps
 from drivers.e2e import LinkHealth
 from drivers.protocol import DriveFault, DriveState
+
+
+class Lifecycle(Enum):
+    """A drive adapter's lifecycle state (ros2_control's, without its error states)."""
+
+    UNCONFIGURED = "UNCONFIGURED"
+    INACTIVE = "INACTIVE"
+    ACTIVE = "ACTIVE"
+    FINALIZED = "FINALIZED"
+
+
+class LifecycleError(RuntimeError):
+    """A lifecycle call out of order (e.g. ``write`` before ``activate``)."""
 
 
 class DriveCommand(NamedTuple):
@@ -57,8 +94,37 @@ class DriveFeedback(NamedTuple):
     current_mA: int
 
 
+class Sample(Protocol):
+    """This cycle's sensor sample as the protocol decoded it (raw counts): any object with
+    these attributes (the rig protocol's is its decoded ENCODER frame, so that the hot path
+    builds nothing twice).
+
+    Attributes:
+        angle_counts: pendulum angle encoder counts.
+        cart_counts: cart position encoder counts.
+        status: the protocol's sensor status bits (0 = clean).
+        counter: the frame's E2E alive counter.
+        cycle: the SYNC cycle it answers (as the protocol wraps it).
+    """
+
+    @property
+    def angle_counts(self) -> int: ...
+
+    @property
+    def cart_counts(self) -> int: ...
+
+    @property
+    def status(self) -> int: ...
+
+    @property
+    def counter(self) -> int: ...
+
+    @property
+    def cycle(self) -> int: ...
+
+
 class CommandResult(NamedTuple):
-    """Outcome of :meth:`DriveAdapter.command_current`.
+    """Outcome of :meth:`DriveAdapter.command_current` and :meth:`DriveAdapter.write`.
 
     Attributes:
         sent: the frame was handed to the bus.
@@ -70,6 +136,30 @@ class CommandResult(NamedTuple):
     sent: bool
     clamped: bool
     current_mA: int
+
+    @property
+    def current_A(self) -> float:
+        """What was actually commanded, A (the wire's whole mA)."""
+        return self.current_mA / 1000.0
+
+
+class DriveRequest(Protocol):
+    """What :meth:`DriveAdapter.write` executes (``hil.supervisor.Decision`` has it)."""
+
+    @property
+    def enable(self) -> bool:
+        """The drive is to be enabled (operation enabled)."""
+        ...
+
+    @property
+    def fault_reset(self) -> bool:
+        """Pulse the drive's fault reset this cycle."""
+        ...
+
+    @property
+    def estop(self) -> int | None:
+        """Send the host's e-stop with this reason value this cycle, or None."""
+        ...
 
 
 _FAULT_STATES = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
@@ -108,11 +198,34 @@ class DriveStatus(NamedTuple):
         return self.state in _FAULT_STATES or self.faults != _NO_FAULTS
 
 
-class DriveAdapter(ABC):
-    """A current-controlled drive behind some CAN protocol.
+#: How often :meth:`DriveAdapter.deactivate` tries to send the safe command.
+DEACTIVATE_TRIES = 3
 
-    Subclasses implement :meth:`_write` and :meth:`_parse`; everything else is shared.
+
+class DriveAdapter(ABC):
+    """A current-controlled drive (and the sensors its protocol carries) behind some CAN
+    protocol.
+
+    Subclasses implement :meth:`_sync`, :meth:`_parse`, :meth:`_write` and
+    :meth:`_estop`; everything else is shared.
+
+    Attributes:
+        max_current_A: the largest current limit the protocol can carry, A (the
+            composition root limits the configured one to it).
+        lifecycle: the lifecycle state.
+        sample: this cycle's sensor sample, None until it arrived (reset by ``sync``).
+        sample_valid: the sample's status flags no invalid reading, so its values may be
+            used. A sample that is not valid arrived intact, but its sensor says it is no
+            reading (an angle or cart error, an unreferenced cart, a stale sample).
+        estop_frame: the reason value of an e-stop frame another node sent this cycle,
+            or None (reset by ``sync``).
+        sync_cycle: the cycle number the last SYNC carried, as the protocol wraps it (the
+            hook sets it).
+        reported_enabled: the last status report says operation enabled (fresh or not).
+        reported_fault: the last status report says fault (a fault state or fault bits).
     """
+
+    max_current_A: ClassVar[float] = math.inf
 
     def __init__(
         self,
@@ -141,6 +254,13 @@ class DriveAdapter(ABC):
         self.current_limit_A = current_limit_A
         self.stale_after_s = stale_after_s
         self.health = health if health is not None else LinkHealth(names=())
+        self.lifecycle = Lifecycle.UNCONFIGURED
+        self.sample: Sample | None = None
+        self.sample_valid = False
+        self.sync_cycle = 0
+        self.estop_frame: int | None = None
+        self.reported_enabled = False
+        self.reported_fault = False
         self._clock = clock
         self._limit_mA, _ = amps_to_mA(current_limit_A)
         self._enable = False
@@ -157,6 +277,15 @@ class DriveAdapter(ABC):
     # -- protocol hooks -------------------------------------------------------------
 
     @abstractmethod
+    def _sync(self, k: int) -> bool:
+        """Put SYNC for cycle ``k`` on the bus (the protocol wraps k as it must).
+
+        Returns:
+            True if the frame was handed to the bus. Must not raise on a bus error:
+            count it in ``self.health.tx_failed`` and return False.
+        """
+
+    @abstractmethod
     def _write(self, command: DriveCommand) -> bool:
         """Put one command on the bus.
 
@@ -169,23 +298,160 @@ class DriveAdapter(ABC):
         """
 
     @abstractmethod
-    def _parse(self, msg: can.Message) -> DriveFeedback | None:
-        """Turn one received frame into feedback.
+    def _estop(self, reason: int) -> bool:
+        """Put the host's e-stop frame with ``reason`` on the bus.
+
+        Returns:
+            True if the frame was handed to the bus. Must not raise on a bus error:
+            count it in ``self.health.tx_failed`` and return False.
+        """
+
+    @abstractmethod
+    def _parse(self, msg: can.Message) -> bool:
+        """Judge one received frame and report what it says.
+
+        A valid status report of this drive goes to :meth:`_report_status`; the sensor
+        reading that answers the current cycle's SYNC goes to :attr:`sample` (with
+        :attr:`sample_valid`; an answer to an older SYNC is late and is dropped); a valid
+        e-stop frame of another node sets :attr:`estop_frame`.
 
         Args:
             msg: any received frame.
 
         Returns:
-            The feedback if ``msg`` is a valid status report of this drive, else None
-            (frames for others are ignored; bad ones counted in ``self.health``). Must
-            never raise.
+            True if the frame was taken (valid, and the host's to take). Frames for
+            others are ignored, bad ones counted in ``self.health``. Must never raise.
         """
+
+    def _report_status(self, feedback: DriveFeedback) -> None:
+        """A protocol hook's valid status report: the latest, received now."""
+        self._latest = (feedback, self._clock(), self._latest[2] + 1)
+        self.reported_enabled = feedback.state == DriveState.OPERATION_ENABLED
+        self.reported_fault = feedback.state in _FAULT_STATES or feedback.faults != _NO_FAULTS
+
+    def _configure(self) -> None:
+        """Bring the drive to a known state (default: nothing to do)."""
+        return None
+
+    def _activate(self) -> None:
+        """Start the drive's part in the cycle (default: nothing to do)."""
+        return None
+
+    # -- lifecycle ------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """UNCONFIGURED or INACTIVE → INACTIVE: bring the drive to a known state.
+
+        Forgets any earlier status report and cycle data, then runs the protocol's set-up.
+
+        Raises:
+            LifecycleError: if the adapter is ACTIVE or FINALIZED.
+        """
+        if self.lifecycle not in (Lifecycle.UNCONFIGURED, Lifecycle.INACTIVE):
+            raise LifecycleError(f"{type(self).__name__}.configure() while"
+                                 f" {self.lifecycle.value}: deactivate() first")
+        self.sample = None
+        self.sample_valid = False
+        self.estop_frame = None
+        self._configure()
+        self.lifecycle = Lifecycle.INACTIVE
+
+    def activate(self) -> None:
+        """INACTIVE → ACTIVE: from now on :meth:`sync` and :meth:`write` run every cycle.
+
+        The drive stays disabled until a :meth:`write` enables it.
+
+        Raises:
+            LifecycleError: if the adapter is not INACTIVE (configure() first).
+        """
+        if self.lifecycle is not Lifecycle.INACTIVE:
+            raise LifecycleError(f"{type(self).__name__}.activate() while"
+                                 f" {self.lifecycle.value}: configure() first")
+        self._activate()
+        self.lifecycle = Lifecycle.ACTIVE
+
+    def deactivate(self, estop: int | None = None) -> bool:
+        """→ INACTIVE: the safe command (zero current, disabled), in any state.
+
+        Args:
+            estop: first send the host's e-stop with this reason value, or None.
+
+        Returns:
+            True if the safe command was handed to the bus (tried
+            :data:`DEACTIVATE_TRIES` times). Never raises for a bus error.
+        """
+        if estop is not None:
+            self._estop(estop)
+        sent = False
+        for _ in range(DEACTIVATE_TRIES):
+            sent = self.disable()
+            if sent:
+                break
+        if self.lifecycle is not Lifecycle.FINALIZED:
+            self.lifecycle = Lifecycle.INACTIVE
+        return sent
+
+    def _require_active(self, what: str) -> None:
+        if self.lifecycle is not Lifecycle.ACTIVE:
+            raise LifecycleError(f"{type(self).__name__}.{what}() while"
+                                 f" {self.lifecycle.value}: activate() first")
+
+    # -- the cycle ------------------------------------------------------------------
+
+    def sync(self, k: int) -> bool:
+        """Start cycle ``k``: forget the last cycle's sample and e-stop, send SYNC.
+
+        Returns:
+            True if the SYNC was handed to the bus.
+
+        Raises:
+            LifecycleError: if the adapter is not ACTIVE.
+        """
+        if self.lifecycle is not Lifecycle.ACTIVE:
+            self._require_active("sync")
+        self.sample = None
+        self.estop_frame = None
+        return self._sync(k)
+
+    def write(self, request: DriveRequest, current_A: float) -> CommandResult:
+        """Execute one cycle's decision: the one command frame of the cycle.
+
+        In this order: an e-stop (the e-stop frame, then the disabled command); a fault
+        reset pulse; an enable or disable edge (the command that changes the drive's
+        mode, at zero current); otherwise the current, limited and quantised.
+
+        Args:
+            request: the decision (``enable``, ``fault_reset``, ``estop``).
+            current_A: the current to command when nothing else is to be done, A.
+
+        Returns:
+            What was sent; ``current_A`` of the result is what the drive was told.
+
+        Raises:
+            LifecycleError: if the adapter is not ACTIVE.
+        """
+        if self.lifecycle is not Lifecycle.ACTIVE:
+            self._require_active("write")
+        estop = request.estop
+        if estop is not None:
+            self._estop(int(estop))
+            return CommandResult(self.disable(), False, 0)
+        if request.fault_reset:
+            return CommandResult(self.fault_reset(), False, 0)
+        if request.enable != self._enable:
+            return CommandResult(self.enable() if request.enable else self.disable(), False, 0)
+        return self.command_current(current_A)
 
     # -- commands -------------------------------------------------------------------
 
     def _send(self, command: DriveCommand) -> bool:
         self._last_command = command
         return self._write(command)
+
+    @property
+    def enabled(self) -> bool:
+        """The drive was last told to be operation enabled (the one place this is kept)."""
+        return self._enable
 
     def enable(self) -> bool:
         """Request operation enabled, with zero current until :meth:`command_current`.
@@ -266,18 +532,24 @@ class DriveAdapter(ABC):
     def on_frame(self, msg: can.Message) -> bool:
         """Offer a received frame; any frame may be offered, others are ignored.
 
+        A valid status report becomes the latest :meth:`status`; this cycle's sensor
+        reading becomes :attr:`sample`; another node's e-stop sets :attr:`estop_frame`.
+
         Args:
             msg: a frame as received from the bus.
 
         Returns:
-            True if it was a valid status report of this drive and is now the latest.
-            Never raises; bad frames are counted in :attr:`health`.
+            True if the frame was taken (a valid frame of this protocol for the host);
+            :attr:`sample` is not None once this cycle's reading is in. Never raises;
+            bad frames are counted in :attr:`health`.
         """
-        feedback = self._parse(msg)
-        if feedback is None:
-            return False
-        self._latest = (feedback, self._clock(), self._latest[2] + 1)
-        return True
+        return self._parse(msg)
+
+    def fresh(self) -> bool:
+        """A status report arrived and is within ``stale_after_s`` by the adapter's clock
+        (what :meth:`status` says as ``fresh and reports > 0``, without building it)."""
+        _, received_at, reports = self._latest
+        return reports > 0 and self._clock() - received_at <= self.stale_after_s
 
     def status(self) -> DriveStatus:
         """Return the latest report with its age by the adapter's clock."""

@@ -96,6 +96,16 @@ class EncoderStatus(IntFlag):
     STALE_SAMPLE = 1 << 3
 
 
+def encoder_status_names(bits: int) -> str:
+    """The :class:`EncoderStatus` bits set in ``bits`` by name (``ANGLE_ERROR|STALE_SAMPLE``),
+    unknown ones in hex; for messages that say what a sensor reported."""
+    names = [f.name for f in EncoderStatus if bits & f and f.name]
+    rest = bits & ~sum(int(f) for f in EncoderStatus)
+    if rest:
+        names.append(f"{rest:#x}")
+    return "|".join(str(n) for n in names)
+
+
 class EstopSource(IntEnum):
     """``ESTOP_*.SOURCE`` value table."""
 

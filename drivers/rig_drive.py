@@ -1,35 +1,53 @@
-"""The rig's own drive protocol (CURRENT_CMD / DRIVE_STATUS of ``pendulum_rig.dbc``)."""
+"""The rig's own protocol (``pendulum_rig.dbc``), host side: SYNC out, ENCODER and
+DRIVE_STATUS in, CURRENT_CMD and ESTOP_HOST out, ESTOP_BUTTON and ESTOP_DRIVE in."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import ClassVar
 
 import can
 
-from drivers.codec import DriveStatusFrame, encode_current_cmd
+from drivers.codec import DriveStatusFrame, EncoderFrame, EstopFrame, encode_current_cmd
 from drivers.drive import DriveAdapter, DriveCommand, DriveFeedback
 from drivers.e2e import AliveCounter, LinkHealth
-from drivers.frames import FrameReceiver, make_message
+from drivers.frames import FrameReceiver, FrameTransmitter, make_message
 from drivers.protocol import (
     CURRENT_CMD_ID,
     CURRENT_MA_MAX,
+    DRIVE_STATUS_ID,
+    ESTOP_HOST_ID,
     MESSAGES_BY_NAME,
     DriveFault,
     DriveState,
+    EncoderStatus,
 )
 
 #: Largest current the CURRENT_CMD field carries, in A.
 PROTOCOL_CURRENT_LIMIT_A = CURRENT_MA_MAX / 1000.0
 _STATUS_PERIOD_S = MESSAGES_BY_NAME["DRIVE_STATUS"].cycle_time_s or 0.01
 
+#: Encoder status bits that make a sample unusable (its value is not a valid reading).
+INVALID_SAMPLE = int(EncoderStatus.ANGLE_ERROR | EncoderStatus.CART_ERROR
+                     | EncoderStatus.CART_NOT_REFERENCED | EncoderStatus.STALE_SAMPLE)
+
+#: What the host listens to besides DRIVE_STATUS (which has a receiver of its own).
+HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
+
 
 class RigDriveAdapter(DriveAdapter):
     """Drive adapter for the rig protocol over any python-can bus.
 
-    Sends CURRENT_CMD with its own alive counter and E2E CRC; judges DRIVE_STATUS frames
-    offered to :meth:`on_frame` (CRC, counter, DLC, state value) and keeps the latest.
+    Sends SYNC (its cycle counter is k mod 256), CURRENT_CMD with its own alive counter
+    and E2E CRC, and ESTOP_HOST; judges every frame offered to :meth:`on_frame` (CRC,
+    counter, DLC, field values): DRIVE_STATUS becomes the latest status, the ENCODER frame
+    that answers this cycle's SYNC the cycle's :attr:`sample` (an answer to an older SYNC
+    is late and dropped; one whose status flags :data:`INVALID_SAMPLE` bits is a sample
+    that is not valid), ESTOP_BUTTON and ESTOP_DRIVE set :attr:`estop_frame`.
     """
+
+    max_current_A: ClassVar[float] = PROTOCOL_CURRENT_LIMIT_A
 
     def __init__(
         self,
@@ -45,15 +63,16 @@ class RigDriveAdapter(DriveAdapter):
         """Attach to a bus.
 
         Args:
-            bus: the bus to send commands on (not owned: the caller shuts it down).
+            bus: the bus to send on (not owned: the caller shuts it down).
             current_limit_A: symmetric command limit in A, finite, 0 < limit <= 32.767.
             stale_after_s: status older than this (s) is not fresh; default 3.5 status
                 periods, so one lost DRIVE_STATUS does not count as stale.
             clock: monotonic time source in s.
-            health: link counts to share (default: a new one with a DRIVE_STATUS entry).
+            health: link counts to share (default: a new one for every rig message).
             max_delta: largest DRIVE_STATUS alive-counter step accepted (default 2: a
                 lost report is counted and the next one accepted, so one loss leaves a
-                20 ms gap, well inside ``stale_after_s``, not 30 ms).
+                20 ms gap, well inside ``stale_after_s``, not 30 ms). ENCODER accepts
+                steps of 1 only: every cycle has its own answer.
             send_timeout_s: passed to ``bus.send``; None uses the backend's default.
 
         Raises:
@@ -68,12 +87,31 @@ class RigDriveAdapter(DriveAdapter):
             current_limit_A=current_limit_A,
             stale_after_s=stale_after_s,
             clock=clock,
-            health=health if health is not None else LinkHealth(["DRIVE_STATUS"]),
+            health=health if health is not None else LinkHealth(),
         )
         self._bus = bus
         self._send_timeout_s = send_timeout_s
         self._tx_counter = AliveCounter()
-        self._rx = FrameReceiver(["DRIVE_STATUS"], health=self.health, max_delta=max_delta)
+        self._tx = FrameTransmitter()
+        self._rx_status = FrameReceiver(["DRIVE_STATUS"], health=self.health,
+                                        max_delta=max_delta)
+        self._rx = FrameReceiver(HOST_RX, health=self.health)
+        self._cycle = -1  # the SYNC cycle the current sample must answer (none yet)
+
+    def _put(self, msg: can.Message) -> bool:
+        try:
+            self._bus.send(msg, timeout=self._send_timeout_s)
+        except can.CanError:
+            self.health.tx_failed += 1
+            return False
+        return True
+
+    def _sync(self, k: int) -> bool:
+        self._cycle = self.sync_cycle = cyc = k & 0xFF
+        return self._put(self._tx.sync(cyc))
+
+    def _estop(self, reason: int) -> bool:
+        return self._put(self._tx.estop(ESTOP_HOST_ID, reason)[0])
 
     def _write(self, command: DriveCommand) -> bool:
         # The counter advances even if the send fails: the drive then sees a gap, which
@@ -85,16 +123,27 @@ class RigDriveAdapter(DriveAdapter):
             command.fault_reset,
             command.current_mA,
         )
-        try:
-            self._bus.send(make_message(CURRENT_CMD_ID, payload), timeout=self._send_timeout_s)
-        except can.CanError:
-            self.health.tx_failed += 1
-            return False
-        return True
+        return self._put(make_message(CURRENT_CMD_ID, payload))
 
-    def _parse(self, msg: can.Message) -> DriveFeedback | None:
+    def _parse(self, msg: can.Message) -> bool:
+        if msg.arbitration_id == DRIVE_STATUS_ID:
+            status = self._rx_status.receive(msg)
+            if not isinstance(status, DriveStatusFrame):
+                return False
+            # The receiver has already refused states outside the table.
+            self._report_status(DriveFeedback(DriveState(status.state),
+                                              DriveFault(status.faults), status.current_mA))
+            return True
         frame = self._rx.receive(msg)
-        if not isinstance(frame, DriveStatusFrame):
-            return None
-        # The receiver has already refused states outside the table.
-        return DriveFeedback(DriveState(frame.state), DriveFault(frame.faults), frame.current_mA)
+        if frame is None:
+            return False
+        if type(frame) is EncoderFrame:
+            if frame.cycle == self._cycle:
+                self.sample = frame
+                self.sample_valid = not frame.status & INVALID_SAMPLE
+            # else: an answer to an older SYNC is late (what follows a cycle's answer is
+            # read in the next cycle, at most a period later): dropped
+            return True
+        assert isinstance(frame, EstopFrame), frame
+        self.estop_frame = frame.reason
+        return True

@@ -23,15 +23,15 @@ import can
 from controller.model import CartPoleParams
 from controller.observer import TanhGains
 from controller.registry import make_controller
-from drivers.e2e import LinkHealth
+from drivers.adapters import create_drive, drive_protocol
+from drivers.drive import DriveAdapter
 from drivers.protocol import BITRATE, dbc_path
-from drivers.rig_drive import PROTOCOL_CURRENT_LIMIT_A, RigDriveAdapter
-from hil.clock import Clock, LockstepClock, RealTimeClock
+from hil.clock import Clock, make_clock
 from hil.config import Config
 from hil.limits import CommandLimiter
 from hil.loop import Bridge, BusLike, LoopStats, Peer, Recorder, TruthSource, TxTap
 from hil.rtknobs import KnobReport, apply_knobs
-from hil.supervisor import Event, Supervisor
+from hil.supervisor import Event, Supervisor, default_monitors
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults import load_schedule
 from virtual_rig.rig import VirtualRig
@@ -121,8 +121,10 @@ def _truth_source(rig: VirtualRig) -> Callable[[], tuple[tuple[float, ...], tupl
 
 def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None = None,
                 peer: Peer | None = None, truth: TruthSource | None = None) -> Bridge:
-    """The bridge of a configuration on a bus and a clock: controller, drive adapter,
-    supervisor and limiter as the configuration says (``hil replay`` builds the same)."""
+    """The bridge of a configuration on a bus and a clock: the controller (by name, from
+    the registry), the drive adapter (by ``[drive] protocol``), the supervisor with its
+    monitors and the limiter, as the configuration says (``hil replay`` builds the same).
+    """
     if cfg.calibration is None:
         raise HilError(f"{cfg.source}: no [calibration] section; the bridge needs counts ↔ SI")
     period = cfg.run.period
@@ -130,16 +132,18 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
     plant = CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g)
     controller = make_controller(c.name, plant, period, c.velocity,
                                  td_gains=TanhGains(R=c.td_R))
-    health = LinkHealth()
-    limit = min(cfg.supervisor.current_limit, PROTOCOL_CURRENT_LIMIT_A)
+    protocol = cfg.drive.protocol
+    # the configured limit, within what the protocol's current field can carry
+    limit = min(cfg.supervisor.current_limit, drive_protocol(protocol).max_current_A)
 
-    def drive_factory(tap: TxTap) -> RigDriveAdapter:
-        return RigDriveAdapter(tap, current_limit_A=limit,  # type: ignore[arg-type]
-                               clock=clock.now, health=health)
+    def drive_factory(tap: TxTap) -> DriveAdapter:
+        return create_drive(protocol, tap, current_limit_A=limit,  # type: ignore[arg-type]
+                            clock=clock.now)
 
     return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
-                  Supervisor(cfg.supervisor), CommandLimiter(cfg.limits.slew_rate, period),
-                  log=log, peer=peer, truth=truth, health=health,
+                  Supervisor(cfg.supervisor, default_monitors(cfg.supervisor)),
+                  CommandLimiter(cfg.limits.slew_rate, period),
+                  log=log, peer=peer, truth=truth,
                   read_timeout=cfg.run.read_timeout or None,
                   bitrate=cfg.bus.bitrate or BITRATE)  # unset: the DBC's, for the bus load
 
@@ -161,11 +165,10 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
         raise HilError(f"{cfg.source}: no [calibration] section; the bridge needs counts ↔ SI")
     use_rig = (cfg.run.target == "virtual") if with_rig is None else with_rig
     clock_name = cfg.run.clock if lockstep is None else ("lockstep" if lockstep else "realtime")
-    if clock_name == "lockstep" and not use_rig:
-        raise HilError("lockstep needs the in-process virtual rig (run.target = 'virtual')")
-    period = cfg.run.period
-    clock: Clock = (LockstepClock(period) if clock_name == "lockstep"
-                    else RealTimeClock(period, spin=cfg.realtime.spin))
+    clock = make_clock(clock_name, cfg.run.period, spin=cfg.realtime.spin)
+    if not clock.realtime and not use_rig:  # nothing would answer a virtual-time SYNC
+        raise HilError(f"{clock_name} needs the in-process virtual rig (run.target ="
+                       " 'virtual')")
     closers: list[Callable[[], None]] = []
     bus = open_bus(cfg)
     closers.append(bus.shutdown)
@@ -173,33 +176,10 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
     log: Any = None
     try:
         if use_rig:
-            rig_bus = open_bus(cfg)
-            scenario = PaperScenario.by_number(cfg.rig.scenario) if cfg.rig.scenario else None
-            faults = load_schedule(cfg.rig.faults) if cfg.rig.faults else None
-            rig = VirtualRig(rig_bus, cfg.rig.profile, clock=clock_name, faults=faults,
-                             seed=cfg.rig.seed, period=period,
-                             initial=(math.radians(cfg.rig.theta0_deg), 0.0, cfg.rig.x0, 0.0),
-                             scenario=scenario, own_bus=True, hold=cfg.rig.hold_until_driven)
+            rig = _virtual_rig(cfg, clock)
             closers.append(rig.close)
         if cfg.log.enabled:
-            from hil.runlog import RunLog
-
-            path = log_path if log_path is not None else (cfg.log.path or None)
-            source = Path(cfg.source)
-            log = RunLog(path, profile=cfg.run.profile, directory=cfg.log.dir,
-                         config=source if source.is_file() else None, dbc=dbc_path(),
-                         parameters={"controller": cfg.controller.name, "clock": clock_name,
-                                     "rig": cfg.rig.profile if use_rig else "external",
-                                     "interface": cfg.bus.interface, "channel": cfg.bus.channel,
-                                     "period_s": period},
-                         now_ns=lambda: int(clock.now() * 1e9),
-                         # the bridge ships after each cycle's command: no thread
-                         # takes the GIL in the middle of a cycle
-                         shipper="caller")
-            # the file as written, above; the effective config (CLI overrides included)
-            # here, so that `hil replay` rebuilds exactly what ran
-            log.attach(EFFECTIVE_CONFIG, json.dumps(cfg.to_mapping(), indent=1).encode(),
-                       "application/json")
+            log = _run_log(cfg, clock, clock_name, use_rig, log_path)
         bridge = make_bridge(cfg, bus, clock, log=log, peer=rig,
                              truth=_truth_source(rig) if rig is not None else None)
     except BaseException:
@@ -210,6 +190,46 @@ def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | N
                 fn()
         raise
     return Session(cfg, bridge, bus, rig, log, None, closers)
+
+
+def _virtual_rig(cfg: Config, clock: Clock) -> VirtualRig:
+    """The in-process virtual rig of ``[rig]`` on a bus of its own."""
+    rig_bus = open_bus(cfg)
+    try:
+        scenario = PaperScenario.by_number(cfg.rig.scenario) if cfg.rig.scenario else None
+        faults = load_schedule(cfg.rig.faults) if cfg.rig.faults else None
+        # the rig's clock follows the host's kind: virtual time steps on each SYNC
+        return VirtualRig(rig_bus, cfg.rig.profile,
+                          clock="realtime" if clock.realtime else "lockstep", faults=faults,
+                          seed=cfg.rig.seed, period=cfg.run.period,
+                          initial=(math.radians(cfg.rig.theta0_deg), 0.0, cfg.rig.x0, 0.0),
+                          scenario=scenario, own_bus=True, hold=cfg.rig.hold_until_driven)
+    except BaseException:
+        rig_bus.shutdown()
+        raise
+
+
+def _run_log(cfg: Config, clock: Clock, clock_name: str, use_rig: bool,
+             log_path: str | Path | None) -> Any:
+    """The run's MCAP log, with the profile file and the DBC attached, and the effective
+    configuration (CLI overrides included) so that ``hil replay`` rebuilds what ran."""
+    from hil.runlog import RunLog
+
+    path = log_path if log_path is not None else (cfg.log.path or None)
+    source = Path(cfg.source)
+    log = RunLog(path, profile=cfg.run.profile, directory=cfg.log.dir,
+                 config=source if source.is_file() else None, dbc=dbc_path(),
+                 parameters={"controller": cfg.controller.name, "clock": clock_name,
+                             "rig": cfg.rig.profile if use_rig else "external",
+                             "interface": cfg.bus.interface, "channel": cfg.bus.channel,
+                             "period_s": cfg.run.period},
+                 now_ns=lambda: int(clock.now() * 1e9),
+                 # the bridge ships after each cycle's command: no thread takes the GIL in
+                 # the middle of a cycle
+                 shipper="caller")
+    log.attach(EFFECTIVE_CONFIG, json.dumps(cfg.to_mapping(), indent=1).encode(),
+               "application/json")
+    return log
 
 
 @contextmanager

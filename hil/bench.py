@@ -202,7 +202,7 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     """Lockstep full stack (bus, codecs, rig, controller, supervisor, logging hand-off),
     end to end, with the per-stage costs measured alone beside it."""
     from hil import app
-    from hil.supervisor import Observation, Supervisor, SupervisorConfig
+    from hil.supervisor import Supervisor, SupervisorConfig, observation
 
     seconds = 3.0 if quick else 10.0
     with tempfile.TemporaryDirectory() as tmp:
@@ -237,8 +237,10 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     # the supervisor alone, on a running pendulum's observations
     sup = Supervisor(SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
                                       ramp_time=0.01, capture_window=0.3))
-    obs = [Observation(k * 1e-3, True, 0, 0.01, 0.0, 0.0, 0.0, 0, False, True, k > 50,
-                       False, None, True) for k in range(2000)]
+    obs = [observation(t=k * 1e-3, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
+                       theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
+                       drive_seen=True, drive_enabled=k > 50, drive_fault=False,
+                       estop_frame=None, output_finite=True) for k in range(2000)]
     for o in obs[:200]:
         sup.step(o)
 
@@ -296,10 +298,10 @@ def stage_breakdown(seconds: float, log_dir: str) -> tuple[dict[str, float], flo
         obj.send = tm.wrap("bus", obj.send)
         obj.recv = tm.wrap("bus", obj.recv)
     rig.service = tm.wrap("rig (physics, nodes, its codecs)", rig.service)
-    b.rx.receive = tm.wrap("codecs (host)", b.rx.receive)
-    b.tx.sync = tm.wrap("codecs (host)", b.tx.sync)
-    # the command's encoding and frame (its send inside is the bus's, not counted here)
-    drive._write = tm.wrap("codecs (host)", drive._write)
+    # the drive adapter's protocol hooks: judging and decoding what it receives, encoding
+    # what it sends (the sends inside are the bus's, not counted here)
+    for hook in ("_parse", "_sync", "_write", "_estop"):
+        setattr(drive, hook, tm.wrap("codecs (host)", getattr(drive, hook)))
     b.controller.update = tm.wrap("controller", b.controller.update)
     b.controller.report_applied = tm.wrap(
         "controller", b.controller.report_applied)

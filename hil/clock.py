@@ -178,17 +178,26 @@ class RealTimeClock(Clock):
         return Tick(k, deadline, t, missed)
 
 
+#: Clock name (``[run] clock``) → class.
 CLOCKS: dict[str, type[Clock]] = {"lockstep": LockstepClock, "realtime": RealTimeClock}
 
 
-def make_clock(name: str, period: float) -> Clock:
-    """The clock called ``name`` (``lockstep`` or ``realtime``) at ``period`` s.
+def make_clock(name: str, period: float, *, spin: float | None = None) -> Clock:
+    """The clock called ``name`` (a key of :data:`CLOCKS`) at ``period`` s.
+
+    Args:
+        name: ``lockstep`` or ``realtime``.
+        period: the control period, s.
+        spin: a real-time clock's spin before each deadline, s (default its own); a
+            clock that never waits ignores it.
 
     Raises:
-        ValueError: for an unknown name, listing the known ones.
+        ValueError: for an unknown name, listing the known ones, or a bad period or spin.
     """
     try:
         cls = CLOCKS[name]
     except KeyError:
         raise ValueError(f"clock {name!r}: choose one of {', '.join(CLOCKS)}") from None
+    if cls.realtime and spin is not None:
+        return cls(period, spin=spin)  # type: ignore[call-arg]
     return cls(period)

@@ -26,7 +26,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from drivers.adapters import DRIVE_ADAPTERS
 from drivers.calibration import RigCalibration
+from hil.clock import CLOCKS
 from hil.supervisor import SupervisorConfig
 
 
@@ -70,15 +72,15 @@ class RunSection:
 
     def __post_init__(self) -> None:
         _choice("run", "target", self.target, ("virtual", "external"))
-        _choice("run", "clock", self.clock, ("lockstep", "realtime"))
+        _choice("run", "clock", self.clock, tuple(CLOCKS))
         _positive("run", "period", self.period)
         _positive("run", "duration", self.duration, zero_ok=True)
         _positive("run", "read_timeout", self.read_timeout, zero_ok=True)
         if self.read_timeout >= self.period:
             raise ValueError(f"[run] read_timeout = {self.read_timeout!r}: must be shorter than"
                              f" the period ({self.period} s), or 0 for half a period")
-        if self.clock == "lockstep" and self.target != "virtual":
-            raise ValueError("[run] clock = 'lockstep' needs target = 'virtual': a real rig"
+        if not CLOCKS[self.clock].realtime and self.target != "virtual":
+            raise ValueError(f"[run] clock = {self.clock!r} needs target = 'virtual': a real rig"
                              " (or another process) does not wait for us")
 
 
@@ -109,6 +111,21 @@ class BusSection:
         if self.interface == "udp_multicast":
             raise ValueError("[bus] interface = 'udp_multicast': refused, its traffic leaves the"
                              " host; use socketcan/vcan or the in-process 'virtual' interface")
+
+
+@dataclass(frozen=True, slots=True)
+class DriveSection:
+    """[drive]: the drive's CAN protocol.
+
+    Attributes:
+        protocol: the drive adapter (:data:`drivers.adapters.DRIVE_ADAPTERS`): ``rig``, the
+            rig's own protocol (``drivers/pendulum_rig.dbc``).
+    """
+
+    protocol: str = "rig"
+
+    def __post_init__(self) -> None:
+        _choice("drive", "protocol", self.protocol, tuple(DRIVE_ADAPTERS))
 
 
 @dataclass(frozen=True, slots=True)
@@ -255,6 +272,7 @@ class Config:
 
     run: RunSection = field(default_factory=RunSection)
     bus: BusSection = field(default_factory=BusSection)
+    drive: DriveSection = field(default_factory=DriveSection)
     rig: RigSection = field(default_factory=RigSection)
     controller: ControllerSection = field(default_factory=ControllerSection)
     calibration: RigCalibration | None = None
@@ -281,6 +299,7 @@ class Config:
 _SECTIONS: dict[str, type] = {
     "run": RunSection,
     "bus": BusSection,
+    "drive": DriveSection,
     "rig": RigSection,
     "controller": ControllerSection,
     "supervisor": SupervisorConfig,

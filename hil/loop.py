@@ -1,21 +1,29 @@
 """The fixed-rate bridge loop: read → update → write, once per period (DESIGN.md).
 
-Per cycle:
+One cycle is a row of named phases, each a method of :class:`Bridge`:
 
-1. wait for the deadline (:mod:`hil.clock`);
-2. send SYNC(k); in lockstep with an in-process rig, let the rig answer (``peer.service``);
-3. take the ENCODER frame answering SYNC(k), or time out; every other frame on the way
-   (DRIVE_STATUS, ESTOP_*) is judged and dispatched; bad frames are counted, never raised;
-4. decode, check and convert counts to SI (``drivers`` calibration);
-5. estimate and control (only while the supervisor lets the controller run);
-6. supervise (:mod:`hil.supervisor`), which can trip in this very cycle;
-7. limit (:mod:`hil.limits`) and send CURRENT_CMD (and ESTOP_HOST on a trip);
-8. hand the cycle's records to the logger (a deque append each), and ship them to the
-   writer process if the logger lets the loop do that (``RunLog(shipper="caller")``).
+1. **wait** for the deadline (:mod:`hil.clock`); queued operator commands reach the
+   supervisor;
+2. **read**: the drive adapter sends SYNC(k) (in lockstep with an in-process rig, the rig
+   answers at once: ``peer.service``); every received frame is offered to the adapter
+   (``on_frame``) until this cycle's sample is in, or the read times out; bad frames are
+   counted there, never raised;
+3. **convert**: counts to SI (``drivers`` calibration), and the supervisor's own rate
+   estimates;
+4. **update**: the controller (only while the supervisor lets it run);
+5. **supervise** (:mod:`hil.supervisor`), which can trip in this very cycle;
+6. **limit** (:mod:`hil.limits`);
+7. **write**: the adapter executes the decision: e-stop, fault reset, enable or disable
+   edge, or the current (quantised by the protocol);
+8. **log**: the cycle's records are handed to the logger (a deque append each), and
+   shipped to the writer process if the logger lets the loop do that
+   (``RunLog(shipper="caller")``).
 
-Each phase is timed. A late cycle counts its missed periods and the clock skips ahead.
-Whatever ends the run (its duration, a stop request, a signal, an exception), the loop
-ends in ``finally`` with zero current and the drive disabled, and the log closed.
+The loop knows no frame identifier, layout or status bit: those are the drive adapter's
+(:mod:`drivers.drive`). Read, compute (update, supervise, limit), write and log are timed.
+A late cycle counts its missed periods and the clock skips ahead. Whatever ends the run
+(its duration, a stop request, a signal, an exception), the loop ends in ``finally`` with
+zero current and the drive disabled (the adapter's ``deactivate``), and the log closed.
 """
 
 from __future__ import annotations
@@ -37,32 +45,16 @@ from controller.base import ControllerBase
 from controller.contract import Command, Measurement
 from controller.observer import TanhGains, TanhTD
 from drivers.busload import frame_bits
-from drivers.calibration import RigCalibration, amps_to_mA
-from drivers.codec import EncoderFrame, EstopFrame
-from drivers.drive import DriveAdapter
+from drivers.calibration import RigCalibration
+from drivers.drive import DEACTIVATE_TRIES, DriveAdapter
 from drivers.e2e import LinkHealth
-from drivers.frames import FrameReceiver, FrameTransmitter
-from drivers.protocol import (
-    BITRATE,
-    DRIVE_STATUS_ID,
-    ENCODER_ID,
-    ESTOP_HOST_ID,
-    DriveState,
-    EncoderStatus,
-)
+from drivers.protocol import BITRATE
 from hil.clock import Clock, Tick
 from hil.limits import CommandLimiter
-from hil.supervisor import Decision, Event, Observation, State, Supervisor, Trip
+from hil.supervisor import Decision, Event, State, Supervisor, Trip, observation
 
 #: How an operator command is written to ``/supervisor/log`` (replay reads it back).
 OPERATOR_PREFIX = "operator: "
-
-#: Encoder status bits that make a sample unusable (its value is not a valid reading).
-INVALID_SAMPLE = int(EncoderStatus.ANGLE_ERROR | EncoderStatus.CART_ERROR
-                     | EncoderStatus.CART_NOT_REFERENCED | EncoderStatus.STALE_SAMPLE)
-
-#: The host's receive path listens to these (DRIVE_STATUS goes to the drive adapter).
-HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
 
 
 class BusLike(Protocol):
@@ -138,13 +130,14 @@ class TxTap:
             self.on_tx(msg)
 
 
+#: Builds the drive adapter on the bridge's :class:`TxTap` of the bus.
 DriveFactory = Callable[[TxTap], DriveAdapter]
 
 
 @dataclass
 class LoopStats:
     """End-of-run statistics (times in µs unless the name says otherwise). ``enc_to_cmd``
-    runs from the ENCODER frame taken (received and judged) to the cycle's command handed
+    runs from the encoder sample taken (received and judged) to the cycle's command handed
     to the bus (real time only)."""
 
     cycles: int = 0
@@ -180,9 +173,6 @@ class LoopStats:
         return d
 
 
-#: How often the safe stop tries to send its disabled, zero-current command.
-_FINAL_DISABLE_TRIES = 3
-
 #: worst-case wire bits of a classic frame by payload length (bus load, counted per frame;
 #: a longer, FD frame, which the receive path refuses, counts as 8 bytes)
 _FRAME_BITS = tuple(frame_bits(n) for n in range(9))
@@ -198,6 +188,58 @@ def nearest_rank(sorted_vals: list[float], q: float) -> float:
 def _frame_tuple(msg: can.Message) -> tuple[Any, ...]:
     return (msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data),
             msg.is_error_frame, msg.is_remote_frame)
+
+
+class _Cycle:
+    """The values one cycle hands from phase to phase: one instance per run, overwritten
+    cycle by cycle (no allocation), so that what a cycle without a sample holds (the last
+    good reading, the last command: a zero-order hold) is simply what is there."""
+
+    __slots__ = ("angle_counts", "cart_counts", "cmd", "counter", "cycle", "d", "f_req",
+                 "finite", "frame_ok", "have_meas", "i_out", "i_req", "k", "limited", "m",
+                 "pending", "ran", "sample_ok", "status", "t", "t_compute", "t_enc", "t_log",
+                 "t_logged", "t_ns", "t_prev_wake", "t_read", "t_wake", "t_write", "theta",
+                 "theta_dot", "tick", "timing", "u_force", "x", "x_dot")
+
+    def __init__(self, decision: Decision) -> None:
+        self.tick: Tick | None = None
+        self.pending = False  # the cycle's work is done; its /timing waits for its end
+        self.k = 0
+        self.t = 0.0  # loop time since the start, s
+        self.t_ns = 0  # the cycle's deadline, ns on the clock's base (the log's time)
+        self.t_wake = self.t_enc = self.t_read = self.t_compute = self.t_write = 0.0
+        self.t_log = self.t_logged = 0.0
+        self.t_prev_wake: float | None = None  # the previous cycle's wake (real time)
+        #: this cycle's /timing record but its overrun flag and skipped periods
+        self.timing: tuple[int, float, float, float, float, float] = (0, 0.0, 0.0, 0.0,
+                                                                      0.0, 0.0)
+        self.frame_ok = False  # a sample arrived and passed the link checks
+        self.sample_ok = False  # ... and its status flags no invalid reading
+        self.have_meas = False  # a valid sample arrived since the start
+        self.theta = self.x = self.theta_dot = self.x_dot = 0.0
+        self.angle_counts = self.cart_counts = self.status = self.counter = self.cycle = 0
+        self.m = Measurement(0.0, 0.0)
+        self.cmd: Command | None = None
+        self.ran = False  # the controller computed a command this cycle
+        self.finite = True
+        self.d = decision
+        self.i_req = self.i_out = self.f_req = self.u_force = 0.0
+        self.limited = False
+
+
+class _Timings:
+    """Per-cycle timings for the end-of-run statistics (s, perf_counter base)."""
+
+    __slots__ = ("computes", "enc_cmd", "jitter", "logs", "reads", "wakes", "writes")
+
+    def __init__(self) -> None:
+        self.jitter: list[float] = []
+        self.wakes: list[float] = []
+        self.enc_cmd: list[float] = []
+        self.reads: list[float] = []
+        self.computes: list[float] = []
+        self.writes: list[float] = []
+        self.logs: list[float] = []
 
 
 class Bridge:
@@ -216,10 +258,9 @@ class Bridge:
         peer: an in-process rig stepped inline (lockstep or real time), or None for a rig
             that answers by itself (a real rig, another process).
         truth: the rig's truth for the log (virtual rigs), or None.
-        read_timeout: how long to wait for the ENCODER frame in real time, s (default
+        read_timeout: how long to wait for the encoder sample in real time, s (default
             half a period).
         rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
-        health: where the host's receive path counts (default: the drive adapter's).
         bitrate: the bus's bit rate, bit/s, for the bus load (default the DBC's 1 Mbit/s).
     """
 
@@ -237,12 +278,13 @@ class Bridge:
         truth: TruthSource | None = None,
         read_timeout: float | None = None,
         rate_gains: TanhGains | None = None,
-        health: LinkHealth | None = None,
         bitrate: int = BITRATE,
     ) -> None:
         if abs(controller.dt - clock.period) > 1e-12:
             raise ValueError(f"controller dt = {controller.dt} s differs from the clock period"
                              f" {clock.period} s")
+        if not bitrate > 0:
+            raise ValueError(f"bitrate = {bitrate!r} bit/s: must be > 0")
         self.bus = bus
         self.clock = clock
         self.controller = controller
@@ -259,12 +301,7 @@ class Bridge:
         self.truth = truth
         self.period = clock.period
         self.read_timeout = 0.5 * clock.period if read_timeout is None else read_timeout
-        self.health = health if health is not None else self.drive.health
-        if not bitrate > 0:
-            raise ValueError(f"bitrate = {bitrate!r} bit/s: must be > 0")
         self.bitrate = bitrate
-        self.rx = FrameReceiver(HOST_RX, health=self.health)
-        self.tx = FrameTransmitter()
         gains = rate_gains if rate_gains is not None else controller.td_gains
         # The supervisor's own rate estimates: they run from the first cycle (CHECKING,
         # WAIT_CAPTURE need θ̇ and ẋ before any controller runs) and do not depend on the
@@ -274,14 +311,19 @@ class Bridge:
         self.commands: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.stop_event = threading.Event()
         self.stats = LoopStats()
-        self.last: dict[str, Any] = {}
         self._bits = 0
-        self._drive_mode_enabled = False
-        self._t_ns0 = 0
         self._t_ns_cycle = 0
-        self._k_last = -1
+        self._t_clock0 = 0.0
+        self._ship: Callable[[bool], None] | None = None
+        self._ship_every = 1
+        self._prev_state = supervisor.state
         #: the clock's time origin of the last run, s (deadline of cycle k = t0 + k·period)
         self.t0 = 0.0
+
+    @property
+    def health(self) -> LinkHealth:
+        """The link's counts (the drive adapter's: it judges every received frame)."""
+        return self.drive.health
 
     # -- logging helpers ----------------------------------------------------------------
     def _log_tx(self, msg: can.Message) -> None:
@@ -306,16 +348,6 @@ class Bridge:
 
     def _now_ns(self) -> int:
         return int(self.clock.now() * 1e9)
-
-    def _send(self, msg: can.Message) -> bool:
-        try:
-            self.bus.send(msg)
-        except can.CanError as exc:
-            self.health.tx_failed += 1
-            self._tx_failed(msg, exc)
-            return False
-        self._log_tx(msg)
-        return True
 
     # -- operator -------------------------------------------------------------------------
     def command(self, what: str) -> None:
@@ -351,350 +383,351 @@ class Bridge:
         Raises:
             Whatever ended the run abnormally, after the safe stop.
         """
-        clock = self.clock
-        period = self.period
-        realtime = clock.realtime
-        n_cycles = round(duration / period) if duration > 0 else None
-        sup = self.sup
-        log = self.log
-        cal = self.cal
-        angle_cal, cart_cal, drive_cal = cal.angle, cal.cart, cal.drive
-        controller = self.controller
-        limiter = self.limiter
-        bus = self.bus
-        drive = self.drive
-        rx = self.rx
-        tap = self._tap
-        health = self.health
-        peer = self.peer
-        truth = self.truth
-        perf = time.perf_counter
-        ship: Callable[[bool], None] | None = (
-            log.ship if log is not None and getattr(log, "caller_ships", False)  # type: ignore[attr-defined]
-            else None)
-        ship_every = (max(1, round(REALTIME_SHIP_INTERVAL_S / period)) if realtime
-                      else LOCKSTEP_SHIP_EVERY)
-        logs: list[float] = []
-        jitter: list[float] = []
-        wakes: list[float] = []
-        enc_cmd: list[float] = []
-        reads: list[float] = []
-        computes: list[float] = []
-        writes: list[float] = []
-        prev_state = sup.state
-        prev = Decision(sup.state, False, False, 0.0, None, False, False)
-        theta = x = 0.0
-        angle_counts = cart_counts = status = counter = 0
-        have_meas = False
-        cmd: Command | None = None
-        u_force = 0.0
-        overruns = missed_total = timeouts = 0
-        last_overrun = False
-        cycles = 0
-        t_run0 = perf()
+        n_cycles = round(duration / self.period) if duration > 0 else None
+        c = _Cycle(Decision(state=self.sup.state, enable=False, use_controller=False,
+                            current_limit=0.0, estop=None, fault_reset=False,
+                            reset_controller=False))
+        tm = _Timings()
+        cycles = overruns = missed = timeouts = 0
+        overran = False
         error: BaseException | None = None
-        if ship is not None:  # what was queued before the loop (metadata, attachments)
-            ship(True)  # goes now, not in the first cycle
-        clock.start()
-        t_clock0 = clock.time_of(0)
-        self.t0 = t_clock0
-        self._tx_failures = 0
-        self._t_ns0 = int(t_clock0 * 1e9)
-        # The last cycle's /timing record waits for its overrun flag: a cycle overran if
-        # all its work (logging included) ended after the next deadline, which is known
-        # when the loop comes back to wait (the supervisor hears it in the next cycle).
-        pending: tuple[Any, ...] | None = None
-        pending_tick: Tick | None = None
-        pending_t_ns = 0
-
-        def end_cycle(tick: Tick, rec: tuple[Any, ...] | None, t_ns: int,
-                      clock: Clock = clock, log: Recorder | None = log) -> bool:
-            """The cycle of ``tick`` is done: did it overrun? Logs its /timing record.
-            (Arguments, not a closure: the loop's own locals stay fast locals.)"""
-            late = clock.overran(tick)
-            if log is not None and rec is not None:
-                log.put("/timing", t_ns, (*rec, late, tick.missed))
-            return late
-
+        t_run0 = time.perf_counter()
+        self._begin()
         try:
             while not self.stop_event.is_set():
-                if pending_tick is not None:
-                    last_overrun = end_cycle(pending_tick, pending, pending_t_ns)
-                    overruns += last_overrun
-                    pending_tick = None
+                if c.pending:  # the last cycle's work is done: did it overrun?
+                    overran = self._end_cycle(c)
+                    overruns += overran
                 if n_cycles is not None and cycles >= n_cycles:
                     break
-                tick = clock.wait()
-                t_wake = perf()
-                k = tick.k
-                t = tick.deadline - t_clock0
-                t_ns = int(tick.deadline * 1e9)
-                self._t_ns_cycle = t_ns
-                self._operator(t_ns)
-                # ---- read ------------------------------------------------------------
-                cyc = k & 0xFF
-                self._send(self.tx.sync(cyc))
-                if peer is not None:
-                    peer.service()
-                enc: EncoderFrame | None = None
-                estop_reason: int | None = None
-                t_enc = t_wake
-                end = t_wake + self.read_timeout
-                while True:
-                    # Wait for the answer only while it is missing and in real time: a
-                    # bus peer blocks in recv; an inline rig is polled (its reply latency
-                    # is real time too). Then drain what is already there.
-                    timeout = 0.0
-                    if realtime and enc is None and peer is None:
-                        timeout = max(0.0, end - perf())
-                    msg = bus.recv(timeout)
-                    if msg is None:
-                        if peer is not None and realtime and enc is None and perf() < end:
-                            time.sleep(0)  # let other threads have the GIL, then poll
-                            peer.service()
-                            continue
-                        break
-                    self._bits += _FRAME_BITS[min(len(msg.data), 8)]
-                    if log is not None:
-                        log.put("/can/rx", t_ns, _frame_tuple(msg))
-                    if msg.arbitration_id == DRIVE_STATUS_ID:
-                        drive.on_frame(msg)
-                        continue
-                    f = rx.receive(msg)
-                    if f is None:
-                        continue
-                    if msg.arbitration_id == ENCODER_ID:
-                        assert isinstance(f, EncoderFrame)
-                        if f.cycle == cyc:
-                            enc = f
-                            t_enc = perf()
-                            # what comes after it is read next cycle (at most one period
-                            # later): the answer is what this cycle waits for
-                            break
-                        # an answer to an older SYNC is late: ignore it
-                    elif isinstance(f, EstopFrame):
-                        estop_reason = f.reason
-                # ---- convert -----------------------------------------------------------
-                # a frame whose status flags its sample is no sample: the last good values
-                # hold (as for a missing frame) and it counts towards the staleness trip
-                frame_status = 0
-                frame_ok = enc is not None  # an answer arrived and passed the E2E checks
-                if enc is not None:
-                    status = frame_status = enc.status
-                    counter = enc.counter
-                    if frame_status & INVALID_SAMPLE:
-                        enc = None
-                encoder_ok = enc is not None
-                if enc is not None:
-                    theta = angle_cal.to_rad(enc.angle_counts)
-                    x = cart_cal.to_m(enc.cart_counts)
-                    angle_counts, cart_counts = enc.angle_counts, enc.cart_counts
-                    if not have_meas:
-                        self._rate_th.reset(theta)
-                        self._rate_x.reset(x)
-                        have_meas = True
-                    theta_dot = self._rate_th.update(theta)[1]
-                    x_dot = self._rate_x.update(x)[1]
-                else:
-                    timeouts += not frame_ok
-                    theta_dot, x_dot = self._rate_th.x2, self._rate_x.x2
-                t_read = perf()
-                # ---- estimate and control --------------------------------------------
-                m = Measurement(theta, x)
-                finite = True
-                ran = False  # the controller computed a command this cycle
-                if prev.use_controller and encoder_ok:
-                    cmd = controller.update(m)
-                    finite = math.isfinite(cmd.u)
-                    ran = True
-                # else: a missing sample holds the last command (ZOH) until the
-                # supervisor's staleness limit trips.
-                st = drive.status()
-                obs = Observation(
-                    t, encoder_ok, frame_status, theta, x, theta_dot, x_dot,
-                    health.rejected,  # all refused frames (unknown ids, bad types too)
-                    last_overrun,
-                    st.fresh and st.reports > 0, st.state == DriveState.OPERATION_ENABLED,
-                    st.faulted, estop_reason, finite,
-                )
-                d = sup.step(obs)
-                if d.reset_controller:
-                    controller.reset(m)
-                    cmd = controller.update(m)
-                    ran = True
-                    if not math.isfinite(cmd.u):
-                        d = sup.trip_now(Trip.NON_FINITE_OUTPUT,
-                                         "controller output is not finite", t)
-                # ---- limit -----------------------------------------------------------
-                if d.use_controller and cmd is not None:
-                    i_req = drive_cal.current_for_force(cmd.u)
-                    i_out, limited = limiter.apply(i_req, d.current_limit)
-                    # the wire carries whole mA: report the force of what is really sent
-                    i_out = amps_to_mA(i_out)[0] / 1000.0
-                    u_force = drive_cal.force_for_current(i_out)
-                    f_req = cmd.u
-                else:
-                    i_out = limiter.stop()
-                    u_force = 0.0
-                    if ran and cmd is not None:
-                        # this cycle's output, not used (a trip or a stop): the log keeps
-                        # what the controller asked; the supervisor's 0 A limited it
-                        f_req = cmd.u
-                        i_req = drive_cal.current_for_force(f_req)
-                        limited = f_req != 0.0
-                    else:
-                        i_req = f_req = 0.0
-                        limited = False
-                t_compute = perf()
-                # ---- write -----------------------------------------------------------
-                if d.estop is not None:
-                    self._send(self.tx.estop(ESTOP_HOST_ID, int(d.estop))[0])
-                    drive.disable()
-                    self._drive_mode_enabled = False
-                elif d.fault_reset:
-                    drive.fault_reset()
-                    self._drive_mode_enabled = False
-                elif d.enable and not self._drive_mode_enabled:
-                    drive.enable()
-                    self._drive_mode_enabled = True
-                elif not d.enable and self._drive_mode_enabled:
-                    drive.disable()
-                    self._drive_mode_enabled = False
-                else:
-                    drive.command_current(i_out)
-                t_write = perf()
-                if d.use_controller and cmd is not None:  # once the command is out
-                    controller.report_applied(u_force)  # for its next step (the DOB)
-                if peer is not None and realtime:
-                    peer.service()  # the rig takes the command when it arrives
-                # ---- log -------------------------------------------------------------
-                t_log = perf()
-                pending_tick, pending_t_ns = tick, t_ns
-                if log is not None:
-                    jit_us = (t_wake - tick.deadline) * 1e6 if realtime else 0.0
-                    per_us = (t_wake - wakes[-1]) * 1e6 if (realtime and wakes) else period * 1e6
-                    pending = (k, per_us, jit_us, (t_read - t_wake) * 1e6,
-                               (t_compute - t_read) * 1e6, (t_write - t_compute) * 1e6)
-                    log.put("/measurement", t_ns, (theta, theta_dot, x, x_dot, angle_counts,
-                                                   cart_counts, status, counter, cyc,
-                                                   frame_ok, not encoder_ok))
-                    if ran and cmd is not None:
-                        log.put("/controller", t_ns, tuple(cmd))
-                    limit_a = d.current_limit
-                    log.put("/command", t_ns, (f_req, u_force, i_req, i_out, limited,
-                                               abs(drive_cal.force_for_current(limit_a)),
-                                               limit_a))
-                    if truth is not None:
-                        tr = truth()
-                        if tr is not None:
-                            log.put("/truth/state", t_ns, tr[0])
-                            log.put("/truth/disturbance", t_ns, tr[1])
-                if d.state is not prev_state:
-                    if log is not None:
-                        reason = sup.events[-1].message if sup.events else ""
-                        log.put("/supervisor/state", t_ns,
-                                (d.state.value, prev_state.value, reason, k))
-                    prev_state = d.state
-                if sup.events:
-                    for ev in sup.events:
-                        if log is not None:
-                            log.put("/supervisor/log", int((ev.t + t_clock0) * 1e9),
-                                    (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
-                        if on_event is not None:
-                            on_event(ev)
-                    sup.events.clear()
-                if ship is not None and cycles % ship_every == 0:
-                    ship(not realtime)  # the command is out: hand the records over now
-                logs.append(perf() - t_log)
-                # ---- timing bookkeeping -------------------------------------------------
-                if realtime:
-                    jitter.append(t_wake - tick.deadline)
-                    if encoder_ok:  # to the instant the command had left (not its log)
-                        enc_cmd.append((tap.sent_at if tap.sent_at > t_enc else t_write)
-                                       - t_enc)
-                wakes.append(t_wake)
-                reads.append(t_read - t_wake)
-                computes.append(t_compute - t_read)
-                writes.append(t_write - t_compute)
-                missed_total += tick.missed
-                prev = d
+                self._wait(c)
+                self._read(c)
+                timeouts += self._convert(c)
+                self._update(c)
+                self._supervise(c, overran, on_event)
+                self._limit(c)
+                self._write(c)
+                self._log(c, cycles, on_event)
+                self._account(c, tm)
+                missed += c.tick.missed  # type: ignore[union-attr]
+                c.pending = True
                 cycles += 1
-                self._k_last = k
                 if on_status is not None and cycles % status_every == 0:
-                    on_status({"state": d.state.value, "theta": theta, "x": x, "current": i_out,
-                               "jitter_us": jitter[-1] * 1e6 if jitter else 0.0,
-                               "overruns": overruns, "t": t})
+                    on_status(self._status(c, tm, overruns))
         except BaseException as exc:
             error = exc
             raise
         finally:
-            if pending_tick is not None:  # the last cycle's work is done
-                overruns += end_cycle(pending_tick, pending, pending_t_ns)
+            if c.pending:
+                overruns += self._end_cycle(c)
             self._safe_stop(error, on_event)
-            elapsed = perf() - t_run0
-            self.stats = self._finish_stats(cycles, elapsed, jitter, wakes, enc_cmd, reads,
-                                            computes, writes, logs, overruns, missed_total,
-                                            timeouts)
+            self.stats = self._finish_stats(cycles, time.perf_counter() - t_run0, tm,
+                                            overruns, missed, timeouts)
         return self.stats
 
+    def _begin(self) -> None:
+        """Before the first cycle: the adapter configured and active, what was logged
+        before the loop shipped, the clock started."""
+        log = self.log
+        self._ship = (log.ship if log is not None  # type: ignore[attr-defined]
+                      and getattr(log, "caller_ships", False) else None)
+        self._ship_every = (max(1, round(REALTIME_SHIP_INTERVAL_S / self.period))
+                            if self.clock.realtime else LOCKSTEP_SHIP_EVERY)
+        self._prev_state = self.sup.state
+        self.drive.configure()
+        self.drive.activate()
+        if self._ship is not None:  # what was queued before the loop (metadata, attachments)
+            self._ship(True)  # goes now, not in the first cycle
+        self.clock.start()
+        self.t0 = self._t_clock0 = self.clock.time_of(0)
+        self._tx_failures = 0
+
+    # -- the phases of one cycle ----------------------------------------------------------
+    def _wait(self, c: _Cycle) -> None:
+        """Wait for the deadline; then the operator's commands reach the supervisor."""
+        tick = c.tick = self.clock.wait()
+        c.t_wake = time.perf_counter()
+        c.k = tick.k
+        c.t = tick.deadline - self._t_clock0
+        c.t_ns = self._t_ns_cycle = int(tick.deadline * 1e9)
+        self._operator(c.t_ns)
+
+    def _read(self, c: _Cycle) -> None:
+        """SYNC, then every received frame to the adapter until this cycle's sample is in.
+
+        In real time the loop waits for the sample up to ``read_timeout``: a bus peer
+        blocks in ``recv``; an inline rig is polled (its reply latency is real time too).
+        In lockstep it drains what is there. Frames after the sample are read next cycle
+        (at most a period later): the sample is what this cycle waits for.
+        """
+        drive, bus, peer, log = self.drive, self.bus, self.peer, self.log
+        realtime = self.clock.realtime
+        perf = time.perf_counter
+        drive.sync(c.k)
+        if peer is not None:
+            peer.service()
+        c.t_enc = c.t_wake
+        end = c.t_wake + self.read_timeout
+        while True:
+            timeout = 0.0
+            if realtime and peer is None and drive.sample is None:
+                timeout = max(0.0, end - perf())
+            msg = bus.recv(timeout)
+            if msg is None:
+                if peer is not None and realtime and drive.sample is None and perf() < end:
+                    time.sleep(0)  # let other threads have the GIL, then poll
+                    peer.service()
+                    continue
+                return
+            self._bits += _FRAME_BITS[min(len(msg.data), 8)]
+            if log is not None:
+                log.put("/can/rx", c.t_ns, _frame_tuple(msg))
+            if drive.on_frame(msg) and drive.sample is not None:
+                c.t_enc = perf()
+                return
+
+    def _convert(self, c: _Cycle) -> int:
+        """Counts to SI and the supervisor's rate estimates. A sample whose status flags
+        it is no sample: the last good values hold (as for a missing one) and it counts
+        towards the staleness trip. Returns 1 if no sample arrived at all (a timeout)."""
+        drive = self.drive
+        sample = drive.sample
+        c.frame_ok = sample is not None
+        c.sample_ok = ok = sample is not None and drive.sample_valid
+        c.cycle = drive.sync_cycle
+        if sample is not None:
+            c.status = sample.status
+            c.counter = sample.counter
+        if ok:
+            assert sample is not None
+            c.angle_counts = sample.angle_counts
+            c.cart_counts = sample.cart_counts
+            c.theta = theta = self.cal.angle.to_rad(sample.angle_counts)
+            c.x = x = self.cal.cart.to_m(sample.cart_counts)
+            if not c.have_meas:
+                self._rate_th.reset(theta)
+                self._rate_x.reset(x)
+                c.have_meas = True
+            c.theta_dot = self._rate_th.update(theta)[1]
+            c.x_dot = self._rate_x.update(x)[1]
+        else:
+            c.theta_dot, c.x_dot = self._rate_th.x2, self._rate_x.x2
+        c.t_read = time.perf_counter()
+        return 0 if c.frame_ok else 1
+
+    def _update(self, c: _Cycle) -> None:
+        """The controller, on a valid sample while the supervisor lets it run; otherwise
+        the last command holds (zero-order hold) until the staleness limit trips."""
+        c.m = Measurement(c.theta, c.x)
+        c.finite = True
+        c.ran = False
+        if c.d.use_controller and c.sample_ok:
+            cmd = c.cmd = self.controller.update(c.m)
+            c.finite = math.isfinite(cmd.u)
+            c.ran = True
+
+    def _supervise(self, c: _Cycle, overran: bool,
+                   on_event: Callable[[Event], None] | None) -> None:
+        """The supervisor judges the cycle; on its word the estimators are reset from this
+        cycle's measurement (a non-finite first output trips at once)."""
+        drive = self.drive
+        sup = self.sup
+        d = c.d = sup.step(observation(
+            t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
+            theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
+            link_errors=drive.health.rejected,  # all refused frames (unknown ids too)
+            overrun=overran, drive_seen=drive.fresh(), drive_enabled=drive.reported_enabled,
+            drive_fault=drive.reported_fault, estop_frame=drive.estop_frame,
+            output_finite=c.finite))
+        if d.reset_controller:
+            self.controller.reset(c.m)
+            cmd = c.cmd = self.controller.update(c.m)
+            c.ran = True
+            if not math.isfinite(cmd.u):
+                c.d = sup.trip_now(Trip.NON_FINITE_OUTPUT, "controller output is not finite",
+                                   c.t)
+
+    def _limit(self, c: _Cycle) -> None:
+        """The current for the controller's force, saturated and slew-limited; 0 A when
+        the supervisor does not let the controller command (the log then keeps what the
+        controller asked, if it ran, with the supervisor's 0 A as the limit)."""
+        d, cmd = c.d, c.cmd
+        drive_cal = self.cal.drive
+        if d.use_controller and cmd is not None:
+            c.f_req = cmd.u
+            c.i_req = drive_cal.current_for_force(cmd.u)
+            c.i_out, c.limited = self.limiter.apply(c.i_req, d.current_limit)
+        else:
+            c.i_out = self.limiter.stop()
+            c.u_force = 0.0
+            if c.ran and cmd is not None:
+                c.f_req = cmd.u
+                c.i_req = drive_cal.current_for_force(c.f_req)
+                c.limited = c.f_req != 0.0
+            else:
+                c.i_req = c.f_req = 0.0
+                c.limited = False
+        c.t_compute = time.perf_counter()
+
+    def _write(self, c: _Cycle) -> None:
+        """The adapter executes the decision; the force is that of the current really
+        sent (the wire's quantum), and the observer hears it for its next step."""
+        res = self.drive.write(c.d, c.i_out)
+        c.t_write = time.perf_counter()
+        if c.d.use_controller and c.cmd is not None:
+            c.i_out = res.current_A
+            c.u_force = self.cal.drive.force_for_current(c.i_out)
+            self.controller.report_applied(c.u_force)  # for its next step (the DOB)
+        if self.peer is not None and self.clock.realtime:
+            self.peer.service()  # the rig takes the command when it arrives
+
+    def _log(self, c: _Cycle, cycles: int, on_event: Callable[[Event], None] | None) -> None:
+        """The cycle's records, the supervisor's state change and events; then, every
+        ``ship_every`` cycles, the records go to the writer (the command is out). The
+        /timing record waits for its overrun flag (:meth:`_end_cycle`)."""
+        c.t_log = time.perf_counter()
+        log, t_ns = self.log, c.t_ns
+        if log is not None:
+            realtime = self.clock.realtime
+            tick = c.tick
+            assert tick is not None
+            prev = c.t_prev_wake
+            c.timing = (c.k,
+                        (c.t_wake - prev) * 1e6 if (realtime and prev is not None)
+                        else self.period * 1e6,
+                        (c.t_wake - tick.deadline) * 1e6 if realtime else 0.0,
+                        (c.t_read - c.t_wake) * 1e6, (c.t_compute - c.t_read) * 1e6,
+                        (c.t_write - c.t_compute) * 1e6)
+            log.put("/measurement", t_ns, (c.theta, c.theta_dot, c.x, c.x_dot, c.angle_counts,
+                                           c.cart_counts, c.status, c.counter, c.cycle,
+                                           c.frame_ok, not c.sample_ok))
+            if c.ran and c.cmd is not None:
+                log.put("/controller", t_ns, tuple(c.cmd))
+            limit_a = c.d.current_limit
+            log.put("/command", t_ns, (c.f_req, c.u_force, c.i_req, c.i_out, c.limited,
+                                       abs(self.cal.drive.force_for_current(limit_a)), limit_a))
+            if self.truth is not None:
+                tr = self.truth()
+                if tr is not None:
+                    log.put("/truth/state", t_ns, tr[0])
+                    log.put("/truth/disturbance", t_ns, tr[1])
+        self._state_and_events(c.d.state, c.k, t_ns, on_event)
+        if self._ship is not None and cycles % self._ship_every == 0:
+            self._ship(not self.clock.realtime)  # the command is out: hand records over
+        c.t_logged = time.perf_counter()
+
+    def _state_and_events(self, state: State, k: int, t_ns: int,
+                          on_event: Callable[[Event], None] | None) -> None:
+        sup, log = self.sup, self.log
+        if state is not self._prev_state:
+            if log is not None:
+                reason = sup.events[-1].message if sup.events else ""
+                log.put("/supervisor/state", t_ns, (state.value, self._prev_state.value,
+                                                    reason, k))
+            self._prev_state = state
+        if sup.events:
+            for ev in sup.events:
+                if log is not None:
+                    log.put("/supervisor/log", int((ev.t + self._t_clock0) * 1e9),
+                            (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+                if on_event is not None:
+                    on_event(ev)
+            sup.events.clear()
+
+    def _account(self, c: _Cycle, tm: _Timings) -> None:
+        """The cycle's timings, for the end-of-run statistics."""
+        tick = c.tick
+        assert tick is not None
+        if self.clock.realtime:
+            tm.jitter.append(c.t_wake - tick.deadline)
+            if c.sample_ok:  # to the instant the command had left (not its log)
+                sent = self._tap.sent_at
+                tm.enc_cmd.append((sent if sent > c.t_enc else c.t_write) - c.t_enc)
+        tm.wakes.append(c.t_wake)
+        tm.reads.append(c.t_read - c.t_wake)
+        tm.computes.append(c.t_compute - c.t_read)
+        tm.writes.append(c.t_write - c.t_compute)
+        tm.logs.append(c.t_logged - c.t_log)
+        c.t_prev_wake = c.t_wake
+
+    def _end_cycle(self, c: _Cycle) -> bool:
+        """The cycle of ``c.tick`` is done: did it overrun (all its work, logging
+        included, ended after the next deadline)? Logs its /timing record. (The
+        supervisor hears of it in the next cycle.)"""
+        tick = c.tick
+        assert tick is not None
+        late = self.clock.overran(tick)
+        if self.log is not None:
+            self.log.put("/timing", c.t_ns, (*c.timing, late, tick.missed))
+        c.pending = False
+        return late
+
+    def _status(self, c: _Cycle, tm: _Timings, overruns: int) -> dict[str, Any]:
+        return {"state": c.d.state.value, "theta": c.theta, "x": c.x, "current": c.i_out,
+                "jitter_us": tm.jitter[-1] * 1e6 if tm.jitter else 0.0,
+                "overruns": overruns, "t": c.t}
+
+    # -- the end --------------------------------------------------------------------------
     def _safe_stop(self, error: BaseException | None,
                    on_event: Callable[[Event], None] | None = None) -> None:
         """Zero current and the drive disabled, whatever happened; never raises."""
+        sup = self.sup
         t = self.clock.now() - self.clock.time_of(0)
-        before = self.sup.state
+        before = sup.state
+        estop: int | None = None
         try:
-            if error is not None and self.sup.state is not State.ESTOP:
-                self.sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}",
-                                  t)
-                self._send(self.tx.estop(ESTOP_HOST_ID, int(Trip.OPERATOR.value))[0])
-            elif self.sup.state not in (State.ESTOP, State.STOPPED):
-                self.sup.request_stop()
-                self.sup.step(Observation(t, False, 0, 0.0, 0.0, 0.0, 0.0, 0, False, False,
-                                          False, False, None, True))
+            if error is not None and sup.state is not State.ESTOP:
+                sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}", t)
+                estop = int(Trip.OPERATOR.value)
+            elif sup.state not in (State.ESTOP, State.STOPPED):
+                sup.request_stop()
+                sup.step(observation(
+                    t=t, encoder_ok=False, encoder_status=0, theta=0.0, x=0.0, theta_dot=0.0,
+                    x_dot=0.0, link_errors=0, overrun=False, drive_seen=False,
+                    drive_enabled=False, drive_fault=False, estop_frame=None,
+                    output_finite=True))
         except Exception:  # the drive must still be disabled below
             pass
         sent = False
         try:
             self.limiter.stop()
-            for _ in range(_FINAL_DISABLE_TRIES):
-                sent = self.drive.disable()
-                if sent:
-                    break
-            self._drive_mode_enabled = False
+            sent = self.drive.deactivate(estop)  # the e-stop frame first, on an error
             if self.peer is not None:
                 self.peer.service()
         except Exception:
             pass
-        if self.log is not None and self.sup.state is not before:
-            reason = self.sup.events[-1].message if self.sup.events else ""
+        if self.log is not None and sup.state is not before:
+            reason = sup.events[-1].message if sup.events else ""
             self.log.put("/supervisor/state", self._now_ns(),
-                         (self.sup.state.value, before.value, reason, -1))
+                         (sup.state.value, before.value, reason, -1))
         if not sent:  # after the state change's reason was taken from the events
-            self.sup.events.append(Event(
-                t, 4, self.sup.state, "the final disabled, zero-current command could not be"
-                f" sent ({_FINAL_DISABLE_TRIES} tries): the drive's own watchdog must zero"
+            sup.events.append(Event(
+                t, 4, sup.state, "the final disabled, zero-current command could not be"
+                f" sent ({DEACTIVATE_TRIES} tries): the drive's own watchdog must zero"
                 " the force"))
-        for ev in self.sup.events:
+        for ev in sup.events:
             if self.log is not None:
                 self.log.put("/supervisor/log", self._now_ns(),
                              (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
             if on_event is not None:
                 with contextlib.suppress(Exception):
                     on_event(ev)
-        self.sup.events.clear()
+        sup.events.clear()
 
-    def _finish_stats(self, cycles: int, elapsed: float, jitter: list[float],
-                      wakes: list[float], enc_cmd: list[float], reads: list[float],
-                      computes: list[float], writes: list[float], logs: list[float],
-                      overruns: int, missed: int, timeouts: int) -> LoopStats:
+    def _finish_stats(self, cycles: int, elapsed: float, tm: _Timings, overruns: int,
+                      missed: int, timeouts: int) -> LoopStats:
         us = 1e6
-        periods = [b - a for a, b in itertools.pairwise(wakes)] if self.clock.realtime \
-            else []
-        js = sorted(jitter)
-        ec = sorted(enc_cmd)
-        sim_s = cycles * self.period
-        span = (wakes[-1] - wakes[0]) if (self.clock.realtime and len(wakes) > 1) else sim_s
-        s = LoopStats(
+        realtime = self.clock.realtime
+        wakes = tm.wakes
+        periods = [b - a for a, b in itertools.pairwise(wakes)] if realtime else []
+        js = sorted(tm.jitter)
+        ec = sorted(tm.enc_cmd)
+        span = (wakes[-1] - wakes[0]) if (realtime and len(wakes) > 1) else cycles * self.period
+
+        def median_us(xs: list[float]) -> float:
+            return statistics.median(xs) * us if xs else 0.0
+
+        return LoopStats(
             cycles=cycles,
             duration_s=elapsed,
             period_mean_us=statistics.fmean(periods) * us if periods else self.period * us,
@@ -705,10 +738,10 @@ class Bridge:
             enc_to_cmd_p50_us=nearest_rank(ec, 0.5) * us,
             enc_to_cmd_p99_us=nearest_rank(ec, 0.99) * us,
             enc_to_cmd_max_us=(ec[-1] * us) if ec else 0.0,
-            read_p50_us=statistics.median(reads) * us if reads else 0.0,
-            compute_p50_us=statistics.median(computes) * us if computes else 0.0,
-            write_p50_us=statistics.median(writes) * us if writes else 0.0,
-            log_p50_us=statistics.median(logs) * us if logs else 0.0,
+            read_p50_us=median_us(tm.reads),
+            compute_p50_us=median_us(tm.computes),
+            write_p50_us=median_us(tm.writes),
+            log_p50_us=median_us(tm.logs),
             overruns=overruns,
             missed_cycles=missed,
             encoder_timeouts=timeouts,
@@ -720,4 +753,3 @@ class Bridge:
             cycles_per_s=cycles / elapsed if elapsed > 0 else 0.0,
             link=self.health.as_dict(),
         )
-        return s

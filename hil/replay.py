@@ -29,7 +29,7 @@ from typing import Any
 import can
 
 from drivers.codec import decode_current_cmd
-from drivers.protocol import CURRENT_CMD_ID, ESTOP_HOST_ID, SYNC_ID
+from drivers.protocol import CURRENT_CMD_ID, ESTOP_HOST_ID
 from hil.app import EFFECTIVE_CONFIG, HilError, make_bridge
 from hil.clock import Clock, Tick
 from hil.config import Config, from_mapping
@@ -112,24 +112,26 @@ class ReplayClock(Clock):
 
 
 class ReplayBus:
-    """Hands the loop the frames recorded for each cycle; collects what it sends."""
+    """Hands the loop the frames recorded for each cycle (from the start of the clock's
+    current cycle on); collects what it sends, by cycle."""
 
     def __init__(self, clock: ReplayClock) -> None:
         self._clock = clock
+        self._cycle: _Cycle | None = None
         self._pending: Iterator[can.Message] = iter(())
         self.sent: dict[int, list[can.Message]] = defaultdict(list)
-        self._cycle_ns = -1
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Record a frame; a SYNC starts the recorded frames of the current cycle."""
+        """Record a frame the bridge sent, under its cycle."""
         c = self._clock.current
-        t_ns = c.t_ns if c is not None else -1
-        if msg.arbitration_id == SYNC_ID and c is not None:
-            self._pending = iter(c.rx)
-        self.sent[t_ns].append(msg)
+        self.sent[c.t_ns if c is not None else -1].append(msg)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame recorded in this cycle, or None."""
+        c = self._clock.current
+        if c is not self._cycle:  # a new cycle: its recorded frames, in order
+            self._cycle = c
+            self._pending = iter(c.rx) if c is not None else iter(())
         return next(self._pending, None)
 
 

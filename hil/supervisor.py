@@ -21,20 +21,20 @@ executes the :class:`Decision` it returns. It never touches the bus or a clock.
 * ESTOP: zero current, drive disabled, ESTOP_HOST sent every cycle; latched until the
   operator resets, and a reset goes back to CHECKING, never straight to motion.
 
-Trips. While the drive may be enabled (ARMING, RUNNING), any of these sends ESTOP in the
-cycle that detects it: |θ| beyond ``theta_balance``; the cart beyond ``cart_soft_limit``
-or faster than ``cart_speed_limit``; no valid encoder frame for more than
-``stale_periods``; more than ``e2e_max_errors`` link errors in the last ``e2e_window``
-cycles; an overrun streak of ``overrun_streak`` cycles, or more than
+Trips come from a list of **monitors** (:mod:`hil.monitors`): each is called every cycle,
+observation in, a finding or None out; while the drive may be enabled (ARMING, RUNNING)
+the first finding sends ESTOP in the cycle that detects it. The default list
+(:func:`default_monitors`) holds today's trips: no valid encoder frame for more than
+``stale_periods`` (a frame whose encoder status flags its sample counts as none); more
+than ``e2e_max_errors`` link errors in the last ``e2e_window`` cycles; a drive fault (a
+FAULT or FAULT_REACTION_ACTIVE state, or fault bits), the drive's status going stale, or
+the drive leaving operation enabled once it had reported it; a non-finite controller
+output; |θ| beyond ``theta_balance``, the cart beyond ``cart_soft_limit`` or faster than
+``cart_speed_limit``; an overrun streak of ``overrun_streak`` cycles, or more than
 ``overrun_window_max`` overruns in the last ``overrun_window`` cycles (overruns in the
-first ``overrun_grace`` of the run are forgiven, not merely held back); a non-finite
-controller output; a drive fault (a FAULT or FAULT_REACTION_ACTIVE state, or fault bits),
-the drive's status going stale, or the drive leaving operation enabled once it had
-reported it. A frame whose encoder status flags its
-sample (an angle or cart error, an unreferenced cart, a stale sample) is no valid frame:
-it counts towards ``stale_periods`` like a missing one. An ESTOP frame from any node trips
-in every state. Before arming the drive is disabled, so a failed check only holds the
-startup in CHECKING, with the reason in the log.
+first ``overrun_grace`` of the run are forgiven, not merely held back). An ESTOP frame
+from any node trips in every state. Before arming the drive is disabled, so a failed
+check only holds the startup in CHECKING, with the reason in the log.
 
 Reset. An operator reset acts only on a latched ESTOP or a STOPPED run, in the cycle it
 arrives (one pressed at any other time is dropped and logged, so that it cannot clear a
@@ -47,12 +47,28 @@ hold time after the last ESTOP frame). Then the whole startup runs again.
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from enum import Enum
 from typing import NamedTuple
 
-from drivers.protocol import EncoderStatus, EstopReason
+from drivers.protocol import EstopReason, encoder_status_names
+from hil.monitors import (
+    DriveHealth,
+    Finding,
+    LinkErrors,
+    Monitor,
+    MotionLimits,
+    NonFiniteOutput,
+    Observation,
+    Overruns,
+    StaleEncoder,
+    Trip,
+    observation,
+)
+
+__all__ = ["ACTIVE", "Decision", "Event", "Finding", "Monitor", "Observation", "State",
+           "Supervisor", "SupervisorConfig", "Trip", "default_monitors", "observation"]
 
 
 class State(Enum):
@@ -69,21 +85,6 @@ class State(Enum):
 
 #: States in which the drive may be enabled (motion trips apply).
 ACTIVE = frozenset({State.ARMING, State.RUNNING})
-
-
-class Trip(Enum):
-    """Why the supervisor stopped; each maps onto the DBC's ESTOP reason."""
-
-    THETA_LIMIT = EstopReason.THETA_LIMIT
-    CART_LIMIT = EstopReason.CART_LIMIT
-    CART_SPEED = EstopReason.CART_SPEED
-    STALE_ENCODER = EstopReason.STALE_ENCODER
-    E2E_ERRORS = EstopReason.E2E_ERRORS
-    OVERRUN = EstopReason.OVERRUN
-    NON_FINITE_OUTPUT = EstopReason.NON_FINITE_OUTPUT
-    DRIVE_FAULT = EstopReason.DRIVE_FAULT
-    ESTOP_FRAME = EstopReason.BUTTON
-    OPERATOR = EstopReason.OPERATOR
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,53 +174,8 @@ class SupervisorConfig:
                     " within that window)")
 
 
-def _status_names(bits: int) -> str:
-    """The encoder status bits by name (``ANGLE_ERROR|STALE_SAMPLE``), unknown ones in hex."""
-    names = [f.name for f in EncoderStatus if bits & f and f.name]
-    rest = bits & ~sum(int(f) for f in EncoderStatus)
-    if rest:
-        names.append(f"{rest:#x}")
-    return "|".join(str(n) for n in names)
-
-
 _POSITIVE = frozenset({"period", "theta_balance", "capture_window", "cart_soft_limit",
                        "cart_speed_limit", "current_limit", "fault_reset_interval"})
-
-
-class Observation(NamedTuple):
-    """What the loop saw this cycle (SI units).
-
-    Attributes:
-        t: loop time since start, s.
-        encoder_ok: a valid ENCODER frame answered this cycle's SYNC (its checks
-            passed and its status flags no invalid sample).
-        encoder_status: the status bits of this cycle's ENCODER frame (0 = clean, or
-            no frame).
-        theta, x: measured angle (rad) and cart position (m).
-        theta_dot, x_dot: rate estimates (rad/s, m/s).
-        link_errors: cumulative count of refused frames (all reasons).
-        overrun: this cycle overran its period.
-        drive_seen: a valid drive status has been received and is fresh.
-        drive_enabled: the drive reports operation enabled.
-        drive_fault: the drive reports a fault (state FAULT or fault bits).
-        estop_frame: an ESTOP frame from another node arrived (its reason) or None.
-        output_finite: the controller's output this cycle is finite (True if none ran).
-    """
-
-    t: float
-    encoder_ok: bool
-    encoder_status: int
-    theta: float
-    x: float
-    theta_dot: float
-    x_dot: float
-    link_errors: int
-    overrun: bool
-    drive_seen: bool
-    drive_enabled: bool
-    drive_fault: bool
-    estop_frame: int | None
-    output_finite: bool
 
 
 class Decision(NamedTuple):
@@ -256,11 +212,33 @@ class Event(NamedTuple):
 INFO, WARNING, ERROR = 2, 3, 4
 
 
-class Supervisor:
-    """The state machine. Feed :meth:`step` once per cycle; drain :attr:`events`."""
+def default_monitors(config: SupervisorConfig) -> list[Monitor]:
+    """Today's trips as monitors, in the order they are judged (see :mod:`hil.monitors`)."""
+    return [
+        StaleEncoder(config.stale_periods),
+        LinkErrors(config.e2e_window, config.e2e_max_errors),
+        DriveHealth(),
+        NonFiniteOutput(),
+        MotionLimits(config.theta_balance, config.cart_soft_limit, config.cart_speed_limit),
+        Overruns(config.overrun_grace, config.overrun_streak, config.overrun_window,
+                 config.overrun_window_max),
+    ]
 
-    def __init__(self, config: SupervisorConfig) -> None:
+
+class Supervisor:
+    """The state machine. Feed :meth:`step` once per cycle; drain :attr:`events`.
+
+    Args:
+        config: limits and timings.
+        monitors: the trips, judged in order every cycle (default:
+            :func:`default_monitors` of ``config``).
+    """
+
+    def __init__(self, config: SupervisorConfig,
+                 monitors: Sequence[Monitor] | None = None) -> None:
         self.config = config
+        self.monitors: tuple[Monitor, ...] = tuple(
+            default_monitors(config) if monitors is None else monitors)
         self.state = State.DISCONNECTED
         self.trip: Trip | None = None
         self.trip_detail = ""
@@ -270,20 +248,16 @@ class Supervisor:
         self._reset_requested = False
         self._reset_t: float | None = None  # the last operator reset (fault-reset retries)
         self._reset_pulse_t = 0.0
-        self._drive_was_enabled = False
-        self._last_status = 0
         self._since = 0.0  # when the current state (or sub-phase) began
         self._cond_since: float | None = None  # start of the current "conditions hold" run
         self._ramp_start: float | None = None
         self._t_start: float | None = None
-        self._link_hist: deque[int] = deque(maxlen=config.e2e_window + 1)
-        self._overruns: deque[bool] = deque(maxlen=config.overrun_window)
-        self._overrun_count = 0
-        self._streak = 0
-        self._stale = 0
+        self._link_errors: int | None = None  # the previous cycle's count (CHECKING)
+        self._new_link_errors = False
         self._why_not = ""
         self._capture_t: float | None = None
         self._estop_reason = EstopReason.OTHER
+        self._last_decision: Decision | None = None
         #: every CHECKING condition has held for ``check_time`` (pre-flight result)
         self.checks_ok = False
 
@@ -318,20 +292,16 @@ class Supervisor:
     # -- the per-cycle step -----------------------------------------------------------
     def step(self, o: Observation) -> Decision:
         """Judge one cycle and return what the loop must do."""
-        cfg = self.config
         t = o.t
         if self._t_start is None:
             self._t_start = t
             self._enter(State.CHECKING, t, "supervisor started")
-        self._track(o)
-        fault_reset = False
-        reset_controller = False
+        finding = self._watch(o)
         state = self.state
         reset = self._reset_requested
         self._reset_requested = False  # a reset acts in the cycle it arrives, or never
         if reset and state is not State.ESTOP and state is not State.STOPPED:
             self._event(t, WARNING, f"operator reset ignored: nothing latched in {state.value}")
-
         if o.estop_frame is not None and state is not State.ESTOP:
             try:
                 reason = EstopReason(o.estop_frame)
@@ -340,61 +310,77 @@ class Supervisor:
             self._enter_estop(Trip.ESTOP_FRAME, f"ESTOP frame from another node, reason"
                               f" {reason.name}", t, reason)
             return self._decide(t, False, False)
-
         if state is State.ESTOP or state is State.STOPPED:
-            if reset:
-                self.trip = None
-                self.trip_detail = ""
-                self._arm_requested = cfg.auto_arm
-                self._stop_requested = False
-                fault_reset = True
-                self._reset_t = self._reset_pulse_t = t
-                self._enter(State.CHECKING, t, "operator reset")
-            return self._decide(t, reset_controller, fault_reset)
-
+            return self._step_latched(t, reset)
         if self._stop_requested:
             self._stop_requested = False
             self._enter(State.STOPPED, t, "controlled stop")
             return self._decide(t, False, False)
-
         if state in ACTIVE:
-            trip = self._active_trip(o)
-            if trip is not None:
-                self._enter_estop(*trip, t)
-                return self._decide(t, False, False)
-            if o.drive_enabled:
-                self._drive_was_enabled = True
-            if state is State.ARMING:
-                if self._ramp_start is None:
-                    if o.drive_enabled:
-                        self._ramp_start = t
-                        reset_controller = True
-                        self._event(t, INFO, "drive enabled; estimators reset; ramping limit")
-                    elif t - self._since > cfg.enable_timeout:
-                        self._enter_estop(Trip.DRIVE_FAULT,
-                                          "drive did not report operation enabled within"
-                                          f" {cfg.enable_timeout} s", t)
-                        return self._decide(t, False, False)
-                elif t - self._ramp_start >= cfg.ramp_time:
-                    self._enter(State.RUNNING, t, "current limit at full; running")
-            return self._decide(t, reset_controller, fault_reset)
+            return self._step_active(o, finding)
+        return self._step_startup(o)
 
-        # CHECKING and WAIT_CAPTURE: the drive is disabled; failures hold the startup.
+    def _watch(self, o: Observation) -> Finding | None:
+        """Every monitor sees every cycle (so that those that count miss none); the first
+        finding, in list order, is the one acted on."""
+        found: Finding | None = None
+        for m in self.monitors:
+            f = m.check(o)
+            if found is None:
+                found = f
+        n = o.link_errors
+        self._new_link_errors = self._link_errors is not None and n != self._link_errors
+        self._link_errors = n
+        return found
+
+    def _step_latched(self, t: float, reset: bool) -> Decision:
+        """ESTOP or STOPPED: stay, unless the operator's reset starts over at CHECKING."""
+        if not reset:
+            return self._decide(t, False, False)
+        self.trip = None
+        self.trip_detail = ""
+        self._arm_requested = self.config.auto_arm
+        self._stop_requested = False
+        self._reset_t = self._reset_pulse_t = t
+        self._enter(State.CHECKING, t, "operator reset")
+        return self._decide(t, False, True)
+
+    def _step_active(self, o: Observation, finding: Finding | None) -> Decision:
+        """ARMING and RUNNING: trip on a finding; in ARMING wait for the drive to report
+        operation enabled (then reset the estimators and ramp), then go RUNNING."""
+        cfg = self.config
+        t = o.t
+        if finding is not None:
+            self._enter_estop(finding.trip, finding.detail, t)
+            return self._decide(t, False, False)
+        reset_controller = False
+        if self.state is State.ARMING:
+            if self._ramp_start is None:
+                if o.drive_enabled:
+                    self._ramp_start = t
+                    reset_controller = True
+                    self._event(t, INFO, "drive enabled; estimators reset; ramping limit")
+                elif t - self._since > cfg.enable_timeout:
+                    self._enter_estop(Trip.DRIVE_FAULT,
+                                      "drive did not report operation enabled within"
+                                      f" {cfg.enable_timeout} s", t)
+                    return self._decide(t, False, False)
+            elif t - self._ramp_start >= cfg.ramp_time:
+                self._enter(State.RUNNING, t, "current limit at full; running")
+        return self._decide(t, reset_controller, False)
+
+    def _step_startup(self, o: Observation) -> Decision:
+        """CHECKING and WAIT_CAPTURE: the drive is disabled; a failed check holds the
+        startup (WAIT_CAPTURE falls back to CHECKING)."""
+        t = o.t
         why = self._check_failure(o)
-        if o.drive_fault and self._reset_t is not None:
-            # the operator's reset: pulse again while the drive refuses it, for a while
-            if t - self._reset_t > cfg.fault_reset_timeout:
-                why = (f"the drive fault to be cleared (still faulted {cfg.fault_reset_timeout}"
-                       " s after the operator reset: its cause persists; reset again once it"
-                       " is gone)")
-            elif t - self._reset_pulse_t >= cfg.fault_reset_interval - 1e-9:
-                self._reset_pulse_t = t
-                fault_reset = True
-        elif not o.drive_fault:
-            self._reset_t = None
+        fault_reset = self._fault_reset_pulse(o, t)
+        if o.drive_fault and self._reset_t is not None \
+                and t - self._reset_t > self.config.fault_reset_timeout:
+            why = self._fault_persists()
         if why:
             self.checks_ok = False
-            if state is State.WAIT_CAPTURE:
+            if self.state is State.WAIT_CAPTURE:
                 self._enter(State.CHECKING, t, f"check failed: {why}", WARNING)
             elif why != self._why_not:
                 self._event(t, INFO, f"checking: waiting for {why}")
@@ -402,89 +388,59 @@ class Supervisor:
             self._cond_since = None
             return self._decide(t, False, fault_reset)
         self._why_not = ""
-        if state is State.CHECKING:
-            held = self._held(t, cfg.check_time)
-            if held and not self.checks_ok:
-                self.checks_ok = True
-                if not self._arm_requested:
-                    self._event(t, INFO, "checks passed; waiting for the operator to arm")
-            if held and self._arm_requested:
-                self._enter(State.WAIT_CAPTURE, t, "checks passed; waiting for capture")
-            return self._decide(t, False, False)
-        # WAIT_CAPTURE
-        captured = abs(o.theta) <= cfg.capture_window and abs(o.theta_dot) <= cfg.capture_rate
-        if not captured:
+        if self.state is State.CHECKING:
+            self._checking_held(t)
+        else:
+            self._wait_capture(o)
+        return self._decide(t, False, False)
+
+    def _fault_reset_pulse(self, o: Observation, t: float) -> bool:
+        """After the operator's reset, pulse the fault reset again every
+        ``fault_reset_interval`` while the drive refuses it, for ``fault_reset_timeout``."""
+        if not o.drive_fault:
+            self._reset_t = None
+            return False
+        if self._reset_t is None or t - self._reset_t > self.config.fault_reset_timeout:
+            return False
+        if t - self._reset_pulse_t >= self.config.fault_reset_interval - 1e-9:
+            self._reset_pulse_t = t
+            return True
+        return False
+
+    def _fault_persists(self) -> str:
+        return (f"the drive fault to be cleared (still faulted {self.config.fault_reset_timeout}"
+                " s after the operator reset: its cause persists; reset again once it"
+                " is gone)")
+
+    def _checking_held(self, t: float) -> None:
+        held = self._held(t, self.config.check_time)
+        if held and not self.checks_ok:
+            self.checks_ok = True
+            if not self._arm_requested:
+                self._event(t, INFO, "checks passed; waiting for the operator to arm")
+        if held and self._arm_requested:
+            self._enter(State.WAIT_CAPTURE, t, "checks passed; waiting for capture")
+
+    def _wait_capture(self, o: Observation) -> None:
+        cfg = self.config
+        t = o.t
+        if not (abs(o.theta) <= cfg.capture_window and abs(o.theta_dot) <= cfg.capture_rate):
             self._cond_since = t  # restart the hold (the checks still hold)
             self._capture_t = None
-            return self._decide(t, False, False)
+            return
         if self._capture_t is None:
             self._capture_t = t
         if t - self._capture_t >= cfg.capture_hold:
             self._capture_t = None
             self._ramp_start = None
             self._enter(State.ARMING, t, "pendulum captured; arming")
-            return self._decide(t, False, False)
-        return self._decide(t, False, False)
 
     # -- helpers ----------------------------------------------------------------------
-    def _track(self, o: Observation) -> None:
-        self._stale = 0 if o.encoder_ok else self._stale + 1
-        # overruns in the startup grace are forgiven: they never count towards a trip
-        overrun = o.overrun and self._t_start is not None \
-            and o.t - self._t_start >= self.config.overrun_grace
-        if o.encoder_status:
-            self._last_status = o.encoder_status
-        elif o.encoder_ok:
-            self._last_status = 0
-        self._link_hist.append(o.link_errors)
-        if len(self._overruns) == self._overruns.maxlen and self._overruns[0]:
-            self._overrun_count -= 1
-        self._overruns.append(overrun)
-        self._overrun_count += overrun
-        self._streak = self._streak + 1 if overrun else 0
-
-    def _link_errors_in_window(self) -> int:
-        h = self._link_hist
-        return h[-1] - h[0] if h else 0
-
-    def _active_trip(self, o: Observation) -> tuple[Trip, str] | None:
-        cfg = self.config
-        if self._stale > cfg.stale_periods:
-            flagged = (f" (the last frames' status flags {self._last_status:#x}: "
-                       f"{_status_names(self._last_status)})" if self._last_status else "")
-            return (Trip.STALE_ENCODER,
-                    f"no valid encoder frame for {self._stale} periods{flagged}")
-        if self._link_errors_in_window() > cfg.e2e_max_errors:
-            return (Trip.E2E_ERRORS, f"{self._link_errors_in_window()} link errors in the last"
-                    f" {cfg.e2e_window} cycles")
-        if o.drive_fault:
-            return Trip.DRIVE_FAULT, "drive reports a fault"
-        if not o.drive_seen:
-            return Trip.DRIVE_FAULT, "drive status is stale (no fresh DRIVE_STATUS)"
-        if self._drive_was_enabled and not o.drive_enabled:
-            return Trip.DRIVE_FAULT, "drive left operation enabled"
-        if not o.output_finite:
-            return Trip.NON_FINITE_OUTPUT, "controller output is not finite"
-        if self._stale == 0:
-            if abs(o.theta) > cfg.theta_balance:
-                return Trip.THETA_LIMIT, f"|theta| = {abs(o.theta):.3f} rad > {cfg.theta_balance}"
-            if abs(o.x) > cfg.cart_soft_limit:
-                return Trip.CART_LIMIT, f"|x| = {abs(o.x):.3f} m > {cfg.cart_soft_limit}"
-            if abs(o.x_dot) > cfg.cart_speed_limit:
-                return (Trip.CART_SPEED,
-                        f"|x_dot| = {abs(o.x_dot):.3f} m/s > {cfg.cart_speed_limit}")
-        if self._streak >= cfg.overrun_streak:
-            return Trip.OVERRUN, f"{self._streak} consecutive overruns"
-        if self._overrun_count > cfg.overrun_window_max:
-            return (Trip.OVERRUN, f"{self._overrun_count} overruns in the last"
-                    f" {cfg.overrun_window} cycles")
-        return None
-
     def _check_failure(self, o: Observation) -> str:
         cfg = self.config
         if o.encoder_status:
             return (f"a clean encoder status (bits {o.encoder_status:#x}:"
-                    f" {_status_names(o.encoder_status)})")
+                    f" {encoder_status_names(o.encoder_status)})")
         if not o.encoder_ok:
             return "the encoder to answer every SYNC"
         if not o.drive_seen:
@@ -493,7 +449,7 @@ class Supervisor:
             return "the drive fault to be cleared (operator reset)"
         if o.drive_enabled:
             return "the drive to be disabled"
-        if len(self._link_hist) > 1 and self._link_hist[-1] != self._link_hist[-2]:
+        if self._new_link_errors:
             return "a clean link (frames were refused)"
         if abs(o.x) > cfg.cart_soft_limit:
             return f"the cart inside its soft limit (|x| = {abs(o.x):.3f} m)"
@@ -520,15 +476,25 @@ class Supervisor:
 
     def _decide(self, t: float, reset_controller: bool, fault_reset: bool) -> Decision:
         s = self.state
-        enable = s in ACTIVE
         use = s is State.RUNNING or (s is State.ARMING and self._ramp_start is not None)
+        limit = self._limit(t) if use else 0.0
         estop = self._estop_reason if s is State.ESTOP else None
-        return Decision(s, enable, use, self._limit(t) if use else 0.0, estop, fault_reset,
-                        reset_controller)
+        last = self._last_decision
+        # most cycles decide what the last one did: the same (immutable) decision again
+        if last is not None and last.state is s and last.current_limit == limit \
+                and last.use_controller is use and last.estop is estop \
+                and last.fault_reset is fault_reset \
+                and last.reset_controller is reset_controller:
+            return last
+        d = self._last_decision = Decision(
+            state=s, enable=s in ACTIVE, use_controller=use, current_limit=limit,
+            estop=estop, fault_reset=fault_reset, reset_controller=reset_controller)
+        return d
 
     def _enter(self, state: State, t: float, why: str, level: int = INFO) -> None:
         if state in ACTIVE and self.state not in ACTIVE:
-            self._drive_was_enabled = False
+            for m in self.monitors:
+                m.reset()
         self.state = state
         self._since = t
         self._cond_since = None

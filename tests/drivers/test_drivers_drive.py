@@ -5,22 +5,33 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Iterator
+from typing import NamedTuple
 
 import can
 import pytest
 
 from drivers.adapters import DRIVE_ADAPTERS, create_drive
 from drivers.codec import CurrentCmdFrame
-from drivers.drive import SAFE_COMMAND, DriveAdapter, DriveCommand
+from drivers.drive import (
+    DEACTIVATE_TRIES,
+    SAFE_COMMAND,
+    DriveAdapter,
+    DriveCommand,
+    Lifecycle,
+    LifecycleError,
+)
 from drivers.e2e import data_id_seed, e2e_crc
 from drivers.frames import FrameReceiver, FrameTransmitter, make_message
 from drivers.protocol import (
     CURRENT_CMD_ID,
     DRIVE_STATUS_DATA_ID,
     DRIVE_STATUS_ID,
-    ENCODER_ID,
+    ESTOP_BUTTON_ID,
+    ESTOP_HOST_ID,
     DriveFault,
     DriveState,
+    EncoderStatus,
+    EstopReason,
 )
 from drivers.rig_drive import PROTOCOL_CURRENT_LIMIT_A, RigDriveAdapter
 
@@ -217,10 +228,105 @@ def test_bad_status_frames_are_counted_not_raised(rig: Rig) -> None:
 
 
 def test_other_rig_frames_are_ignored(rig: Rig) -> None:
-    msg, _ = rig.rig_tx.encoder(0, 1, 2, 3)
-    assert msg.arbitration_id == ENCODER_ID
-    assert not rig.drive.on_frame(msg)
-    assert rig.drive.health.ignored == 1 and rig.drive.health.rejected == 0
+    # frames of the rig protocol that are not the host's to take: SYNC (the host's own)
+    # and CURRENT_CMD (what the drive takes)
+    sync = rig.rig_tx.sync(3)
+    cmd, _ = rig.rig_tx.current_cmd(True, False, False, 100)
+    assert not rig.drive.on_frame(sync) and not rig.drive.on_frame(cmd)
+    assert rig.drive.health.ignored == 2 and rig.drive.health.rejected == 0
+
+
+def test_the_sample_is_the_encoder_frame_that_answers_this_cycles_sync(rig: Rig) -> None:
+    drive = rig.drive
+    drive.configure()
+    drive.activate()
+    assert drive.sync(300)  # the wire carries the cycle modulo 256
+    sync = rig.rig_bus.recv(timeout=1.0)
+    assert sync is not None and bytes(sync.data) == bytes([300 & 0xFF])
+    assert drive.sync_cycle == 44 and drive.sample is None
+    late, _ = rig.rig_tx.encoder(0, 43, 1, 2)  # the answer to the last SYNC: late
+    assert drive.on_frame(late) and drive.sample is None
+    answer, _ = rig.rig_tx.encoder(0, 44, 123, -456)
+    assert drive.on_frame(answer)
+    assert drive.sample is not None and drive.sample_valid
+    assert (drive.sample.angle_counts, drive.sample.cart_counts, drive.sample.cycle) == (
+        123, -456, 44)
+    # the next cycle forgets it; a sample whose status flags it arrives, but is not valid
+    drive.sync(301)
+    assert drive.sample is None
+    flagged, _ = rig.rig_tx.encoder(int(EncoderStatus.STALE_SAMPLE), 45, 123, -456)
+    assert drive.on_frame(flagged) and drive.sample is not None and not drive.sample_valid
+
+
+def test_another_nodes_estop_frame_is_reported_for_the_cycle(rig: Rig) -> None:
+    drive = rig.drive
+    drive.configure()
+    drive.activate()
+    drive.sync(0)
+    button, _ = rig.rig_tx.estop(ESTOP_BUTTON_ID, int(EstopReason.BUTTON))
+    assert drive.on_frame(button) and drive.estop_frame == EstopReason.BUTTON
+    drive.sync(1)
+    assert drive.estop_frame is None
+
+
+class _Request(NamedTuple):
+    enable: bool = False
+    fault_reset: bool = False
+    estop: int | None = None
+
+
+def test_write_executes_the_decision_and_owns_the_enable_edges(rig: Rig) -> None:
+    drive = rig.drive
+    with pytest.raises(LifecycleError, match="activate"):
+        drive.write(_Request(enable=True), 1.0)
+    drive.configure()
+    assert drive.lifecycle is Lifecycle.INACTIVE
+    drive.activate()
+    assert drive.lifecycle is Lifecycle.ACTIVE
+    # disabled: 0 A whatever is asked; the enable edge is one command at 0 A
+    assert drive.write(_Request(), 1.0).current_mA == 0
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    res = drive.write(_Request(enable=True), 1.0)
+    assert res.sent and res.current_mA == 0 and drive.enabled
+    assert bits(rig.command_seen_by_drive()) == (True, False, False, 0)
+    # enabled: the current, quantised to the wire's mA (the result says what was sent)
+    res = drive.write(_Request(enable=True), 0.12345)
+    assert res.current_mA == 123 and res.current_A == 0.123
+    assert bits(rig.command_seen_by_drive()) == (True, False, False, 123)
+    # the disable edge
+    assert drive.write(_Request(enable=False), 1.0).current_mA == 0 and not drive.enabled
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    # a fault reset pulse
+    drive.write(_Request(fault_reset=True), 1.0)
+    assert bits(rig.command_seen_by_drive()) == (False, False, True, 0)
+    # an e-stop: ESTOP_HOST with the reason, then the disabled command
+    drive.write(_Request(enable=True), 0.0)
+    rig.command_seen_by_drive()
+    drive.write(_Request(enable=True, estop=int(EstopReason.CART_LIMIT)), 1.0)
+    stop = rig.rig_bus.recv(timeout=1.0)
+    assert stop is not None and stop.arbitration_id == ESTOP_HOST_ID
+    assert stop.data[2] == EstopReason.CART_LIMIT
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert not drive.enabled
+
+
+def test_deactivate_sends_the_safe_command_after_an_optional_estop(rig: Rig) -> None:
+    drive = rig.drive
+    drive.configure()
+    drive.activate()
+    drive.write(_Request(enable=True), 0.0)
+    rig.command_seen_by_drive()
+    assert drive.deactivate(estop=int(EstopReason.OPERATOR))
+    stop = rig.rig_bus.recv(timeout=1.0)
+    assert stop is not None and stop.arbitration_id == ESTOP_HOST_ID
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert drive.lifecycle is Lifecycle.INACTIVE and not drive.enabled
+    with pytest.raises(LifecycleError):
+        drive.sync(1)
+    # a dead bus: tried DEACTIVATE_TRIES times, reported, never raised
+    rig.host_bus.shutdown()
+    assert drive.deactivate() is False
+    assert drive.health.tx_failed == DEACTIVATE_TRIES
 
 
 def test_safe_command_survives_a_dead_bus(rig: Rig) -> None:
@@ -276,27 +382,42 @@ def test_create_drive_by_config_name(rig: Rig) -> None:
 
 
 def test_the_contract_is_small_enough_for_a_second_protocol() -> None:
-    """A minimal in-memory implementation: two hooks are all a protocol has to write."""
+    """A minimal in-memory implementation: four hooks are all a protocol has to write."""
 
     class Recording(DriveAdapter):
         def __init__(self) -> None:
             super().__init__(current_limit_A=1.0, stale_after_s=1.0, clock=lambda: 0.0)
-            self.sent: list[DriveCommand] = []
+            self.sent: list[DriveCommand | str] = []
+
+        def _sync(self, k: int) -> bool:
+            self.sent.append(f"sync {k}")
+            return True
 
         def _write(self, command: DriveCommand) -> bool:
             self.sent.append(command)
             return True
 
-        def _parse(self, msg: can.Message) -> None:
-            return None
+        def _estop(self, reason: int) -> bool:
+            self.sent.append(f"estop {reason}")
+            return True
+
+        def _parse(self, msg: can.Message) -> bool:
+            return False
 
     drive = Recording()
     drive.enable()
     drive.command_current(3.0)
     drive.quick_stop()
+    drive.configure()
+    drive.activate()
+    drive.sync(7)
+    drive.write(_Request(enable=True, estop=2), 0.5)
     assert drive.sent == [
         DriveCommand(True, False, False, 0),
         DriveCommand(True, False, False, 1000),
         DriveCommand(False, True, False, 0),
+        "sync 7",
+        "estop 2",
+        DriveCommand(False, False, False, 0),
     ]
-    assert sorted(DriveAdapter.__abstractmethods__) == ["_parse", "_write"]
+    assert sorted(DriveAdapter.__abstractmethods__) == ["_estop", "_parse", "_sync", "_write"]

@@ -1,0 +1,167 @@
+"""The supervisor's monitors one by one, and the supervisor taking a list of them: every
+monitor sees every cycle, the first finding of the list trips while the drive may be
+enabled, findings before arming only hold the startup, ``reset()`` on each new enable."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from hil.monitors import (
+    DriveHealth,
+    Finding,
+    LinkErrors,
+    Monitor,
+    MotionLimits,
+    NonFiniteOutput,
+    Observation,
+    Overruns,
+    StaleEncoder,
+    Trip,
+    observation,
+)
+from hil.supervisor import State, Supervisor, SupervisorConfig
+
+#: a clean, balanced cycle with the drive reporting operation enabled
+BASE: dict[str, Any] = dict(t=1.0, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
+                            theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
+                            drive_seen=True, drive_enabled=True, drive_fault=False,
+                            estop_frame=None, output_finite=True)
+
+
+def obs(**changes: Any) -> Observation:
+    return Observation(**{**BASE, **changes})
+
+
+def test_the_fast_builder_equals_the_class() -> None:
+    assert observation(**BASE) == Observation(**BASE)
+    assert type(observation(**BASE)) is Observation
+    assert observation(**BASE).drive_enabled is True and observation(**BASE).estop_frame is None
+
+
+def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:
+    m = StaleEncoder(stale_periods=2)
+    assert m.check(obs(encoder_ok=False)) is None
+    assert m.check(obs(encoder_ok=False, encoder_status=0x8)) is None
+    found = m.check(obs(encoder_ok=False))
+    assert found is not None and found.trip is Trip.STALE_ENCODER
+    assert "for 3 periods" in found.detail and "STALE_SAMPLE" in found.detail
+    assert m.check(obs()) is None and m.stale == 0  # a valid sample ends the count
+
+
+def test_link_errors_trip_past_the_count_in_the_window() -> None:
+    m = LinkErrors(window=3, max_errors=2)
+    for n in (0, 1, 2):
+        assert m.check(obs(link_errors=n)) is None
+    found = m.check(obs(link_errors=3))  # 3 errors within the last 3 cycles
+    assert found == Finding(Trip.E2E_ERRORS, "3 link errors in the last 3 cycles")
+    for _ in range(3):  # no new errors: the window slides past them
+        m.check(obs(link_errors=3))
+    assert m.check(obs(link_errors=3)) is None
+
+
+def test_drive_health_fault_stale_and_leaving_operation_enabled() -> None:
+    m = DriveHealth()
+    assert m.check(obs(drive_fault=True)) == Finding(Trip.DRIVE_FAULT, "drive reports a fault")
+    assert m.check(obs(drive_seen=False)).detail.startswith("drive status is stale")  # type: ignore[union-attr]
+    assert m.check(obs()) is None  # it reported operation enabled
+    assert m.check(obs(drive_enabled=False)) == Finding(Trip.DRIVE_FAULT,
+                                                          "drive left operation enabled")
+    m.reset()  # a new enable: not yet enabled is no fault
+    assert m.check(obs(drive_enabled=False)) is None
+
+
+def test_non_finite_output() -> None:
+    assert NonFiniteOutput().check(obs(output_finite=False)) == Finding(
+        Trip.NON_FINITE_OUTPUT, "controller output is not finite")
+    assert NonFiniteOutput().check(obs()) is None
+
+
+@pytest.mark.parametrize(("change", "trip"), [({"theta": -0.4}, Trip.THETA_LIMIT),
+                                               ({"x": 0.31}, Trip.CART_LIMIT),
+                                               ({"x_dot": -1.6}, Trip.CART_SPEED)])
+def test_motion_limits_are_judged_on_a_valid_sample_only(change: dict[str, float],
+                                                         trip: Trip) -> None:
+    m = MotionLimits(theta_balance=0.35, cart_soft_limit=0.3, cart_speed_limit=1.5)
+    found = m.check(obs(**change))
+    assert found is not None and found.trip is trip
+    assert m.check(obs(encoder_ok=False, **change)) is None  # held values: already judged
+
+
+def test_overruns_streak_window_and_grace() -> None:
+    m = Overruns(grace=0.5, streak=3, window=10, window_max=3)
+    assert m.check(obs(t=0.0, overrun=True)) is None  # the first cycle starts the grace
+    for k in range(1, 5):  # inside the grace: forgiven, never counted
+        assert m.check(obs(t=0.1 * k, overrun=True)) is None
+    assert m.check(obs(t=0.6, overrun=True)) is None
+    assert m.check(obs(t=0.61, overrun=True)) is None
+    found = m.check(obs(t=0.62, overrun=True))
+    assert found == Finding(Trip.OVERRUN, "3 consecutive overruns")
+    m2 = Overruns(grace=0.0, streak=100, window=10, window_max=3)
+    for k in range(4):
+        m2.check(obs(t=k, overrun=True))
+        m2.check(obs(t=k + 0.5))
+    assert m2.check(obs(t=9.0)) == Finding(Trip.OVERRUN, "4 overruns in the last 10 cycles")
+
+
+class Recorder(Monitor):
+    """Counts what it sees; finds ``trip`` in the cycles ``finds(t)`` says."""
+
+    def __init__(self, finds: Callable[[float], bool] = lambda t: False,
+                 trip: Trip = Trip.CART_LIMIT) -> None:
+        self.seen: list[float] = []
+        self.resets = 0
+        self.finds = finds
+        self.trip = trip
+
+    def check(self, o: Observation) -> Finding | None:
+        self.seen.append(o.t)
+        return Finding(self.trip, f"found at {o.t}") if self.finds(o.t) else None
+
+    def reset(self) -> None:
+        self.resets += 1
+
+
+def _step(sup: Supervisor, t0: float, until: float, dt: float = 1e-3) -> float:
+    t = t0
+    while t < until and sup.state is not State.ESTOP:
+        sup.step(obs(t=t, drive_enabled=sup.state in (State.ARMING, State.RUNNING)))
+        t += dt
+    return t
+
+
+def test_the_supervisor_runs_its_list_every_cycle_and_trips_on_the_first_finding() -> None:
+    cfg = SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01, ramp_time=0.01)
+    first = Recorder(finds=lambda t: t >= 0.105, trip=Trip.CART_SPEED)
+    second = Recorder(finds=lambda t: t < 0.005 or t >= 0.1)
+    quiet = Recorder()
+    sup = Supervisor(cfg, monitors=[first, second, quiet])
+    t = _step(sup, 0.0, 0.1)
+    # second found something in the first cycles: the drive was disabled then, so that
+    # held nothing (the startup has its own checks); entering ARMING reset every monitor
+    assert sup.state is State.RUNNING
+    assert first.resets == second.resets == quiet.resets == 1
+    _step(sup, t, 0.2)
+    assert sup.state is State.ESTOP and sup.trip is Trip.CART_LIMIT  # second's, at once
+    assert sup.trip_detail.startswith("found at 0.1")
+    # every monitor saw every cycle, the quiet one and the one after a finding too
+    assert len(first.seen) == len(second.seen) == len(quiet.seen) > 100
+
+
+def test_the_default_list_trips_in_todays_order() -> None:
+    """Two findings in one cycle: the stale encoder is judged before the drive's fault."""
+    cfg = SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01, ramp_time=0.01,
+                           stale_periods=1)
+    sup = Supervisor(cfg)
+    t = _step(sup, 0.0, 0.1)
+    assert sup.state is State.RUNNING
+    sup.step(obs(t=t, encoder_ok=False))  # one cycle without a sample: no trip yet
+    assert sup.state is State.RUNNING
+    sup.step(obs(t=t + 1e-3, encoder_ok=False, drive_fault=True))  # both at once
+    assert sup.trip is Trip.STALE_ENCODER
+    sup2 = Supervisor(cfg)
+    t = _step(sup2, 0.0, 0.1)
+    sup2.step(obs(t=t, encoder_ok=False, drive_fault=True))  # the fault alone trips
+    assert sup2.trip is Trip.DRIVE_FAULT
