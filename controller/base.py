@@ -16,6 +16,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
+from controller.checks import finite_positive
 from controller.contract import Command, Measurement, VelocitySource
 from controller.model import CartPoleParams, NominalModel
 from controller.observer import TanhGains, TanhTD
@@ -43,8 +44,7 @@ class ControllerBase(ABC):
         velocity: VelocitySource = VelocitySource.MEASURED,
         td_gains: TanhGains | None = None,
     ) -> None:
-        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"{self.name}: dt = {dt!r} s must be a finite number > 0")
+        dt = finite_positive(f"{self.name}.dt", dt, unit="s")
         if not isinstance(velocity, VelocitySource):
             raise ValueError(
                 f"{self.name}: velocity = {velocity!r}; choose one of "

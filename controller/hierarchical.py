@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from controller.base import ControllerBase
+from controller.checks import finite_positive
 from controller.contract import Command, VelocitySource
 from controller.model import CartPoleParams
 from controller.observer import TanhDOB, TanhGains
@@ -71,8 +72,7 @@ class HierarchicalSMC(ControllerBase):
     ) -> None:
         self.name = name
         super().__init__(plant, dt, velocity, td_gains)
-        if not (denom_min > 0):
-            raise ValueError(f"{name}: denom_min = {denom_min!r} must be > 0")
+        denom_min = finite_positive(f"{name}.denom_min", denom_min, unit="1/kg")
         self.surface1 = surface1
         self.surface2 = surface2
         self.a1 = float(a1)
@@ -201,8 +201,7 @@ class _HierarchicalParams:
     def __post_init__(self) -> None:
         # Validate at construction, so a bad preset fails where it is written.
         self._parts()
-        if not (isinstance(self.denom_min, int | float) and self.denom_min > 0):
-            raise ValueError(f"{self.name}: denom_min = {self.denom_min!r} must be > 0")
+        finite_positive(f"{type(self).__name__}.denom_min", self.denom_min, unit="1/kg")
 
     def _parts(self) -> _Parts:
         raise NotImplementedError

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from controller.base import ControllerBase
+from controller.checks import finite_positive
 from controller.contract import Command, VelocitySource
 from controller.model import CartPoleParams, NominalModel
 from controller.observer import TanhGains
@@ -36,10 +37,11 @@ class LQRParams:
     r: float = 1.0
 
     def __post_init__(self) -> None:
-        if len(self.q) != 4 or not all(math.isfinite(v) and v >= 0 for v in self.q):
+        if len(self.q) != 4:
             raise ValueError(f"LQRParams.q = {self.q!r}: need four finite weights >= 0")
-        if not (math.isfinite(self.r) and self.r > 0):
-            raise ValueError(f"LQRParams.r = {self.r!r}: must be a finite number > 0")
+        for i, v in enumerate(self.q):
+            finite_positive(f"LQRParams.q[{i}]", v, allow_zero=True)
+        finite_positive("LQRParams.r", self.r)
 
     @classmethod
     def table1(cls) -> LQRParams:

@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controller.checks import finite_positive
+
 
 @dataclass(frozen=True, slots=True)
 class CartPoleParams:
@@ -33,12 +35,8 @@ class CartPoleParams:
     g: float = 9.8
 
     def __post_init__(self) -> None:
-        for name in ("m_c", "m_p", "L", "g"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(
-                    f"CartPoleParams.{name} = {value!r}: must be a finite number > 0 (SI units)"
-                )
+        for name, unit in (("m_c", "kg"), ("m_p", "kg"), ("L", "m"), ("g", "m/s²")):
+            finite_positive(f"CartPoleParams.{name}", getattr(self, name), unit=unit)
 
     @classmethod
     def paper(cls) -> CartPoleParams:

@@ -26,6 +26,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controller.checks import finite_positive
+
 _tanh = math.tanh
 
 
@@ -47,9 +49,7 @@ class TanhGains:
 
     def __post_init__(self) -> None:
         for name in ("R", "m1", "m2", "h1", "h2"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"TanhGains.{name} = {v!r}: must be a finite number > 0")
+            finite_positive(f"TanhGains.{name}", getattr(self, name))
 
     @classmethod
     def table1(cls) -> TanhGains:
@@ -61,8 +61,7 @@ class TanhGains:
 
         The linearisation is the worst case for stability: tanh has its largest slope at 0.
         """
-        if not (math.isfinite(h) and h > 0):
-            raise ValueError(f"{what}: sample period dt = {h!r} s must be a finite number > 0")
+        finite_positive(f"{what}.dt", h, unit="s")
         k1 = self.R * self.R * self.m1 * self.h1
         k2 = self.R * self.m2 * self.h2
         # Euler map [[1, h], [-h k1, 1 - h k2]]: stable iff both eigenvalues are inside the

@@ -31,6 +31,7 @@ from typing import Literal
 import numpy as np
 
 from controller.base import ControllerBase
+from controller.checks import finite_positive
 from controller.contract import Command, Measurement, VelocitySource
 from controller.model import CartPoleParams, NominalModel
 from controller.scenarios import Scenario
@@ -89,8 +90,7 @@ def _check(dt: float, duration: float, control_period: float, mode: str) -> int:
     if mode not in MODES:
         raise ValueError(f"mode = {mode!r}; choose one of {', '.join(MODES)}")
     for name, v in (("dt", dt), ("duration", duration), ("control_period", control_period)):
-        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} = {v!r} s must be a finite number > 0")
+        finite_positive(name, v, unit="s")
     ratio = control_period / dt
     if mode == "sampled" and (ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9):
         raise ValueError(

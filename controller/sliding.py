@@ -32,18 +32,11 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+from controller.checks import finite_positive
 from controller.power import DEFAULT_POW_EPS, dpow_factor, odd_ratio, sig_pow
 
 #: Floor for |b_i| when u_eq_i = N_i / b_i is reported (diagnostics only).
 B_FLOOR = 1e-9
-
-
-def _positive(name: str, value: float, allow_zero: bool = False) -> None:
-    ok = isinstance(value, int | float) and math.isfinite(value)
-    ok = ok and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} = {value!r}: must be a finite number {bound}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,10 +59,10 @@ class Surface:
     pow_eps: float = DEFAULT_POW_EPS
 
     def __post_init__(self) -> None:
-        _positive("Surface.alpha", self.alpha)
-        _positive("Surface.beta", self.beta, allow_zero=True)
-        _positive("Surface.lam", self.lam, allow_zero=True)
-        _positive("Surface.pow_eps", self.pow_eps)
+        finite_positive("Surface.alpha", self.alpha)
+        finite_positive("Surface.beta", self.beta, allow_zero=True)
+        finite_positive("Surface.lam", self.lam, allow_zero=True)
+        finite_positive("Surface.pow_eps", self.pow_eps)
         if self.beta > 0:
             odd_ratio(self.q, self.p, "Surface exponent")
 
@@ -124,8 +117,8 @@ class ExponentialReaching:
     w: float
 
     def __post_init__(self) -> None:
-        _positive("ExponentialReaching.rho", self.rho, allow_zero=True)
-        _positive("ExponentialReaching.w", self.w, allow_zero=True)
+        finite_positive("ExponentialReaching.rho", self.rho, allow_zero=True)
+        finite_positive("ExponentialReaching.w", self.w, allow_zero=True)
 
     def term(self, S: float, M_inf: float) -> float:
         """K = ρ·S + w·sgn(S) (sgn(0) = 0)."""
@@ -146,8 +139,8 @@ class DoublePowerReaching:
     c2: float
 
     def __post_init__(self) -> None:
-        _positive("DoublePowerReaching.k1", self.k1)
-        _positive("DoublePowerReaching.k2", self.k2)
+        finite_positive("DoublePowerReaching.k1", self.k1)
+        finite_positive("DoublePowerReaching.k2", self.k2)
         if not (isinstance(self.c1, int | float) and 0.0 < self.c1 < 1.0):
             raise ValueError(f"DoublePowerReaching.c1 = {self.c1!r}: the paper requires 0 < c1 < 1")
         if not (isinstance(self.c2, int | float) and math.isfinite(self.c2) and self.c2 > 1.0):
