@@ -223,7 +223,11 @@ class _HierarchicalParams:
 
 @dataclass(frozen=True, slots=True)
 class HSMParams(_HierarchicalParams):
-    """HSM (35): linear surfaces ``s_i = α_i·e + ė`` and an exponential reaching law."""
+    """HSM (35): linear surfaces ``s_i = α_i·e + ė`` and an exponential reaching law.
+
+    The defaults are the paper's Table 1, HSM column (α, ρ, w of (35), a of (14)), so
+    ``HSMParams()`` is that preset; ``denom_min`` is this project's guard, not the paper's.
+    """
 
     name: ClassVar[str] = "HSM"
 
@@ -237,9 +241,8 @@ class HSMParams(_HierarchicalParams):
 
     @classmethod
     def table1(cls) -> HSMParams:
-        """Table 1, HSM column."""
-        return cls(alpha1=3.5, alpha2=1.5, rho=1.0, w=0.8, a1=-1.0, a2=1.0)
-
+        """Table 1, HSM column: the defaults."""
+        return cls()
 
     def _parts(self) -> _Parts:
         return (
@@ -253,9 +256,15 @@ class HSMParams(_HierarchicalParams):
 @dataclass(frozen=True, slots=True)
 class HFTSMParams(_HierarchicalParams):
     """HFTSM (36): fast terminal surfaces ``s_i = α_i·e + β_i·e^(q/p) + ė``, exponential
-    reaching law."""
+    reaching law.
+
+    The defaults are the paper's Table 1, HFTSM column (α, β, q, p, ρ, w of (36), a of
+    (14)), so ``HFTSMParams()`` is that preset; ``pow_eps`` and ``denom_min`` are this
+    project's guards, not the paper's.
+    """
 
     name: ClassVar[str] = "HFTSM"
+
     alpha1: float = 2.7
     alpha2: float = 0.01
     beta1: float = 0.01
@@ -273,10 +282,8 @@ class HFTSMParams(_HierarchicalParams):
 
     @classmethod
     def table1(cls) -> HFTSMParams:
-        """Table 1, HFTSM column."""
-        return cls(alpha1=2.7, alpha2=0.01, beta1=0.01, beta2=1.0, q1=19, p1=21, q2=19, p2=21,
-                   rho=1.0, w=0.8, a1=-1.0, a2=1.0)
-
+        """Table 1, HFTSM column: the defaults."""
+        return cls()
 
     def _parts(self) -> _Parts:
         return (
@@ -290,7 +297,13 @@ class HFTSMParams(_HierarchicalParams):
 @dataclass(frozen=True, slots=True)
 class DOSHFTSMParams(_HierarchicalParams):
     """DOSHFTSM (9)-(19): integral fast terminal surfaces, double-power reaching law (15)
-    and the TANH disturbance observer (5)."""
+    and the TANH disturbance observer (5).
+
+    The defaults are the paper's Table 1, DOSHFTSM column (α, β, q, p, λ of (9), (10); a
+    of (14); k, c of (15); the observer's gains of (5), see :class:`TanhGains`), so
+    ``DOSHFTSMParams()`` is that preset; ``pow_eps`` and ``denom_min`` are this
+    project's guards, not the paper's.
+    """
 
     name: ClassVar[str] = "DOSHFTSM"
 
@@ -316,11 +329,8 @@ class DOSHFTSMParams(_HierarchicalParams):
 
     @classmethod
     def table1(cls) -> DOSHFTSMParams:
-        """Table 1, DOSHFTSM column (observer: m1 = m2 = 1, h1 = h2 = 5, R = 25)."""
-        return cls(alpha1=3.5, alpha2=0.01, beta1=0.01, beta2=1.0, q1=19, p1=21, q2=19, p2=21,
-                   lam1=0.001, lam2=0.001, a1=-1.0, a2=1.0, k1=0.8, k2=1.0, c1=0.5, c2=1.5,
-                   observer=TanhGains.table1())
-
+        """Table 1, DOSHFTSM column: the defaults."""
+        return cls()
 
     def _parts(self) -> _Parts:
         return (

@@ -45,7 +45,7 @@ class LQRParams:
 
     @classmethod
     def table1(cls) -> LQRParams:
-        """Not in the paper; the project's default weights (for a uniform preset API)."""
+        """Not in the paper's Table 1: the defaults (for a uniform preset API)."""
         return cls()
 
     def gain(self, plant: CartPoleParams) -> tuple[float, float, float, float]:

@@ -22,6 +22,9 @@ from controller.checks import finite_positive
 class CartPoleParams:
     """Nominal plant parameters (SI).
 
+    The defaults are the paper's simulation plant (Section 4, used in (34)), so
+    ``CartPoleParams()`` is that plant.
+
     Attributes:
         m_c: cart mass, kg.
         m_p: pole mass, kg.
@@ -40,8 +43,8 @@ class CartPoleParams:
 
     @classmethod
     def paper(cls) -> CartPoleParams:
-        """The paper's simulation plant (Section 4): m_c 1 kg, m_p 0.05 kg, L 0.5 m, g 9.8."""
-        return cls(m_c=1.0, m_p=0.05, L=0.5, g=9.8)
+        """The paper's simulation plant (Section 4): the defaults."""
+        return cls()
 
     @property
     def m_t(self) -> float:

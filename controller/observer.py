@@ -35,6 +35,9 @@ _tanh = math.tanh
 class TanhGains:
     """Gains of the TANH right-hand side shared by (4) and (5).
 
+    The defaults are the paper's Table 1 observer gains, so ``TanhGains()`` is that
+    preset; the project's tracking differentiators (4) use them too.
+
     Attributes:
         R: speed factor, R > 0 (1/s).
         m1, m2: weights of the error and rate terms, > 0.
@@ -53,8 +56,8 @@ class TanhGains:
 
     @classmethod
     def table1(cls) -> TanhGains:
-        """Table 1: m1 = m2 = 1, h1 = h2 = 5, R = 25."""
-        return cls(R=25.0, m1=1.0, m2=1.0, h1=5.0, h2=5.0)
+        """Table 1's observer gains: the defaults."""
+        return cls()
 
     def check_sample_period(self, h: float, what: str) -> None:
         """Raise ``ValueError`` if Euler at period h (s) is unstable for the linearised filter.

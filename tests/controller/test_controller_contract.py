@@ -11,6 +11,7 @@ from controller.contract import Measurement, VelocitySource
 from controller.hierarchical import DOSHFTSMParams, HFTSMParams, HSMParams
 from controller.lqr import LQRParams
 from controller.model import CartPoleParams, NominalModel
+from controller.observer import TanhGains
 from controller.registry import NAMES, make_controller, preset
 
 P = CartPoleParams.paper()
@@ -104,6 +105,13 @@ def test_table1_values() -> None:
     assert (h.alpha1, h.alpha2, h.rho, h.w, h.a1, h.a2) == (3.5, 1.5, 1.0, 0.8, -1.0, 1.0)
     f = HFTSMParams.table1()
     assert (f.beta1, f.beta2, f.alpha1, f.alpha2, f.rho, f.w) == (0.01, 1.0, 2.7, 0.01, 1.0, 0.8)
+
+
+@pytest.mark.parametrize("cls", [HSMParams, HFTSMParams, DOSHFTSMParams, LQRParams, TanhGains])
+def test_table1_is_the_defaults(cls: type) -> None:
+    # Table 1's numbers are written once, as the field defaults; the preset is cls().
+    assert cls.table1() == cls()
+    assert CartPoleParams.paper() == CartPoleParams()
 
 
 def test_unknown_names_and_bad_parameters_are_clear() -> None:
