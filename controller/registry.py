@@ -13,7 +13,12 @@ from controller.observer import TanhGains
 
 
 class ControllerParams(Protocol):
-    """A parameter set that can build its controller."""
+    """A parameter set that can build its controller, and whose class has the preset."""
+
+    @classmethod
+    def table1(cls) -> ControllerParams:
+        """The preset: the paper's Table 1 (or the project's defaults where it has none)."""
+        ...
 
     def build(
         self,
@@ -26,16 +31,25 @@ class ControllerParams(Protocol):
         ...
 
 
-#: name -> the parameter class whose ``table1()`` is the preset.
-PARAMS: dict[str, type[HSMParams] | type[HFTSMParams] | type[DOSHFTSMParams] | type[LQRParams]] = {
-    "doshftsm": DOSHFTSMParams,
+#: name -> the parameter class whose ``table1()`` is the preset. The one list of
+#: controllers: the config, the command line and the paper study take their names from
+#: here, so adding a controller is one entry (and its module). The order is Table 2's
+#: (the paper study runs and prints them so), then the LQR reference.
+PARAMS: dict[str, type[ControllerParams]] = {
     "hsm": HSMParams,
     "hftsm": HFTSMParams,
+    "doshftsm": DOSHFTSMParams,
     "lqr": LQRParams,
 }
 
-#: The paper's three controllers, in Table 2's order, then the LQR reference.
-NAMES: tuple[str, ...] = ("hsm", "hftsm", "doshftsm", "lqr")
+#: The registry's names in its order (Table 2's, then LQR), derived from :data:`PARAMS`.
+NAMES: tuple[str, ...] = tuple(PARAMS)
+
+
+def names() -> tuple[str, ...]:
+    """The names a controller can be chosen by (config ``[controller] name``,
+    ``--controller``), in the registry's order: Table 2's, then LQR."""
+    return tuple(PARAMS)
 
 
 def preset(name: str) -> ControllerParams:
@@ -48,7 +62,7 @@ def preset(name: str) -> ControllerParams:
         cls = PARAMS[name.lower()]
     except KeyError:
         raise ValueError(
-            f"unknown controller {name!r}; choose one of {', '.join(NAMES)}"
+            f"unknown controller {name!r}; choose one of {', '.join(names())}"
         ) from None
     return cls.table1()
 

@@ -21,7 +21,7 @@ from typing import Any
 
 from controller.contract import Measurement
 from controller.model import CartPoleParams
-from controller.registry import make_controller
+from controller.registry import make_controller, names
 from hil.loop import nearest_rank
 
 
@@ -84,6 +84,11 @@ def bench_controllers(quick: bool) -> list[BenchResult]:
         ("controller.update HFTSM", "hftsm", "measured", 5.0),
         ("controller.update LQR", "lqr", "measured", None),
     ]
+    # The cases above carry the issues' targets; a controller added to the registry
+    # without one is still timed.
+    covered = {name for _, name, _, _ in cases}
+    cases += [(f"controller.update {name}", name, "measured", None)
+              for name in names() if name not in covered]
     out = []
     for label, name, vel, target in cases:
         c = make_controller(name, CartPoleParams.paper(), 1e-3, vel)

@@ -10,6 +10,7 @@ import time
 from collections.abc import Callable
 from typing import Any, TextIO
 
+from controller import registry
 from hil.app import Session, build, run, stop_on_signals
 from hil.config import Config, load_config
 from hil.loop import LoopStats
@@ -24,7 +25,7 @@ def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
                    help="run profile: sim, rig-sim, rig, or a TOML path"
                         f" (default: {default_profile})")
     p.add_argument("--duration", type=float, help="run length in s (0: until stopped)")
-    p.add_argument("--controller", choices=("doshftsm", "hsm", "hftsm", "lqr"),
+    p.add_argument("--controller", choices=registry.names(),
                    help="controller (default: the profile's)")
     p.add_argument("--interface", help="python-can interface (virtual, socketcan, pcan, ...)")
     p.add_argument("--channel", help="python-can channel (vcan0, can0, ...)")

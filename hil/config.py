@@ -26,6 +26,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from controller import registry
 from drivers.calibration import RigCalibration
 from hil.supervisor import SupervisorConfig
 
@@ -148,7 +149,7 @@ class ControllerSection:
     """[controller]: which controller, and where its rates come from.
 
     Attributes:
-        name: ``doshftsm``, ``hsm``, ``hftsm`` or ``lqr`` (Table 1 presets).
+        name: a name of :func:`controller.registry.names` (its Table 1 preset).
         velocity: ``td`` (TANH differentiators on the encoder positions; the only choice
             on a rig, whose encoders report positions only).
         td_R: the tracking differentiators' speed factor R (Table 1: 25), 1/s.
@@ -165,7 +166,7 @@ class ControllerSection:
     g: float = 9.8
 
     def __post_init__(self) -> None:
-        _choice("controller", "name", self.name, ("doshftsm", "hsm", "hftsm", "lqr"))
+        _choice("controller", "name", self.name, registry.names())
         _choice("controller", "velocity", self.velocity, ("td",))
         for key in ("td_R", "m_c", "m_p", "L", "g"):
             _positive("controller", key, getattr(self, key))
