@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from controller import registry
+from controller.model import CartPoleParams
+from controller.observer import TanhGains
 from drivers.calibration import RigCalibration
 from hil.supervisor import SupervisorConfig
 
@@ -152,18 +154,19 @@ class ControllerSection:
         name: a name of :func:`controller.registry.names` (its Table 1 preset).
         velocity: ``td`` (TANH differentiators on the encoder positions; the only choice
             on a rig, whose encoders report positions only).
-        td_R: the tracking differentiators' speed factor R (Table 1: 25), 1/s.
+        td_R: the tracking differentiators' speed factor R (default: Table 1's), 1/s.
         m_c, m_p, L, g: the nominal model (34) the controller assumes (kg, kg, m, m/s²);
             the paper's values by default.
     """
 
     name: str = "doshftsm"
     velocity: str = "td"
-    td_R: float = 25.0
-    m_c: float = 1.0
-    m_p: float = 0.05
-    L: float = 0.5
-    g: float = 9.8
+    # The paper's numbers live once, in controller/: Table 1's R and the Section 4 plant.
+    td_R: float = TanhGains.table1().R
+    m_c: float = CartPoleParams.paper().m_c
+    m_p: float = CartPoleParams.paper().m_p
+    L: float = CartPoleParams.paper().L
+    g: float = CartPoleParams.paper().g
 
     def __post_init__(self) -> None:
         _choice("controller", "name", self.name, registry.names())

@@ -207,3 +207,13 @@ def test_bitrate_is_unset_unless_a_profile_or_flag_sets_it(tmp_path: Path) -> No
     assert load_config("sim", {"bus": {"bitrate": 500_000}}).bus.bitrate == 500_000
     with pytest.raises(ConfigError, match=r"bad.toml: \[bus\] bitrate = -1: must be a positive"):
         load_config(write(tmp_path, "[bus]\nbitrate = -1\n"))
+
+
+def test_the_controller_sections_defaults_are_the_papers() -> None:
+    from controller.model import CartPoleParams
+    from controller.observer import TanhGains
+    from hil.config import ControllerSection
+
+    c = ControllerSection()
+    assert CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g) == CartPoleParams.paper()
+    assert c.td_R == TanhGains.table1().R
