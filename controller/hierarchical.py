@@ -119,7 +119,16 @@ class HierarchicalSMC(ControllerBase):
         u, ueq1, ueq2, usw, D, sing = hierarchical_control(
             N1, N2, b1, b2, self.a1, self.a2, K, self.denom_min
         )  # (18), (19)
-        return Command(u, s1, s2, S1, S2, S, ueq1, ueq2, usw, n1, n2, x2, x4, D, sing)
+        return Command(
+            u=u,  # (19)
+            s1=s1, s2=s2,  # (9)
+            S_sosl1=S1, S_sosl2=S2,  # (10)
+            S=S,  # (14)
+            u_eq1=ueq1, u_eq2=ueq2, u_sw=usw,  # (11), (12), (18)
+            n1_hat=n1, n2_hat=n2,  # (5)
+            x2=x2, x4=x4,
+            denom=D, singular=sing,  # (18)/(19) and its guard
+        )
 
     # -- discrete ------------------------------------------------------------------------
     def _reset_law(self, x1: float, x2: float, x3: float, x4: float) -> None:

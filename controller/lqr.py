@@ -88,8 +88,11 @@ class LQR(ControllerBase):
     def _law(self, x1: float, x2: float, x3: float, x4: float) -> Command:
         k1, k2, k3, k4 = self.K
         u = -(k1 * x1 + k2 * x2 + k3 * x3 + k4 * x4)
-        n = _NAN
-        return Command(u, n, n, n, n, n, n, n, n, 0.0, 0.0, x2, x4, n, False)
+        n = _NAN  # no sliding variables
+        return Command(
+            u=u, s1=n, s2=n, S_sosl1=n, S_sosl2=n, S=n, u_eq1=n, u_eq2=n, u_sw=n,
+            n1_hat=0.0, n2_hat=0.0, x2=x2, x4=x4, denom=n, singular=False,
+        )
 
     def _reset_law(self, x1: float, x2: float, x3: float, x4: float) -> None:
         return None
