@@ -166,3 +166,20 @@ def test_lqr_gain_is_optimal_for_its_weights() -> None:
     rng = np.random.default_rng(1)
     for _ in range(20):
         assert cost(K * (1 + 0.02 * rng.standard_normal(4))) > best
+
+
+def test_commands_are_built_with_keywords() -> None:
+    # Fifteen fields: a reader checks each against the paper only if each is named.
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "controller"
+    calls = [
+        (p.name, node)
+        for p in sorted(root.glob("*.py"))
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+        and node.func.id == "Command"
+    ]
+    assert {name for name, _ in calls} == {"hierarchical.py", "lqr.py"}
+    assert [(name, node.lineno) for name, node in calls if node.args] == []
