@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from controller.base import ControllerBase
+from controller.checks import finite_positive
 from controller.contract import Command, VelocitySource
 from controller.model import CartPoleParams
 from controller.observer import TanhDOB, TanhGains
@@ -71,8 +72,7 @@ class HierarchicalSMC(ControllerBase):
     ) -> None:
         self.name = name
         super().__init__(plant, dt, velocity, td_gains)
-        if not (denom_min > 0):
-            raise ValueError(f"{name}: denom_min = {denom_min!r} must be > 0")
+        denom_min = finite_positive(f"{name}.denom_min", denom_min, unit="1/kg")
         self.surface1 = surface1
         self.surface2 = surface2
         self.a1 = float(a1)
@@ -119,7 +119,16 @@ class HierarchicalSMC(ControllerBase):
         u, ueq1, ueq2, usw, D, sing = hierarchical_control(
             N1, N2, b1, b2, self.a1, self.a2, K, self.denom_min
         )  # (18), (19)
-        return Command(u, s1, s2, S1, S2, S, ueq1, ueq2, usw, n1, n2, x2, x4, D, sing)
+        return Command(
+            u=u,  # (19)
+            s1=s1, s2=s2,  # (9)
+            S_sosl1=S1, S_sosl2=S2,  # (10)
+            S=S,  # (14)
+            u_eq1=ueq1, u_eq2=ueq2, u_sw=usw,  # (11), (12), (18)
+            n1_hat=n1, n2_hat=n2,  # (5)
+            x2=x2, x4=x4,
+            denom=D, singular=sing,  # (18)/(19) and its guard
+        )
 
     # -- discrete ------------------------------------------------------------------------
     def _reset_law(self, x1: float, x2: float, x3: float, x4: float) -> None:
@@ -201,8 +210,7 @@ class _HierarchicalParams:
     def __post_init__(self) -> None:
         # Validate at construction, so a bad preset fails where it is written.
         self._parts()
-        if not (isinstance(self.denom_min, int | float) and self.denom_min > 0):
-            raise ValueError(f"{self.name}: denom_min = {self.denom_min!r} must be > 0")
+        finite_positive(f"{type(self).__name__}.denom_min", self.denom_min, unit="1/kg")
 
     def _parts(self) -> _Parts:
         raise NotImplementedError
@@ -224,7 +232,11 @@ class _HierarchicalParams:
 
 @dataclass(frozen=True, slots=True)
 class HSMParams(_HierarchicalParams):
-    """HSM (35): linear surfaces ``s_i = α_i·e + ė`` and an exponential reaching law."""
+    """HSM (35): linear surfaces ``s_i = α_i·e + ė`` and an exponential reaching law.
+
+    The defaults are the paper's Table 1, HSM column (α, ρ, w of (35), a of (14)), so
+    ``HSMParams()`` is that preset; ``denom_min`` is this project's guard, not the paper's.
+    """
 
     name: ClassVar[str] = "HSM"
 
@@ -238,9 +250,8 @@ class HSMParams(_HierarchicalParams):
 
     @classmethod
     def table1(cls) -> HSMParams:
-        """Table 1, HSM column."""
-        return cls(alpha1=3.5, alpha2=1.5, rho=1.0, w=0.8, a1=-1.0, a2=1.0)
-
+        """Table 1, HSM column: the defaults."""
+        return cls()
 
     def _parts(self) -> _Parts:
         return (
@@ -254,9 +265,15 @@ class HSMParams(_HierarchicalParams):
 @dataclass(frozen=True, slots=True)
 class HFTSMParams(_HierarchicalParams):
     """HFTSM (36): fast terminal surfaces ``s_i = α_i·e + β_i·e^(q/p) + ė``, exponential
-    reaching law."""
+    reaching law.
+
+    The defaults are the paper's Table 1, HFTSM column (α, β, q, p, ρ, w of (36), a of
+    (14)), so ``HFTSMParams()`` is that preset; ``pow_eps`` and ``denom_min`` are this
+    project's guards, not the paper's.
+    """
 
     name: ClassVar[str] = "HFTSM"
+
     alpha1: float = 2.7
     alpha2: float = 0.01
     beta1: float = 0.01
@@ -274,10 +291,8 @@ class HFTSMParams(_HierarchicalParams):
 
     @classmethod
     def table1(cls) -> HFTSMParams:
-        """Table 1, HFTSM column."""
-        return cls(alpha1=2.7, alpha2=0.01, beta1=0.01, beta2=1.0, q1=19, p1=21, q2=19, p2=21,
-                   rho=1.0, w=0.8, a1=-1.0, a2=1.0)
-
+        """Table 1, HFTSM column: the defaults."""
+        return cls()
 
     def _parts(self) -> _Parts:
         return (
@@ -291,7 +306,13 @@ class HFTSMParams(_HierarchicalParams):
 @dataclass(frozen=True, slots=True)
 class DOSHFTSMParams(_HierarchicalParams):
     """DOSHFTSM (9)-(19): integral fast terminal surfaces, double-power reaching law (15)
-    and the TANH disturbance observer (5)."""
+    and the TANH disturbance observer (5).
+
+    The defaults are the paper's Table 1, DOSHFTSM column (α, β, q, p, λ of (9), (10); a
+    of (14); k, c of (15); the observer's gains of (5), see :class:`TanhGains`), so
+    ``DOSHFTSMParams()`` is that preset; ``pow_eps`` and ``denom_min`` are this
+    project's guards, not the paper's.
+    """
 
     name: ClassVar[str] = "DOSHFTSM"
 
@@ -317,11 +338,8 @@ class DOSHFTSMParams(_HierarchicalParams):
 
     @classmethod
     def table1(cls) -> DOSHFTSMParams:
-        """Table 1, DOSHFTSM column (observer: m1 = m2 = 1, h1 = h2 = 5, R = 25)."""
-        return cls(alpha1=3.5, alpha2=0.01, beta1=0.01, beta2=1.0, q1=19, p1=21, q2=19, p2=21,
-                   lam1=0.001, lam2=0.001, a1=-1.0, a2=1.0, k1=0.8, k2=1.0, c1=0.5, c2=1.5,
-                   observer=TanhGains.table1())
-
+        """Table 1, DOSHFTSM column: the defaults."""
+        return cls()
 
     def _parts(self) -> _Parts:
         return (

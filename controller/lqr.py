@@ -17,6 +17,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from controller.base import ControllerBase
+from controller.checks import finite_positive
 from controller.contract import Command, VelocitySource
 from controller.model import CartPoleParams, NominalModel
 from controller.observer import TanhGains
@@ -36,14 +37,15 @@ class LQRParams:
     r: float = 1.0
 
     def __post_init__(self) -> None:
-        if len(self.q) != 4 or not all(math.isfinite(v) and v >= 0 for v in self.q):
+        if len(self.q) != 4:
             raise ValueError(f"LQRParams.q = {self.q!r}: need four finite weights >= 0")
-        if not (math.isfinite(self.r) and self.r > 0):
-            raise ValueError(f"LQRParams.r = {self.r!r}: must be a finite number > 0")
+        for i, v in enumerate(self.q):
+            finite_positive(f"LQRParams.q[{i}]", v, allow_zero=True)
+        finite_positive("LQRParams.r", self.r)
 
     @classmethod
     def table1(cls) -> LQRParams:
-        """Not in the paper; the project's default weights (for a uniform preset API)."""
+        """Not in the paper's Table 1: the defaults (for a uniform preset API)."""
         return cls()
 
     def gain(self, plant: CartPoleParams) -> tuple[float, float, float, float]:
@@ -86,8 +88,11 @@ class LQR(ControllerBase):
     def _law(self, x1: float, x2: float, x3: float, x4: float) -> Command:
         k1, k2, k3, k4 = self.K
         u = -(k1 * x1 + k2 * x2 + k3 * x3 + k4 * x4)
-        n = _NAN
-        return Command(u, n, n, n, n, n, n, n, n, 0.0, 0.0, x2, x4, n, False)
+        n = _NAN  # no sliding variables
+        return Command(
+            u=u, s1=n, s2=n, S_sosl1=n, S_sosl2=n, S=n, u_eq1=n, u_eq2=n, u_sw=n,
+            n1_hat=0.0, n2_hat=0.0, x2=x2, x4=x4, denom=n, singular=False,
+        )
 
     def _reset_law(self, x1: float, x2: float, x3: float, x4: float) -> None:
         return None

@@ -15,10 +15,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controller.checks import finite_positive
+
 
 @dataclass(frozen=True, slots=True)
 class CartPoleParams:
     """Nominal plant parameters (SI).
+
+    The defaults are the paper's simulation plant (Section 4, used in (34)), so
+    ``CartPoleParams()`` is that plant.
 
     Attributes:
         m_c: cart mass, kg.
@@ -33,17 +38,13 @@ class CartPoleParams:
     g: float = 9.8
 
     def __post_init__(self) -> None:
-        for name in ("m_c", "m_p", "L", "g"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(
-                    f"CartPoleParams.{name} = {value!r}: must be a finite number > 0 (SI units)"
-                )
+        for name, unit in (("m_c", "kg"), ("m_p", "kg"), ("L", "m"), ("g", "m/s²")):
+            finite_positive(f"CartPoleParams.{name}", getattr(self, name), unit=unit)
 
     @classmethod
     def paper(cls) -> CartPoleParams:
-        """The paper's simulation plant (Section 4): m_c 1 kg, m_p 0.05 kg, L 0.5 m, g 9.8."""
-        return cls(m_c=1.0, m_p=0.05, L=0.5, g=9.8)
+        """The paper's simulation plant (Section 4): the defaults."""
+        return cls()
 
     @property
     def m_t(self) -> float:

@@ -26,12 +26,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controller.checks import finite_positive
+
 _tanh = math.tanh
 
 
 @dataclass(frozen=True, slots=True)
 class TanhGains:
     """Gains of the TANH right-hand side shared by (4) and (5).
+
+    The defaults are the paper's Table 1 observer gains, so ``TanhGains()`` is that
+    preset; the project's tracking differentiators (4) use them too.
 
     Attributes:
         R: speed factor, R > 0 (1/s).
@@ -47,22 +52,19 @@ class TanhGains:
 
     def __post_init__(self) -> None:
         for name in ("R", "m1", "m2", "h1", "h2"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"TanhGains.{name} = {v!r}: must be a finite number > 0")
+            finite_positive(f"TanhGains.{name}", getattr(self, name))
 
     @classmethod
     def table1(cls) -> TanhGains:
-        """Table 1: m1 = m2 = 1, h1 = h2 = 5, R = 25."""
-        return cls(R=25.0, m1=1.0, m2=1.0, h1=5.0, h2=5.0)
+        """Table 1's observer gains: the defaults."""
+        return cls()
 
     def check_sample_period(self, h: float, what: str) -> None:
         """Raise ``ValueError`` if Euler at period h (s) is unstable for the linearised filter.
 
         The linearisation is the worst case for stability: tanh has its largest slope at 0.
         """
-        if not (math.isfinite(h) and h > 0):
-            raise ValueError(f"{what}: sample period dt = {h!r} s must be a finite number > 0")
+        finite_positive(f"{what}.dt", h, unit="s")
         k1 = self.R * self.R * self.m1 * self.h1
         k2 = self.R * self.m2 * self.h2
         # Euler map [[1, h], [-h k1, 1 - h k2]]: stable iff both eigenvalues are inside the

@@ -11,6 +11,7 @@ from controller.contract import Measurement, VelocitySource
 from controller.hierarchical import DOSHFTSMParams, HFTSMParams, HSMParams
 from controller.lqr import LQRParams
 from controller.model import CartPoleParams, NominalModel
+from controller.observer import TanhGains
 from controller.registry import NAMES, make_controller, preset
 
 P = CartPoleParams.paper()
@@ -106,6 +107,13 @@ def test_table1_values() -> None:
     assert (f.beta1, f.beta2, f.alpha1, f.alpha2, f.rho, f.w) == (0.01, 1.0, 2.7, 0.01, 1.0, 0.8)
 
 
+@pytest.mark.parametrize("cls", [HSMParams, HFTSMParams, DOSHFTSMParams, LQRParams, TanhGains])
+def test_table1_is_the_defaults(cls: type) -> None:
+    # Table 1's numbers are written once, as the field defaults; the preset is cls().
+    assert cls.table1() == cls()
+    assert CartPoleParams.paper() == CartPoleParams()
+
+
 def test_unknown_names_and_bad_parameters_are_clear() -> None:
     with pytest.raises(ValueError, match="choose one of hsm, hftsm, doshftsm, lqr"):
         make_controller("pid", P, 1e-3)
@@ -158,3 +166,20 @@ def test_lqr_gain_is_optimal_for_its_weights() -> None:
     rng = np.random.default_rng(1)
     for _ in range(20):
         assert cost(K * (1 + 0.02 * rng.standard_normal(4))) > best
+
+
+def test_commands_are_built_with_keywords() -> None:
+    # Fifteen fields: a reader checks each against the paper only if each is named.
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "controller"
+    calls = [
+        (p.name, node)
+        for p in sorted(root.glob("*.py"))
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+        and node.func.id == "Command"
+    ]
+    assert {name for name, _ in calls} == {"hierarchical.py", "lqr.py"}
+    assert [(name, node.lineno) for name, node in calls if node.args] == []
