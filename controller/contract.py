@@ -73,6 +73,19 @@ class Command(NamedTuple):
     singular: bool
 
 
+_new_tuple = tuple.__new__
+
+
+def command(*, u: float, s1: float, s2: float, S_sosl1: float, S_sosl2: float, S: float,
+            u_eq1: float, u_eq2: float, u_sw: float, n1_hat: float, n2_hat: float,
+            x2: float, x4: float, denom: float, singular: bool) -> Command:
+    """A :class:`Command` from keywords, for the hot path: equal to ``Command(...)`` of the
+    same keywords (tested), at a third of its cost (a NamedTuple's generated ``__new__``
+    called with keywords costs ~1 µs on the CI machine, more than the law's arithmetic)."""
+    return _new_tuple(Command, (u, s1, s2, S_sosl1, S_sosl2, S, u_eq1, u_eq2, u_sw, n1_hat,
+                                n2_hat, x2, x4, denom, singular))
+
+
 class VelocitySource(Enum):
     """Where a controller takes θ̇ and ẋ_c from."""
 

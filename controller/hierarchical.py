@@ -24,7 +24,7 @@ from typing import ClassVar
 
 from controller.base import ControllerBase
 from controller.checks import finite_positive
-from controller.contract import Command, VelocitySource
+from controller.contract import Command, VelocitySource, command
 from controller.model import CartPoleParams
 from controller.observer import TanhDOB, TanhGains
 from controller.power import DEFAULT_POW_EPS
@@ -119,7 +119,7 @@ class HierarchicalSMC(ControllerBase):
         u, ueq1, ueq2, usw, D, sing = hierarchical_control(
             N1, N2, b1, b2, self.a1, self.a2, K, self.denom_min
         )  # (18), (19)
-        return Command(
+        return command(
             u=u,  # (19)
             s1=s1, s2=s2,  # (9)
             S_sosl1=S1, S_sosl2=S2,  # (10)

@@ -18,7 +18,7 @@ from scipy.linalg import solve_continuous_are
 
 from controller.base import ControllerBase
 from controller.checks import finite_positive
-from controller.contract import Command, VelocitySource
+from controller.contract import Command, VelocitySource, command
 from controller.model import CartPoleParams, NominalModel
 from controller.observer import TanhGains
 
@@ -89,7 +89,7 @@ class LQR(ControllerBase):
         k1, k2, k3, k4 = self.K
         u = -(k1 * x1 + k2 * x2 + k3 * x3 + k4 * x4)
         n = _NAN  # no sliding variables
-        return Command(
+        return command(
             u=u, s1=n, s2=n, S_sosl1=n, S_sosl2=n, S=n, u_eq1=n, u_eq2=n, u_sw=n,
             n1_hat=0.0, n2_hat=0.0, x2=x2, x4=x4, denom=n, singular=False,
         )

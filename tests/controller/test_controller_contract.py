@@ -179,7 +179,17 @@ def test_commands_are_built_with_keywords() -> None:
         for p in sorted(root.glob("*.py"))
         for node in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
-        and node.func.id == "Command"
+        and node.func.id in ("Command", "command")
     ]
     assert {name for name, _ in calls} == {"hierarchical.py", "lqr.py"}
     assert [(name, node.lineno) for name, node in calls if node.args] == []
+
+
+def test_the_fast_command_builder_equals_the_class() -> None:
+    from controller.contract import Command, command
+
+    fields = {name: float(i) for i, name in enumerate(Command._fields)}
+    fields["singular"] = True  # type: ignore[assignment]
+    built = command(**fields)  # type: ignore[arg-type]
+    assert built == Command(**fields) and type(built) is Command  # type: ignore[arg-type]
+    assert built._asdict() == fields
