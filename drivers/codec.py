@@ -100,6 +100,11 @@ class EstopFrame(NamedTuple):
 
 Frame = SyncFrame | EncoderFrame | CurrentCmdFrame | DriveStatusFrame | EstopFrame
 
+#: The decoders build their frames with ``tuple.__new__`` in field order: a NamedTuple's
+#: generated ``__new__`` costs ~1 µs a call on the CI machine, and every frame of both
+#: sides of the bus is decoded once (tests check each decoder against cantools).
+_new = tuple.__new__
+
 # Tail structs hold bytes 1..DLC-1 (what the CRC covers); full structs hold the whole
 # payload. The 24-bit cart position travels as a low uint16 plus a signed high byte,
 # which gives the sign extension for free on decode.
@@ -192,7 +197,7 @@ def decode_sync(data: bytes | bytearray) -> SyncFrame | None:
     """Decode SYNC; None if the payload is not 1 byte."""
     if len(data) != SYNC_DLC:
         return None
-    return SyncFrame(*_SYNC_UNPACK(data))
+    return _new(SyncFrame, _SYNC_UNPACK(data))
 
 
 def encode_encoder(
@@ -237,7 +242,7 @@ def decode_encoder(data: bytes | bytearray) -> EncoderFrame | None:
     if len(data) != ENCODER_DLC:
         return None
     crc, b1, cycle, angle, cart_lo, cart_hi = _ENCODER_UNPACK(data)
-    return EncoderFrame(crc, b1 & 0x0F, b1 >> 4, cycle, angle, (cart_hi << 16) | cart_lo)
+    return _new(EncoderFrame, (crc, b1 & 0x0F, b1 >> 4, cycle, angle, (cart_hi << 16) | cart_lo))
 
 
 def encode_current_cmd(
@@ -271,9 +276,9 @@ def decode_current_cmd(data: bytes | bytearray) -> CurrentCmdFrame | None:
     if len(data) != CURRENT_CMD_DLC:
         return None
     crc, b1, current = _CURRENT_CMD_UNPACK(data)
-    return CurrentCmdFrame(
+    return _new(CurrentCmdFrame, (
         crc, b1 & 0x0F, bool(b1 & 0x10), bool(b1 & 0x20), bool(b1 & 0x40), current
-    )
+    ))
 
 
 def encode_drive_status(
@@ -310,7 +315,7 @@ def decode_drive_status(data: bytes | bytearray) -> DriveStatusFrame | None:
     if len(data) != DRIVE_STATUS_DLC:
         return None
     crc, b1, faults, current = _DRIVE_STATUS_UNPACK(data)
-    return DriveStatusFrame(crc, b1 & 0x0F, b1 >> 4, faults, current)
+    return _new(DriveStatusFrame, (crc, b1 & 0x0F, b1 >> 4, faults, current))
 
 
 def encode_estop(frame_id: int, counter: int, source: int, reason: int) -> tuple[bytes, bool]:
@@ -348,4 +353,4 @@ def decode_estop(data: bytes | bytearray) -> EstopFrame | None:
     if len(data) != ESTOP_DLC:
         return None
     crc, b1, reason = _ESTOP_UNPACK(data)
-    return EstopFrame(crc, b1 & 0x0F, b1 >> 4, reason)
+    return _new(EstopFrame, (crc, b1 & 0x0F, b1 >> 4, reason))

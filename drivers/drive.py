@@ -143,6 +143,17 @@ class CommandResult(NamedTuple):
         return self.current_mA / 1000.0
 
 
+_new = tuple.__new__
+_ENABLE_COMMAND = DriveCommand(enable=True, quick_stop=False, fault_reset=False, current_mA=0)
+_QUICK_STOP_COMMAND = DriveCommand(enable=False, quick_stop=True, fault_reset=False,
+                                   current_mA=0)
+_FAULT_RESET_COMMAND = DriveCommand(enable=False, quick_stop=False, fault_reset=True,
+                                    current_mA=0)
+#: what ``write`` returns for the cycles whose command carries no current
+_ZERO_SENT = CommandResult(sent=True, clamped=False, current_mA=0)
+_ZERO_UNSENT = CommandResult(sent=False, clamped=False, current_mA=0)
+
+
 class DriveRequest(Protocol):
     """What :meth:`DriveAdapter.write` executes (``hil.supervisor.Decision`` has it)."""
 
@@ -435,11 +446,12 @@ class DriveAdapter(ABC):
         estop = request.estop
         if estop is not None:
             self._estop(int(estop))
-            return CommandResult(self.disable(), False, 0)
+            return _ZERO_SENT if self.disable() else _ZERO_UNSENT
         if request.fault_reset:
-            return CommandResult(self.fault_reset(), False, 0)
+            return _ZERO_SENT if self.fault_reset() else _ZERO_UNSENT
         if request.enable != self._enable:
-            return CommandResult(self.enable() if request.enable else self.disable(), False, 0)
+            sent = self.enable() if request.enable else self.disable()
+            return _ZERO_SENT if sent else _ZERO_UNSENT
         return self.command_current(current_A)
 
     # -- commands -------------------------------------------------------------------
@@ -464,7 +476,7 @@ class DriveAdapter(ABC):
         """
         self._enable = True
         self._quick_stop = False
-        return self._send(DriveCommand(True, False, False, 0))
+        return self._send(_ENABLE_COMMAND)
 
     def disable(self) -> bool:
         """Send the safe command: zero current, disabled. Possible in every state.
@@ -485,7 +497,7 @@ class DriveAdapter(ABC):
         """
         self._enable = False
         self._quick_stop = True
-        return self._send(DriveCommand(False, True, False, 0))
+        return self._send(_QUICK_STOP_COMMAND)
 
     def fault_reset(self) -> bool:
         """Send one disabled, zero-current command with the fault-reset request set.
@@ -497,7 +509,7 @@ class DriveAdapter(ABC):
         """
         self._enable = False
         self._quick_stop = False
-        return self._send(DriveCommand(False, False, True, 0))
+        return self._send(_FAULT_RESET_COMMAND)
 
     def command_current(self, current_A: float) -> CommandResult:
         """Command a motor current; call every control period (it feeds the drive's
@@ -519,8 +531,10 @@ class DriveAdapter(ABC):
             current_mA, clamped = -limit, True
         if not self._enable or self._quick_stop:
             current_mA = 0
-        sent = self._send(DriveCommand(self._enable, self._quick_stop, False, current_mA))
-        return CommandResult(sent, clamped, current_mA)
+        # built in field order (enable, quick_stop, fault_reset, current_mA) and (sent,
+        # clamped, current_mA): the NamedTuples' own __new__ costs ~1 µs each, every cycle
+        sent = self._send(_new(DriveCommand, (self._enable, self._quick_stop, False, current_mA)))
+        return _new(CommandResult, (sent, clamped, current_mA))
 
     @property
     def last_command(self) -> DriveCommand:

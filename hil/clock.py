@@ -52,6 +52,11 @@ class Tick(NamedTuple):
         return self.woke - self.deadline
 
 
+#: Ticks are built with ``tuple.__new__`` in field order (k, deadline, woke, missed): a
+#: NamedTuple's generated ``__new__`` costs ~1 µs on the CI machine, once a cycle.
+_new_tick = tuple.__new__
+
+
 class Clock(ABC):
     """A source of cycle deadlines at a fixed period (s)."""
 
@@ -109,7 +114,7 @@ class LockstepClock(Clock):
         """The next tick, at once."""
         self._k += 1
         t = self._k * self.period
-        return Tick(self._k, t, t, 0)
+        return _new_tick(Tick, (self._k, t, t, 0))
 
 
 class RealTimeClock(Clock):
@@ -175,7 +180,7 @@ class RealTimeClock(Clock):
             spin_turn()  # releases the GIL: other threads may run during the spin
             t = now()
         self._k = k
-        return Tick(k, deadline, t, missed)
+        return _new_tick(Tick, (k, deadline, t, missed))
 
 
 #: Clock name (``[run] clock``) → class.

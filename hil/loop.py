@@ -53,6 +53,9 @@ from hil.clock import Clock, Tick
 from hil.limits import CommandLimiter
 from hil.supervisor import Decision, Event, State, Supervisor, Trip, observation
 
+_new_tuple = tuple.__new__
+_NAN = math.nan
+
 #: How an operator command is written to ``/supervisor/log`` (replay reads it back).
 OPERATOR_PREFIX = "operator: "
 
@@ -518,7 +521,9 @@ class Bridge:
     def _update(self, c: _Cycle) -> None:
         """The controller, on a valid sample while the supervisor lets it run; otherwise
         the last command holds (zero-order hold) until the staleness limit trips."""
-        c.m = Measurement(c.theta, c.x)
+        # (x1, x3, x2, x4): positions only, the rates are the TDs' (tuple.__new__: a
+        # NamedTuple's own __new__ costs ~1 µs a cycle on the CI machine)
+        c.m = _new_tuple(Measurement, (c.theta, c.x, _NAN, _NAN))
         c.finite = True
         c.ran = False
         if c.d.use_controller and c.sample_ok:
