@@ -89,7 +89,10 @@ def test_signal_is_a_controlled_stop_and_the_log_is_complete(tmp_path: Path, sig
     assert last is not None and not last.enable and last.current_mA == 0
     states = [m["state"] for _, m in data.channels["/supervisor/state"]]
     assert states[-1] == "STOPPED" and "RUNNING" in states
-    assert "stats" in data.metadata and int(data.metadata["stats"]["cycles"]) > 300
+    # complete: every cycle the loop ran is in the file (not a count of cycles, which a
+    # loaded machine that skips periods cannot promise)
+    assert "stats" in data.metadata
+    assert int(data.metadata["stats"]["cycles"]) == len(data.channels["/timing"]) > 0
 
 
 #: ``hil`` as the program runs it (``hil.cli.entry``), with signals sent to itself right
