@@ -22,7 +22,15 @@ from typing import Any
 from controller.contract import Measurement
 from controller.model import CartPoleParams
 from controller.registry import make_controller, names
+from drivers.inproc_bus import INTERFACE as INPROC
 from hil.loop import nearest_rank
+
+#: The in-process buses the bus-bound rows are measured on, side by side: python-can's
+#: own (the default everywhere) and the project's copy-light one (``drivers.inproc_bus``).
+BUSES = ("virtual", INPROC)
+#: The label of each bus's ``send`` and what it copies.
+_SEND_LABEL = {"virtual": "VirtualBus.send (its deepcopy inside)",
+               INPROC: "InprocBus.send (its slot-copy inside)"}
 
 
 @dataclass
@@ -129,45 +137,69 @@ def bench_codecs(quick: bool) -> list[BenchResult]:
 
 
 def bench_rig(quick: bool) -> list[BenchResult]:
-    """The virtual rig's work per period and a bare lockstep exchange over the bus."""
-    from virtual_rig.bench import exchange_timings, rig_timings
+    """The virtual rig's work per period, its physics alone, and lockstep exchanges over
+    each in-process bus (:data:`BUSES`), bare and with the rig."""
+    from virtual_rig.bench import exchange_timings, physics_timings, rig_timings
 
     r = rig_timings(batches=8 if quick else 30)
-    e = exchange_timings(cycles=500 if quick else 3000, repeats=3 if quick else 7)
-    bare = sorted(bare_exchange(500 if quick else 3000) for _ in range(3 if quick else 7))
-    bare_us = statistics.median(bare)
-    out = [
-        BenchResult("bare exchange SYNC→ENCODER→CURRENT_CMD, codecs, no physics", "us",
-                    bare_us, bare[-1], 50.0, 0, 0),
-        BenchResult("  = cycles/s (target >= 20000)", "/s", 1e6 / bare_us, 1e6 / bare_us,
-                    None, 0, 0),
+    p = physics_timings(batches=10 if quick else 50)
+    cycles, repeats = (500, 3) if quick else (3000, 7)
+    # interleaved, so that each bus's runs fall in the same minutes as the other's
+    runs = [(bus, bare_exchange(cycles, bus)) for _ in range(repeats) for bus in BUSES]
+    out = []
+    for bus in BUSES:
+        bare = sorted(us for b, us in runs if b == bus)
+        bare_us = statistics.median(bare)
+        out += [
+            BenchResult(f"bare exchange SYNC→ENCODER→CURRENT_CMD, codecs, {bus}", "us",
+                        bare_us, bare[-1], 50.0, 0, 0),
+            BenchResult("  = cycles/s (target >= 20000)", "/s", 1e6 / bare_us, 1e6 / bare_us,
+                        None, 0, 0),
+        ]
+    out += [
         BenchResult("rig work per 1 ms period (off the stops)", "us", r["rig_period"],
                     r["rig_period"], 20.0, 0, 0),
         BenchResult("  of which physics (RK4 sub-steps)", "us", r["physics_only"],
                     r["physics_only"], None, 0, 0),
-        BenchResult("lockstep exchange with the rig's whole work (physics too)", "us",
-                    e["cycle_us"], e["cycle_us"], None, 0, 0),
-        BenchResult("  = cycles/s", "/s", e["cycles_per_s"], e["cycles_per_s"], None, 0, 0),
-        BenchResult("  of which python-can virtual bus alone (3 sends, recvs)", "us",
-                    e["bus_only_cycle_us"], e["bus_only_cycle_us"], None, 0, 0),
-        BenchResult("  one VirtualBus.send (its deepcopy inside)", "us", e["bus_send_us"],
-                    e["bus_send_us"], None, 0, 0),
     ]
+    physics = [("rig_free", "physics alone per period: rig profile, off the stops"),
+               ("rig_free_with_truth", "  with its truth record"),
+               ("rig_scenario2", "  with the paper's scenario 2 disturbance"),
+               ("rig_in_contact", "  pressed against an end stop"),
+               ("paper", "  paper profile (ideal actuator, no friction)")]
+    out += [BenchResult(label, "us", p[k], p[k], None, 0, 0) for k, label in physics]
+    for bus in BUSES:
+        e = exchange_timings(cycles=cycles, repeats=repeats, interface=bus)
+        out += [
+            BenchResult(f"lockstep exchange with the rig's whole work, {bus}", "us",
+                        e["cycle_us"], e["cycle_us"], None, 0, 0),
+            BenchResult("  = cycles/s", "/s", e["cycles_per_s"], e["cycles_per_s"], None,
+                        0, 0),
+            BenchResult(f"  of which the {bus} bus alone (3 sends, recvs)", "us",
+                        e["bus_only_cycle_us"], e["bus_only_cycle_us"], None, 0, 0),
+            BenchResult(f"  one {_SEND_LABEL[bus]}", "us", e["bus_send_us"],
+                        e["bus_send_us"], None, 0, 0),
+        ]
     return out
 
 
-def bare_exchange(cycles: int) -> float:
-    """µs per cycle of the bare protocol exchange over python-can's virtual bus: the host
-    encodes and sends SYNC; a responder (the sensor and drive nodes' protocol work, no
-    physics) receives and judges it, encodes and sends ENCODER; the host receives and
-    judges that, encodes and sends CURRENT_CMD; the responder receives and judges it."""
+def bare_exchange(cycles: int, interface: str = "virtual") -> float:
+    """µs per cycle of the bare protocol exchange over an in-process python-can bus: the
+    host encodes and sends SYNC; a responder (the sensor and drive nodes' protocol work,
+    no physics) receives and judges it, encodes and sends ENCODER; the host receives and
+    judges that, encodes and sends CURRENT_CMD; the responder receives and judges it.
+
+    Args:
+        cycles: cycles timed.
+        interface: ``virtual`` (python-can's) or ``inproc`` (:mod:`drivers.inproc_bus`).
+    """
     import can
 
     from drivers.frames import FrameReceiver, FrameTransmitter
 
     ch = f"bench-bare-{os.getpid()}-{time.monotonic_ns()}"
-    host = can.Bus(interface="virtual", channel=ch, ignore_config=True)
-    node = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+    host = can.Bus(interface=interface, channel=ch, ignore_config=True)
+    node = can.Bus(interface=interface, channel=ch, ignore_config=True)
     try:
         htx, hrx = FrameTransmitter(), FrameReceiver(["ENCODER"])
         ntx, nrx = FrameTransmitter(), FrameReceiver(["SYNC", "CURRENT_CMD"])
@@ -191,53 +223,78 @@ def bare_exchange(cycles: int) -> float:
         node.shutdown()
 
 
-def _session(profile: str, clock: str, log_dir: str | None) -> Any:
+def _session(profile: str, clock: str, log_dir: str | None, interface: str = "virtual") -> Any:
     from hil import app
     from hil.config import load_config
 
     o: dict[str, dict[str, Any]] = {
         "run": {"clock": clock, "duration": 0.0},
-        "bus": {"channel": f"bench-{os.getpid()}-{time.monotonic_ns()}", "ignore_config": True},
+        "bus": {"interface": interface, "channel": f"bench-{os.getpid()}-{time.monotonic_ns()}",
+                "ignore_config": True},
         "log": {"enabled": log_dir is not None, "dir": log_dir or "runs"},
     }
     return app.build(load_config(profile, o))
 
 
+#: The end-to-end lockstep target: >= 10 000 cycles/s, i.e. <= 100 µs a cycle.
+FULL_STACK_TARGET_US = 100.0
+#: The host's own stack (no bus, no rig), µs per cycle.
+HOST_STACK_TARGET_US = 35.0
+#: The loop's own bookkeeping inside an end-to-end cycle, µs.
+BOOKKEEPING_TARGET_US = 10.0
+_BOOKKEEPING = "loop bookkeeping (the rest)"
+
+
 def bench_full_stack(quick: bool) -> list[BenchResult]:
     """Lockstep full stack (bus, codecs, rig, controller, supervisor, logging hand-off),
-    end to end, with the per-stage costs measured alone beside it."""
-    from hil import app
+    end to end on each in-process bus (:data:`BUSES`, runs interleaved), with the
+    per-stage costs measured alone beside it."""
     from hil.supervisor import Supervisor, SupervisorConfig, observation
 
     seconds = 3.0 if quick else 10.0
+    pairs = 1 if quick else 3
     with tempfile.TemporaryDirectory() as tmp:
-        s = _session("sim", "lockstep", tmp)
-        assert s.log is not None
-        run_path = s.log.path
-        stats = app.run(s, duration=seconds)
+        # the same total time per bus as one run; paired runs fall in the same minute
+        runs = [(bus, *_full_stack_run(bus, seconds / pairs, tmp))
+                for _ in range(pairs) for bus in BUSES]
+        run_path = next(path for bus, _, path in runs if bus == BUSES[0])
         host = [host_stack(run_path, tmp) for _ in range(1 if quick else 3)]
     host_us = sorted(1e6 / h.cycles_per_s for h in host)
-    out = [BenchResult("lockstep full stack, logging every channel", "/s",
-                       stats.cycles_per_s, stats.cycles_per_s, None, stats.cycles, 1),
-           BenchResult("  = µs per cycle, end to end: bus, rig and host (<= 50?)", "us",
-                       1e6 / stats.cycles_per_s, 1e6 / stats.cycles_per_s, 50.0, 0, 0),
-           BenchResult("  host stack alone: codecs, controller, supervisor, logging", "us",
-                       statistics.median(host_us), host_us[-1], 50.0, 0, 0),
-           BenchResult("    = cycles/s (the same run's frames replayed; no bus, no rig)",
-                       "/s", 1e6 / statistics.median(host_us), 1e6 / host_us[-1], None, 0, 0),
-           BenchResult("  phase read (SYNC, rig service, ENCODER)", "us", stats.read_p50_us,
-                       stats.read_p50_us, None, 0, 0),
-           BenchResult("  phase compute (convert, control, supervise, limit)", "us",
-                       stats.compute_p50_us, stats.compute_p50_us, None, 0, 0),
-           BenchResult("  phase write (CURRENT_CMD)", "us",
-                       stats.write_p50_us, stats.write_p50_us, None, 0, 0),
-           BenchResult("  phase log (hand-off, and shipping every 64 cycles)", "us",
-                       stats.log_p50_us, stats.log_p50_us, None, 0, 0)]
+    out: list[BenchResult] = []
+    for bus in BUSES:
+        mine = sorted((st for b, st, _ in runs if b == bus), key=lambda st: st.cycles_per_s)
+        stats = mine[len(mine) // 2]  # the median run
+        out += [
+            BenchResult(f"lockstep full stack, logging every channel, {bus}", "/s",
+                        stats.cycles_per_s, stats.cycles_per_s, None, stats.cycles, 1),
+            BenchResult("  = µs per cycle, end to end (target >= 10000 cycles/s)", "us",
+                        1e6 / stats.cycles_per_s, 1e6 / mine[0].cycles_per_s,
+                        FULL_STACK_TARGET_US, 0, 0),
+            BenchResult("  phase read (SYNC, rig service, ENCODER)", "us",
+                        stats.read_p50_us, stats.read_p50_us, None, 0, 0),
+            BenchResult("  phase compute (convert, control, supervise, limit)", "us",
+                        stats.compute_p50_us, stats.compute_p50_us, None, 0, 0),
+            BenchResult("  phase write (CURRENT_CMD)", "us",
+                        stats.write_p50_us, stats.write_p50_us, None, 0, 0),
+            BenchResult("  phase log (hand-off, and shipping every 64 cycles)", "us",
+                        stats.log_p50_us, stats.log_p50_us, None, 0, 0),
+        ]
+    speedup = sorted(b.cycles_per_s / a.cycles_per_s
+                     for (_, a, _), (_, b, _) in zip(runs[::2], runs[1::2], strict=True))
+    out += [
+        BenchResult(f"  {BUSES[1]} over {BUSES[0]}, cycles/s (runs side by side)", "x",
+                    statistics.median(speedup), speedup[-1], None, len(speedup), 1),
+        BenchResult("host stack alone: codecs, controller, supervisor, logging", "us",
+                    statistics.median(host_us), host_us[-1], HOST_STACK_TARGET_US, 0, 0),
+        BenchResult("  = cycles/s (the same run's frames replayed; no bus, no rig)",
+                    "/s", 1e6 / statistics.median(host_us), 1e6 / host_us[-1], None, 0, 0),
+    ]
     with tempfile.TemporaryDirectory() as tmp:
         stages, total = stage_breakdown(seconds / 2, tmp)
-    out.append(BenchResult("  stages of an end-to-end cycle, timed in the stack", "us", total,
-                           total, None, 0, 0))
-    out.extend(BenchResult(f"    {name}", "us", v, v, None, 0, 0)
+    out.append(BenchResult("stages of an end-to-end cycle (virtual), timed in the stack", "us",
+                           total, total, None, 0, 0))
+    out.extend(BenchResult(f"    {name}", "us", v, v,
+                           BOOKKEEPING_TARGET_US if name == _BOOKKEEPING else None, 0, 0)
                for name, v in stages.items())
     # the supervisor alone, on a running pendulum's observations
     sup = Supervisor(SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
@@ -256,6 +313,17 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     samples = time_batches(run_sup, len(obs) - 200, 5 if quick else 15)
     out.append(_summary("  supervisor.step alone", samples, None, len(obs) - 200))
     return out
+
+
+def _full_stack_run(interface: str, seconds: float, log_dir: str) -> tuple[Any, str]:
+    """One lockstep run of the ``sim`` profile on ``interface``, logging every channel
+    into ``log_dir``. Returns its :class:`~hil.loop.LoopStats` and the log's path."""
+    from hil import app
+
+    s = _session("sim", "lockstep", log_dir, interface)
+    assert s.log is not None
+    path = str(s.log.path)
+    return app.run(s, duration=seconds), path
 
 
 class _StageTimer:
@@ -317,7 +385,7 @@ def stage_breakdown(seconds: float, log_dir: str) -> tuple[dict[str, float], flo
     n = max(1, stats.cycles)
     per = {k: v / n / 1000.0 for k, v in tm.ns.items()}
     total = 1e6 / stats.cycles_per_s
-    per["loop bookkeeping (the rest)"] = total - sum(per.values())
+    per[_BOOKKEEPING] = total - sum(per.values())
     return per, total
 
 

@@ -4,9 +4,9 @@
 * :func:`rig_timings`: the rig's whole work per period (physics, encoder sample and
   counts, E2E codecs, drive state machine) with the bus transport replaced by a sink.
   Budget: <= 20 µs off the end stops (``rig_period``), CPython 3.11.
-* :func:`exchange_timings`: a bare lockstep exchange over python-can's ``virtual`` bus
-  (SYNC → ENCODER → CURRENT_CMD), with where the time goes. Target: >= 20 000
-  cycles/s.
+* :func:`exchange_timings`: a bare lockstep exchange over an in-process python-can bus
+  (``virtual``, or the project's ``inproc``), SYNC → ENCODER → CURRENT_CMD, with where
+  the time goes. Target: >= 20 000 cycles/s.
 
 Each figure is the median over batches of the mean time per period or call, timed with
 ``time.perf_counter_ns``. No test asserts on them (the machine is shared and noisy).
@@ -209,13 +209,21 @@ def rig_timings(
     return results
 
 
-def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float]:
-    """A bare lockstep exchange over python-can's ``virtual`` bus, and where time goes.
+def exchange_timings(
+    *, cycles: int = 3000, repeats: int = 7, interface: str = "virtual"
+) -> dict[str, float]:
+    """A bare lockstep exchange over an in-process python-can bus, and where time goes.
 
     Each cycle: the host sends SYNC, calls ``rig.service()`` (the rig steps the period's
     physics, samples, answers ENCODER), receives and judges ENCODER, sends CURRENT_CMD
     (handled by the rig at its next ``service``; the ``_each_send`` variant calls
     ``service`` after the command as well).
+
+    Args:
+        cycles: cycles per timed run.
+        repeats: timed runs; the median is reported.
+        interface: the python-can interface of both ends: ``virtual`` (python-can's) or
+            ``inproc`` (:mod:`drivers.inproc_bus`).
 
     Returns:
         ``cycles_per_s`` and ``cycle_us`` (median over ``repeats`` runs of ``cycles``),
@@ -224,11 +232,12 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
         does in the cycle: receiving SYNC and CURRENT_CMD, physics, encoder, sending
         ENCODER), ``host_recv_encoder_us`` (recv and E2E judge), ``host_send_cmd_us``
         (encode and send); and the python-can primitives on this machine:
-        ``bus_send_us`` (``VirtualBus.send`` to one receiver, including its deepcopy),
+        ``bus_send_us`` (one ``send`` to one receiver, with its copy of the frame:
+        ``virtual``'s deepcopy, ``inproc``'s snapshot),
         ``bus_recv_us`` (``recv(0)`` of a waiting frame), ``bus_recv_empty_us``
         (``recv(0)`` of an empty queue), ``deepcopy_us``; ``bus_only_cycle_us`` and
         ``bus_only_cycles_per_s``: the same frames per cycle (3 sends, 5 ``recv(0)``)
-        with no work at either end, i.e. what python-can's virtual bus alone costs;
+        with no work at either end, i.e. what the bus alone costs;
         ``rig_work_us``: the rig's own part (``rig_timings()['rig_period']``).
     """
     import copy
@@ -241,8 +250,8 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
 
     def setup() -> tuple[can.BusABC, VirtualRig]:
         channel = f"virtual_rig-bench-{id(setup)}-{next(channel_ids)}"
-        host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-        rig_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        host = can.Bus(interface=interface, channel=channel, ignore_config=True)
+        rig_bus = can.Bus(interface=interface, channel=channel, ignore_config=True)
         rig = VirtualRig(rig_bus, "rig", initial=(math.pi - 0.3, 0.0, 0.0, 0.0), own_bus=True)
         return host, rig
 
@@ -301,7 +310,7 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
         host.shutdown()
         rig.close()
 
-    # The same frame pattern with no work at either end: what python-can alone costs.
+    # The same frame pattern with no work at either end: what the bus alone costs.
     host, rig = setup()
     rig_bus = rig.bus
     encoder_frame = FrameTransmitter().encoder(0, 0, 0, 0)[0]
@@ -324,8 +333,9 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
         host.shutdown()
         rig.close()
 
-    a = can.Bus(interface="virtual", channel="virtual_rig-bench-prim", ignore_config=True)
-    b = can.Bus(interface="virtual", channel="virtual_rig-bench-prim", ignore_config=True)
+    prim = f"virtual_rig-bench-prim-{id(setup)}"
+    a = can.Bus(interface=interface, channel=prim, ignore_config=True)
+    b = can.Bus(interface=interface, channel=prim, ignore_config=True)
     try:
         msg = syncs[0]
         n = 5000
@@ -365,9 +375,3 @@ def exchange_timings(*, cycles: int = 3000, repeats: int = 7) -> dict[str, float
         "deepcopy_us": copy_ns / n / 1000.0,
         "rig_work_us": rig_timings(periods_per_batch=200, batches=10)["rig_period"],
     }
-
-
-if __name__ == "__main__":
-    for table in (physics_timings(), rig_timings(), exchange_timings()):
-        for name, value in table.items():
-            print(f"{name:32s} {value:10.2f}")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from virtual_rig.bench import exchange_timings, rig_timings
 
 
@@ -19,8 +21,9 @@ def test_rig_timings_reports_every_case() -> None:
     assert all(math.isfinite(v) and v > 0 for v in result.values())
 
 
-def test_exchange_timings_reports_every_figure() -> None:
-    result = exchange_timings(cycles=100, repeats=1)
+@pytest.mark.parametrize("interface", ["virtual", "inproc"])
+def test_exchange_timings_reports_every_figure(interface: str) -> None:
+    result = exchange_timings(cycles=100, repeats=1, interface=interface)
     assert {"cycles_per_s", "cycle_us", "rig_service_us", "bus_send_us", "deepcopy_us"} <= set(
         result
     )
