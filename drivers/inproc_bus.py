@@ -271,16 +271,21 @@ class InprocBus(BusABC):
             raise CanOperationError("Cannot operate on a closed bus")
         if timeout is not None and timeout < 0:
             raise ValueError("'timeout' must be a non-negative number")
-        try:
-            msg = self._queue.popleft()
-        except IndexError:
-            if timeout == 0:
-                return None, False
-            return self._wait_for_frame(timeout), False
-        if self._room_waiters:
-            with self._not_full:
-                self._not_full.notify()
-        return msg, False
+        queue = self._queue
+        if queue:
+            try:
+                msg = queue.popleft()
+            except IndexError:  # another thread took it since the look
+                pass
+            else:
+                if self._room_waiters:
+                    with self._not_full:
+                        self._not_full.notify()
+                return msg, False
+        # an empty poll is the common case of a polling loop: no exception raised for it
+        if timeout == 0:
+            return None, False
+        return self._wait_for_frame(timeout), False
 
     def _wait_for_frame(self, timeout: float | None) -> can.Message | None:
         """Block (releasing the GIL) until a frame is queued or ``timeout`` s passed.
