@@ -153,8 +153,8 @@ def bench_rig(quick: bool) -> list[BenchResult]:
         out += [
             BenchResult(f"bare exchange SYNC→ENCODER→CURRENT_CMD, codecs, {bus}", "us",
                         bare_us, bare[-1], 50.0, 0, 0),
-            BenchResult("  = cycles/s (target >= 20000)", "/s", 1e6 / bare_us, 1e6 / bare_us,
-                        None, 0, 0),
+            BenchResult(f"  {bus}: cycles/s (target >= 20000)", "/s", 1e6 / bare_us,
+                        1e6 / bare_us, None, 0, 0),
         ]
     out += [
         BenchResult("rig work per 1 ms period (off the stops)", "us", r["rig_period"],
@@ -173,8 +173,8 @@ def bench_rig(quick: bool) -> list[BenchResult]:
         out += [
             BenchResult(f"lockstep exchange with the rig's whole work, {bus}", "us",
                         e["cycle_us"], e["cycle_us"], None, 0, 0),
-            BenchResult("  = cycles/s", "/s", e["cycles_per_s"], e["cycles_per_s"], None,
-                        0, 0),
+            BenchResult(f"  {bus}: cycles/s", "/s", e["cycles_per_s"], e["cycles_per_s"],
+                        None, 0, 0),
             BenchResult(f"  of which the {bus} bus alone (3 sends, recvs)", "us",
                         e["bus_only_cycle_us"], e["bus_only_cycle_us"], None, 0, 0),
             BenchResult(f"  one {_SEND_LABEL[bus]}", "us", e["bus_send_us"],
@@ -267,16 +267,16 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
         out += [
             BenchResult(f"lockstep full stack, logging every channel, {bus}", "/s",
                         stats.cycles_per_s, stats.cycles_per_s, None, stats.cycles, 1),
-            BenchResult("  = µs per cycle, end to end (target >= 10000 cycles/s)", "us",
+            BenchResult(f"  {bus}: µs per cycle, end to end (target >= 10000/s)", "us",
                         1e6 / stats.cycles_per_s, 1e6 / mine[0].cycles_per_s,
                         FULL_STACK_TARGET_US, 0, 0),
-            BenchResult("  phase read (SYNC, rig service, ENCODER)", "us",
+            BenchResult(f"  {bus}: phase read (SYNC, rig service, ENCODER)", "us",
                         stats.read_p50_us, stats.read_p50_us, None, 0, 0),
-            BenchResult("  phase compute (convert, control, supervise, limit)", "us",
+            BenchResult(f"  {bus}: phase compute (convert, control, supervise, limit)", "us",
                         stats.compute_p50_us, stats.compute_p50_us, None, 0, 0),
-            BenchResult("  phase write (CURRENT_CMD)", "us",
+            BenchResult(f"  {bus}: phase write (CURRENT_CMD)", "us",
                         stats.write_p50_us, stats.write_p50_us, None, 0, 0),
-            BenchResult("  phase log (hand-off, and shipping every 64 cycles)", "us",
+            BenchResult(f"  {bus}: phase log (hand-off, shipping every 64 cycles)", "us",
                         stats.log_p50_us, stats.log_p50_us, None, 0, 0),
         ]
     speedup = sorted(b.cycles_per_s / a.cycles_per_s

@@ -109,7 +109,10 @@ def test_bench_quick_json_reports_every_target() -> None:
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
     names = [r["name"] for r in doc["results"]]
+    assert len(set(names)) == len(names)  # a JSON reader tells the rows apart by name
     assert any("DOSHFTSM (2 TD + 2 DOB)" in n for n in names)
+    for bus in ("virtual", "inproc"):  # the bus-bound rows, side by side
+        assert f"lockstep full stack, logging every channel, {bus}" in names
     assert any(n.startswith("hil paper") for n in names)
     for r in doc["results"]:
         # a share of cycles (overruns, %) may be 0; every time and rate is positive
