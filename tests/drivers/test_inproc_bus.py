@@ -343,10 +343,13 @@ def test_a_periodic_task_that_modifies_its_message(open_bus: Callable[..., can.B
 
 
 @pytest.mark.realtime
-def test_a_blocked_recv_is_woken_by_a_send(open_bus: Callable[..., can.BusABC]) -> None:
+@pytest.mark.parametrize("timeout", [30.0, None])
+def test_a_blocked_recv_is_woken_by_a_send(open_bus: Callable[..., can.BusABC],
+                                           timeout: float | None) -> None:
     a, b = open_bus(), open_bus()
     got: list[can.Message | None] = []
-    t = threading.Thread(target=lambda: got.append(b.recv(30.0)))
+    # a daemon: a lost wake-up fails the test instead of hanging it
+    t = threading.Thread(target=lambda: got.append(b.recv(timeout)), daemon=True)
     t.start()
     wait_until_blocked(t)
     t0 = time.monotonic()
