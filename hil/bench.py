@@ -252,17 +252,23 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     from hil.supervisor import Supervisor, SupervisorConfig, observation
 
     seconds = 3.0 if quick else 10.0
-    pairs = 1 if quick else 3
+    pairs = 1 if quick else 5
+    runs: list[dict[str, Any]] = []  # per pair of runs side by side: bus -> its stats
     with tempfile.TemporaryDirectory() as tmp:
-        # the same total time per bus as one run; paired runs fall in the same minute
-        runs = [(bus, *_full_stack_run(bus, seconds / pairs, tmp))
-                for _ in range(pairs) for bus in BUSES]
-        run_path = next(path for bus, _, path in runs if bus == BUSES[0])
+        # `seconds` of simulated time per bus in all, in pairs of runs that fall in the
+        # same minute; which bus runs first alternates, so that neither always inherits
+        # the other's leftovers (its log writer finishing, a warm cache)
+        for i in range(pairs):
+            order = BUSES if i % 2 == 0 else BUSES[::-1]
+            pair = {bus: _full_stack_run(bus, seconds / pairs, tmp) for bus in order}
+            runs.append({bus: st for bus, (st, _) in pair.items()})
+            if i == 0:
+                run_path = pair[BUSES[0]][1]
         host = [host_stack(run_path, tmp) for _ in range(1 if quick else 3)]
     host_us = sorted(1e6 / h.cycles_per_s for h in host)
     out: list[BenchResult] = []
     for bus in BUSES:
-        mine = sorted((st for b, st, _ in runs if b == bus), key=lambda st: st.cycles_per_s)
+        mine = sorted((pair[bus] for pair in runs), key=lambda st: st.cycles_per_s)
         stats = mine[len(mine) // 2]  # the median run
         out += [
             BenchResult(f"lockstep full stack, logging every channel, {bus}", "/s",
@@ -279,8 +285,8 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
             BenchResult(f"  {bus}: phase log (hand-off, shipping every 64 cycles)", "us",
                         stats.log_p50_us, stats.log_p50_us, None, 0, 0),
         ]
-    speedup = sorted(b.cycles_per_s / a.cycles_per_s
-                     for (_, a, _), (_, b, _) in zip(runs[::2], runs[1::2], strict=True))
+    speedup = sorted(pair[BUSES[1]].cycles_per_s / pair[BUSES[0]].cycles_per_s
+                     for pair in runs)
     out += [
         BenchResult(f"  {BUSES[1]} over {BUSES[0]}, cycles/s (runs side by side)", "x",
                     statistics.median(speedup), speedup[-1], None, len(speedup), 1),
