@@ -25,8 +25,9 @@ Semantics are those of :class:`can.interfaces.virtual.VirtualBus` (python-can 4.
   after delivering to everyone else;
 * :meth:`~InprocBus.shutdown` leaves the channel (idempotent); any later ``send`` or
   ``recv`` raises :class:`can.CanOperationError`;
-* ``send`` may be called from several threads at once; ``protocol`` is what was
-  passed (``CAN_20`` by default), ``state`` is ``ACTIVE``.
+* ``send`` may be called from several threads at once (no frame is lost; as with
+  ``virtual``, two receivers may see two senders' frames interleaved differently);
+  ``protocol`` is what was passed (``CAN_20`` by default), ``state`` is ``ACTIVE``.
 
 The differences, all on paths the project does not use:
 
@@ -41,20 +42,25 @@ The differences, all on paths the project does not use:
 **The copy.** A receiver must never see a later change to the sender's
 :class:`can.Message` or its ``data``: python-can's periodic tasks (``modifier_callback``)
 and some users modify and resend one message. ``virtual`` guarantees it with
-``copy.deepcopy`` per receiver (6-20 µs a frame on the CI machine; 3.6 µs with
-:class:`drivers.frames.FramePayload`, which this module does not need). Here each
-receiver gets one new :class:`can.Message` whose slots are assigned one by one from the
-sender's, with ``data`` copied by one ``bytearray(...)`` call: ~0.8 µs, against ~1.0 µs
-for ``Message(...)`` with positional arguments and ~1.9 µs with keywords (medians, same
-minute, CI machine). A single snapshot shared by all receivers would save nothing where
-it matters: the bridge's channel has two buses, so every frame has exactly one receiver.
-It would also let one receiver's change to its frame (python-can's receive path hands
-out mutable messages) reach the others, which ``virtual`` rules out; so the copy is per
-receiver, and the bus keeps ``virtual``'s isolation exactly.
+``copy.deepcopy`` per receiver. Here each receiver gets one new :class:`can.Message`
+whose slots are assigned one by one from the sender's, ``data`` copied by one
+``bytearray(...)`` call. Measured in one minute on the CI machine (2026-12-17, medians):
+this copy 0.9 µs; ``Message(...)`` with positional arguments 1.3 µs, with keywords
+2.6 µs; ``copy.deepcopy`` of the message 7.8 µs with a
+:class:`drivers.frames.FramePayload` payload (which this module does not need), 18.6 µs
+with a plain ``bytearray``. A whole send to one receiver: 1.6 µs, ``virtual``'s 13 µs.
+
+One snapshot shared by all receivers would save the copy of every receiver after the
+first (a send to three receivers costs 3.3 µs, to one 1.6 µs): nothing where it matters,
+since the bridge's channel has two buses, so every frame has one receiver. It would also
+let one receiver's change to its frame (python-can hands out mutable messages) reach
+the others, which ``virtual`` rules out. So the copy is per receiver, and the bus keeps
+``virtual``'s isolation exactly.
 
 **The queue** is a :class:`collections.deque`: ``append`` and ``popleft`` are atomic in
 CPython, so neither ``send`` nor a polling ``recv`` takes a lock (``queue.Queue`` takes
-its condition's lock on each ``put`` and ``get``: ~5 µs of the pair here against 0.15).
+its condition's lock on each ``put`` and ``get``: 5.3 µs the pair against 0.15 in one
+loaded minute).
 Only a receiver about to block takes the bus's lock; it counts itself a waiter first and
 looks at the queue again, and a sender that sees a waiter after its ``append`` notifies
 under that lock, so no wake-up is lost (see :meth:`InprocBus._wait_for_frame`).
