@@ -83,8 +83,8 @@ class ControllerBase(ABC):
         self._fresh = False
         if self._use_td:
             if propagate:
-                x2 = self._td1.update(m.x1)[1]
-                x4 = self._td3.update(m.x3)[1]
+                x2 = self._td1.rate(m.x1)
+                x4 = self._td3.rate(m.x3)
             else:
                 x2 = self._td1.x2
                 x4 = self._td3.x2

@@ -124,11 +124,20 @@ class TanhTD(_TanhRHS):
 
     def update(self, v: float) -> tuple[float, float]:
         """Advance one sample with input v (forward Euler); return ``(x1, x2)``."""
+        self.rate(v)
+        return self.x1, self.x2
+
+    def rate(self, v: float) -> float:
+        """Advance one sample with input v, as :meth:`update`; return the rate x2 only
+        (the hot path's form: no tuple built)."""
         x1 = self.x1
         x2 = self.x2
-        self.x1 = x1 + self.dt * x2
-        self.x2 = x2 + self.dt * self.accel(x1 - v, x2)
-        return self.x1, self.x2
+        dt = self.dt
+        self.x1 = x1 + dt * x2
+        # accel() written out: a call costs more than the arithmetic of (4)
+        x2 = self.x2 = x2 - dt * (self._m1R2 * _tanh(self._h1 * (x1 - v))
+                                  + self._m2R2 * _tanh(self._h2_over_R * x2))
+        return x2
 
 
 class TanhDOB(_TanhRHS):

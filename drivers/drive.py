@@ -523,12 +523,23 @@ class DriveAdapter(ABC):
         Returns:
             :class:`CommandResult` with what was sent and whether it was clamped.
         """
-        current_mA, clamped = amps_to_mA(current_A)
+        # amps_to_mA and the limit in one step (every cycle): the limit is within the
+        # wire's range, so saturating to it is saturating to both
         limit = self._limit_mA
-        if current_mA > limit:
+        milli = current_A * 1000.0
+        if milli != milli:  # NaN: no direction to saturate towards
+            current_mA, clamped = 0, True
+        elif milli >= limit + 1.0:  # (inf too)
             current_mA, clamped = limit, True
-        elif current_mA < -limit:
+        elif milli <= -limit - 1.0:
             current_mA, clamped = -limit, True
+        else:  # the nearest mA (ties to even), then the limit
+            current_mA = round(milli)
+            clamped = False
+            if current_mA > limit:
+                current_mA, clamped = limit, True
+            elif current_mA < -limit:
+                current_mA, clamped = -limit, True
         if not self._enable or self._quick_stop:
             current_mA = 0
         # built in field order (enable, quick_stop, fault_reset, current_mA) and (sent,

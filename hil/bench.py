@@ -17,10 +17,13 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
-from controller.contract import Measurement
+import can
+
+from controller.contract import Measurement, command
 from controller.model import CartPoleParams
+from controller.observer import TanhGains
 from controller.registry import make_controller, names
 from drivers.inproc_bus import INTERFACE as INPROC
 from hil.loop import nearest_rank
@@ -242,7 +245,7 @@ FULL_STACK_TARGET_US = 100.0
 HOST_STACK_TARGET_US = 35.0
 #: The loop's own bookkeeping inside an end-to-end cycle, µs.
 BOOKKEEPING_TARGET_US = 10.0
-_BOOKKEEPING = "loop bookkeeping (the rest)"
+_BOOKKEEPING = "the rest: the loop, and the timers' own cost"
 
 
 def bench_full_stack(quick: bool) -> list[BenchResult]:
@@ -295,13 +298,17 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
         BenchResult("  = cycles/s (the same run's frames replayed; no bus, no rig)",
                     "/s", 1e6 / statistics.median(host_us), 1e6 / host_us[-1], None, 0, 0),
     ]
+    n = 2000 if quick else 20000
+    for with_log, what in ((False, "no log"), (True, "building the log's records")):
+        samples = sorted(loop_bookkeeping(n, with_log) for _ in range(3 if quick else 7))
+        out.append(BenchResult(f"loop bookkeeping alone, every other stage a stub ({what})",
+                               "us", statistics.median(samples), samples[-1],
+                               BOOKKEEPING_TARGET_US if not with_log else None, 0, 0))
     with tempfile.TemporaryDirectory() as tmp:
         stages, total = stage_breakdown(seconds / 2, tmp)
     out.append(BenchResult("stages of an end-to-end cycle (virtual), timed in the stack", "us",
                            total, total, None, 0, 0))
-    out.extend(BenchResult(f"    {name}", "us", v, v,
-                           BOOKKEEPING_TARGET_US if name == _BOOKKEEPING else None, 0, 0)
-               for name, v in stages.items())
+    out.extend(BenchResult(f"    {name}", "us", v, v, None, 0, 0) for name, v in stages.items())
     # the supervisor alone, on a running pendulum's observations
     sup = Supervisor(SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
                                       ramp_time=0.01, capture_window=0.3))
@@ -319,6 +326,108 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     samples = time_batches(run_sup, len(obs) - 200, 5 if quick else 15)
     out.append(_summary("  supervisor.step alone", samples, None, len(obs) - 200))
     return out
+
+
+def loop_bookkeeping(cycles: int, with_log: bool) -> float:
+    """µs per cycle of the bridge's own work alone: :class:`~hil.loop.Bridge` run in
+    lockstep with every stage the other rows time replaced by one that does nothing: a
+    bus that hands over one frame a cycle, a drive adapter whose protocol hooks do nothing
+    (its shared part, the lifecycle, limits and the cycle's sample, stays), a controller
+    and a supervisor that return constants, and, ``with_log``, a recorder that drops what
+    it gets (so the records are still built). What remains is the loop: its phases, the
+    conversion to SI and the supervisor's rate estimates, the limiter, the timings."""
+    from drivers.drive import DriveAdapter, DriveCommand
+    from hil.clock import LockstepClock
+    from hil.config import load_config
+    from hil.limits import CommandLimiter
+    from hil.loop import Bridge
+    from hil.supervisor import Decision, State
+
+    cal = load_config("sim").calibration
+    assert cal is not None
+    frame = can.Message(arbitration_id=0x7FF, data=b"\x00")
+    sample = (0, 0, 0, 0, 0)  # angle and cart counts, status, counter, cycle
+
+    class Bus:
+        pending: can.Message | None = None
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            return None
+
+        def recv(self, timeout: float | None = None) -> can.Message | None:
+            msg, self.pending = self.pending, None
+            return msg
+
+    bus = Bus()
+
+    class Sample(tuple):  # type: ignore[type-arg]
+        __slots__ = ()
+        angle_counts = property(lambda s: s[0])
+        cart_counts = property(lambda s: s[1])
+        status = property(lambda s: s[2])
+        counter = property(lambda s: s[3])
+        cycle = property(lambda s: s[4])
+
+    answer = Sample(sample)
+
+    class Drive(DriveAdapter):
+        def _sync(self, k: int) -> bool:
+            bus.pending = frame
+            return True
+
+        def _parse(self, msg: can.Message) -> bool:
+            self.sample = answer
+            self.sample_valid = True
+            return True
+
+        def _write(self, command: DriveCommand) -> bool:
+            return True
+
+        def _estop(self, reason: int) -> bool:
+            return True
+
+    class Controller:
+        dt = 1e-3
+        td_gains = TanhGains()
+        cmd = command(u=0.1, s1=0.0, s2=0.0, S_sosl1=0.0, S_sosl2=0.0, S=0.0, u_eq1=0.0,
+                      u_eq2=0.0, u_sw=0.0, n1_hat=0.0, n2_hat=0.0, x2=0.0, x4=0.0,
+                      denom=0.5, singular=False)
+
+        def update(self, m: Measurement) -> Any:
+            return self.cmd
+
+        def reset(self, m: Measurement) -> None:
+            return None
+
+        def report_applied(self, u: float) -> None:
+            return None
+
+    class Supervisor:
+        state = State.RUNNING
+        events: ClassVar[list[Any]] = []
+        trip = None
+        trip_detail = ""
+        decision = Decision(state=State.RUNNING, enable=True, use_controller=True,
+                            current_limit=2.0, estop=None, fault_reset=False,
+                            reset_controller=False)
+
+        def step(self, o: Any) -> Decision:
+            return self.decision
+
+        def request_stop(self) -> None:
+            return None
+
+    class NullLog:
+        def put(self, topic: str, t_ns: int, record: object) -> None:
+            return None
+
+    bridge = Bridge(bus, LockstepClock(1e-3), Controller(), cal,  # type: ignore[arg-type]
+                    lambda tap: Drive(current_limit_A=2.4, stale_after_s=1e9,
+                                      clock=lambda: 0.0),
+                    Supervisor(), CommandLimiter(2000.0, 1e-3),  # type: ignore[arg-type]
+                    log=NullLog() if with_log else None)
+    st = bridge.run(duration=cycles * 1e-3)
+    return 1e6 / st.cycles_per_s
 
 
 def _full_stack_run(interface: str, seconds: float, log_dir: str) -> tuple[Any, str]:

@@ -55,6 +55,7 @@ from hil.supervisor import Decision, Event, State, Supervisor, Trip, observation
 
 _new_tuple = tuple.__new__
 _NAN = math.nan
+_perf = time.perf_counter
 
 #: How an operator command is written to ``/supervisor/log`` (replay reads it back).
 OPERATOR_PREFIX = "operator: "
@@ -128,7 +129,7 @@ class TxTap:
             if self.on_tx_failed is not None:
                 self.on_tx_failed(msg, exc)
             raise
-        self.sent_at = time.perf_counter()
+        self.sent_at = _perf()
         if self.on_tx is not None:
             self.on_tx(msg)
 
@@ -293,10 +294,10 @@ class Bridge:
         self.controller = controller
         self.cal = calibration
         self._tap = TxTap(bus)
-        self._tap.on_tx = self._log_tx
-        self._tap.on_tx_failed = self._tx_failed
+        self._tap.on_tx, self._tap.on_tx_failed = self._log_tx, self._tx_failed
         self._tx_failures = 0
         self.drive = drive_factory(self._tap)
+        self._health = self.drive.health  # (the same object for the run)
         self.sup = supervisor
         self.limiter = limiter
         self.log = log
@@ -311,6 +312,10 @@ class Bridge:
         # controller's internals; while it runs this repeats its two TD steps (~1.5 µs).
         self._rate_th = TanhTD(gains, self.period)
         self._rate_x = TanhTD(gains, self.period)
+        # bound once: used every cycle
+        self._to_rad, self._to_m = calibration.angle.to_rad, calibration.cart.to_m
+        self._current_for_force = calibration.drive.current_for_force
+        self._force_for_current = calibration.drive.force_for_current
         self.commands: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.stop_event = threading.Event()
         self.stats = LoopStats()
@@ -358,8 +363,6 @@ class Bridge:
         self.commands.put(what)
 
     def _operator(self, t_ns: int) -> None:
-        if self.commands.empty():  # the usual cycle: no exception raised and caught
-            return
         while True:
             try:
                 what = self.commands.get_nowait()
@@ -449,11 +452,12 @@ class Bridge:
     def _wait(self, c: _Cycle) -> None:
         """Wait for the deadline; then the operator's commands reach the supervisor."""
         tick = c.tick = self.clock.wait()
-        c.t_wake = time.perf_counter()
+        c.t_wake = _perf()
         c.k = tick.k
         c.t = tick.deadline - self._t_clock0
         c.t_ns = self._t_ns_cycle = int(tick.deadline * 1e9)
-        self._operator(c.t_ns)
+        if not self.commands.empty():  # the usual cycle has none: no call
+            self._operator(c.t_ns)
 
     def _read(self, c: _Cycle) -> None:
         """SYNC, then every received frame to the adapter until this cycle's sample is in.
@@ -465,7 +469,7 @@ class Bridge:
         """
         drive, bus, peer, log = self.drive, self.bus, self.peer, self.log
         realtime = self.clock.realtime
-        perf = time.perf_counter
+        perf = _perf
         drive.sync(c.k)
         if peer is not None:
             peer.service()
@@ -505,17 +509,17 @@ class Bridge:
             assert sample is not None
             c.angle_counts = sample.angle_counts
             c.cart_counts = sample.cart_counts
-            c.theta = theta = self.cal.angle.to_rad(sample.angle_counts)
-            c.x = x = self.cal.cart.to_m(sample.cart_counts)
+            c.theta = theta = self._to_rad(sample.angle_counts)
+            c.x = x = self._to_m(sample.cart_counts)
             if not c.have_meas:
                 self._rate_th.reset(theta)
                 self._rate_x.reset(x)
                 c.have_meas = True
-            c.theta_dot = self._rate_th.update(theta)[1]
-            c.x_dot = self._rate_x.update(x)[1]
+            c.theta_dot = self._rate_th.rate(theta)
+            c.x_dot = self._rate_x.rate(x)
         else:
             c.theta_dot, c.x_dot = self._rate_th.x2, self._rate_x.x2
-        c.t_read = time.perf_counter()
+        c.t_read = _perf()
         return 0 if c.frame_ok else 1
 
     def _update(self, c: _Cycle) -> None:
@@ -540,7 +544,7 @@ class Bridge:
         d = c.d = sup.step(observation(
             t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
             theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
-            link_errors=drive.health.rejected,  # all refused frames (unknown ids too)
+            link_errors=self._health.rejected,  # all refused frames (unknown ids too)
             overrun=overran, drive_seen=drive.fresh(), drive_enabled=drive.reported_enabled,
             drive_fault=drive.reported_fault, estop_frame=drive.estop_frame,
             output_finite=c.finite))
@@ -557,31 +561,30 @@ class Bridge:
         the supervisor does not let the controller command (the log then keeps what the
         controller asked, if it ran, with the supervisor's 0 A as the limit)."""
         d, cmd = c.d, c.cmd
-        drive_cal = self.cal.drive
         if d.use_controller and cmd is not None:
             c.f_req = cmd.u
-            c.i_req = drive_cal.current_for_force(cmd.u)
+            c.i_req = self._current_for_force(cmd.u)
             c.i_out, c.limited = self.limiter.apply(c.i_req, d.current_limit)
         else:
             c.i_out = self.limiter.stop()
             c.u_force = 0.0
             if c.ran and cmd is not None:
                 c.f_req = cmd.u
-                c.i_req = drive_cal.current_for_force(c.f_req)
+                c.i_req = self._current_for_force(c.f_req)
                 c.limited = c.f_req != 0.0
             else:
                 c.i_req = c.f_req = 0.0
                 c.limited = False
-        c.t_compute = time.perf_counter()
+        c.t_compute = _perf()
 
     def _write(self, c: _Cycle) -> None:
         """The adapter executes the decision; the force is that of the current really
         sent (the wire's quantum), and the observer hears it for its next step."""
         res = self.drive.write(c.d, c.i_out)
-        c.t_write = time.perf_counter()
+        c.t_write = _perf()
         if c.d.use_controller and c.cmd is not None:
             c.i_out = res.current_A
-            c.u_force = self.cal.drive.force_for_current(c.i_out)
+            c.u_force = self._force_for_current(c.i_out)
             self.controller.report_applied(c.u_force)  # for its next step (the DOB)
         if self.peer is not None and self.clock.realtime:
             self.peer.service()  # the rig takes the command when it arrives
@@ -590,7 +593,7 @@ class Bridge:
         """The cycle's records, the supervisor's state change and events; then, every
         ``ship_every`` cycles, the records go to the writer (the command is out). The
         /timing record waits for its overrun flag (:meth:`_end_cycle`)."""
-        c.t_log = time.perf_counter()
+        c.t_log = _perf()
         log, t_ns = self.log, c.t_ns
         if log is not None:
             realtime = self.clock.realtime
@@ -610,7 +613,7 @@ class Bridge:
                 log.put("/controller", t_ns, tuple(c.cmd))
             limit_a = c.d.current_limit
             log.put("/command", t_ns, (c.f_req, c.u_force, c.i_req, c.i_out, c.limited,
-                                       abs(self.cal.drive.force_for_current(limit_a)), limit_a))
+                                       abs(self._force_for_current(limit_a)), limit_a))
             if self.truth is not None:
                 tr = self.truth()
                 if tr is not None:
@@ -619,7 +622,7 @@ class Bridge:
         self._state_and_events(c.d.state, c.k, t_ns, on_event)
         if self._ship is not None and cycles % self._ship_every == 0:
             self._ship(not self.clock.realtime)  # the command is out: hand records over
-        c.t_logged = time.perf_counter()
+        c.t_logged = _perf()
 
     def _state_and_events(self, state: State, k: int, t_ns: int,
                           on_event: Callable[[Event], None] | None) -> None:
