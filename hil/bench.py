@@ -378,7 +378,7 @@ def bare_clock_jitter(spin: float, seconds: float) -> list[float]:
 
 def bench_logging(quick: bool) -> list[BenchResult]:
     """The run log's costs on the loop's process and in its writer process."""
-    from hil.runlog import bench_handoff
+    from hil.runlog.bench import bench_handoff
 
     r = bench_handoff(quick=True) if quick else bench_handoff()
     keys = [("put_us", "log put (control thread)"),

@@ -34,7 +34,7 @@ from hil.app import EFFECTIVE_CONFIG, HilError, make_bridge
 from hil.clock import Clock, Tick
 from hil.config import Config, from_mapping
 from hil.loop import OPERATOR_PREFIX, Bridge, Recorder
-from hil.runread import RunData, read_run
+from hil.runlog import RunData, read_run
 
 
 class ReplayError(HilError):

@@ -19,7 +19,7 @@ timing metrics (jitter, phase times, overruns) are over every logged cycle, as t
 loop's own statistics are.
 
 Errors. A file that is not a readable MCAP file, or an MCAP file that is not a
-pendulum-hil run log, raises :class:`~hil.runread.RunFileError` naming the file;
+pendulum-hil run log, raises :class:`~hil.runlog.RunFileError` naming the file;
 :func:`main` prints it and returns 2. A file cut short (no footer) is reported up to its
 last complete chunk and says so (``"truncated": true``).
 """
@@ -52,8 +52,7 @@ from drivers.protocol import (
     EstopSource,
 )
 from hil.app import EFFECTIVE_CONFIG
-from hil.runread import RunData, RunFileError, read_run
-from hil.schemas import LogLevel
+from hil.runlog import LogLevel, RunData, RunFileError, read_run
 
 FloatArray = NDArray[np.float64]
 
@@ -160,7 +159,7 @@ class Run:
     """A run log read back for the report: channels as arrays on loop time.
 
     Args:
-        data: what :func:`hil.runread.read_run` returned.
+        data: what :func:`hil.runlog.read_run` returned.
 
     Raises:
         RunFileError: if the file lacks the channels every run logs (``REQUIRED``).

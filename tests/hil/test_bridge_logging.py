@@ -15,7 +15,7 @@ import pytest
 
 from hil import app
 from hil.config import load_config
-from hil.runread import read_run
+from hil.runlog import read_run
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ import pytest
 from drivers.codec import decode_current_cmd
 from drivers.protocol import CURRENT_CMD_ID
 from hil.config import profile_path
-from hil.runread import read_run
+from hil.runlog import read_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 

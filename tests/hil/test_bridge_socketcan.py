@@ -36,7 +36,7 @@ from drivers.protocol import (
     EstopReason,
 )
 from hil.config import load_config, profile_path
-from hil.runread import read_run
+from hil.runlog import read_run
 
 WAIT = 60.0  # s: upper bound for a child to start inside the VM (imports are slow there)
 PERIOD = 0.01  # s: the loop period inside the VM (see relaxed_profile)

@@ -18,7 +18,7 @@ from drivers.codec import decode_current_cmd
 from drivers.protocol import CURRENT_CMD_ID, DriveState
 from hil.cli import main
 from hil.config import profile_path
-from hil.runread import read_run
+from hil.runlog import read_run
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.profiles import load_profile
 from virtual_rig.rig import VirtualRig

@@ -13,7 +13,7 @@ from hil import app
 from hil.cli import main
 from hil.config import load_config
 from hil.replay import ReplayError, replay
-from hil.runread import read_run
+from hil.runlog import read_run
 
 _channels = itertools.count()
 

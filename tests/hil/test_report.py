@@ -29,7 +29,7 @@ from hil import app, cli
 from hil.config import load_config, profile_path
 from hil.report import DEFINITIONS, Run, format_comparison, load, main, report_one, summarize
 from hil.report_figures import COMPARE_FIGURES, RUN_FIGURES
-from hil.runread import RunAttachment, RunData, RunFileError, read_run
+from hil.runlog import RunAttachment, RunData, RunFileError, read_run
 
 _channels = itertools.count()
 ESTOP_HOST_ID = 0x010  # written out here, not imported: the test decodes frames itself

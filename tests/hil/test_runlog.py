@@ -34,7 +34,7 @@ from hil.runlog import (
     read_run,
     unique_path,
 )
-from hil.schemas import CHANNELS, Kind, LogLevel, channel_table, foxglove_level
+from hil.runlog.channels import CHANNELS, Kind, LogLevel, channel_table, foxglove_level
 
 # --- a minimal structural JSON-schema check (jsonschema is not a dependency) -------------
 # It covers the subset the run log uses: one ``type`` name, ``const``, ``oneOf`` of consts,

@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.schemas import ChannelCodec, ChannelSpec, Field, Kind, channel_table
+from hil.runlog.channels import ChannelSpec, Field, Kind, channel_table
+from hil.runlog.encode import ChannelCodec
 
 NAN, INF = math.nan, math.inf
 

@@ -35,7 +35,7 @@ import pytest
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader
 
-from hil.runread import has_valid_footer, read_run
+from hil.runlog.read import has_valid_footer, read_run
 
 pytestmark = [pytest.mark.realtime]
 

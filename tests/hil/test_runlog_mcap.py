@@ -18,8 +18,8 @@ from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
-from hil.runlog_mcap import McapLogWriter
-from hil.runread import read_run
+from hil.runlog import read_run
+from hil.runlog.mcap_writer import McapLogWriter
 
 
 def _write(w: Any, *, ours: bool, flush_every: int = 37) -> None:

@@ -55,8 +55,9 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from hil.runlog_mcap import McapLogWriter
-from hil.schemas import ChannelCodec, ChannelSpec
+from hil.runlog.channels import ChannelSpec
+from hil.runlog.encode import ChannelCodec
+from hil.runlog.mcap_writer import McapLogWriter
 
 #: Header of every data-pipe message: the number of items in it (unsigned 64-bit).
 COUNT_HEADER = struct.Struct("<Q")
@@ -558,7 +559,7 @@ BOOT = (
     "for n in ('SIGINT', 'SIGTERM'): s.signal(getattr(s, n), s.SIG_IGN)\n"
     "import sys\n"
     "sys.path.insert(0, sys.argv[1])\n"
-    "from hil.runlog_writer import main\n"
+    "from hil.runlog.writer import main\n"
     "main(sys.argv[2:])\n"
 )
 
