@@ -52,17 +52,17 @@ if TYPE_CHECKING:
     from hil.runlog.channels import LogLevel as LogLevel
     from hil.runlog.channels import channel_table as channel_table
     from hil.runlog.channels import foxglove_level as foxglove_level
+    from hil.runlog.errors import RunLogError as RunLogError
+    from hil.runlog.files import default_run_path as default_run_path
+    from hil.runlog.files import unique_path as unique_path
+    from hil.runlog.handler import RunLogHandler as RunLogHandler
     from hil.runlog.handoff import RunLog as RunLog
-    from hil.runlog.handoff import RunLogError as RunLogError
-    from hil.runlog.handoff import RunLogHandler as RunLogHandler
-    from hil.runlog.handoff import default_run_path as default_run_path
-    from hil.runlog.handoff import unique_path as unique_path
+    from hil.runlog.metadata import versions as versions
     from hil.runlog.read import RunAttachment as RunAttachment
     from hil.runlog.read import RunData as RunData
     from hil.runlog.read import RunFileError as RunFileError
     from hil.runlog.read import read_run as read_run
-    from hil.runlog.writer import RunStats as RunStats
-    from hil.runlog.writer import versions as versions
+    from hil.runlog.stats import RunStats as RunStats
 
 #: Public name → the module that defines it.
 _HOME: dict[str, str] = {
@@ -73,17 +73,17 @@ _HOME: dict[str, str] = {
     "LogLevel": "channels",
     "channel_table": "channels",
     "foxglove_level": "channels",
-    "RunLogError": "handoff",
-    "default_run_path": "handoff",
-    "unique_path": "handoff",
-    "RunLogHandler": "handoff",
+    "RunLogError": "errors",
+    "default_run_path": "files",
+    "unique_path": "files",
+    "RunLogHandler": "handler",
     "RunLog": "handoff",
-    "versions": "writer",
+    "versions": "metadata",
     "RunAttachment": "read",
     "RunData": "read",
     "RunFileError": "read",
     "read_run": "read",
-    "RunStats": "writer",
+    "RunStats": "stats",
 }
 
 __all__ = sorted(_HOME)

@@ -16,9 +16,10 @@ from typing import Any
 from controller.contract import Command
 from hil.runlog.channels import channel_table
 from hil.runlog.encode import ChannelCodec
-from hil.runlog.handoff import RunLog, unique_path
+from hil.runlog.files import unique_path
+from hil.runlog.handoff import RunLog
 from hil.runlog.mcap_writer import McapLogWriter
-from hil.runlog.writer import RunStats
+from hil.runlog.stats import RunStats
 
 
 def _median_p(samples: list[float], q: float) -> tuple[float, float]:
@@ -109,119 +110,147 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
         ``shipper_hold_p99_us``, ``shipper_hold_max_us``: how long one shipper step held
             the GIL in those runs (what logging can add to one wake-up).
     """
-    import pickle as _pickle
-
-    import can
-
     calls, batches = (1000, 9) if quick else (2000, 31)
     cycles = _bench_cycles(500)
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as dname:
         d = Path(dname)
-        # put(): the control thread's whole share of logging.
-        log = RunLog(d / "put.mcap", fsync_interval_s=None)
-        put = log.put
-        rec = cycles[0][0][1]
-        cmd = cycles[0][2][1]  # a Command
-        samples, nt_samples = [], []
-        for _ in range(batches):
-            t0 = time.perf_counter_ns()
-            for i in range(calls):
-                put("/timing", i, rec)
-            samples.append((time.perf_counter_ns() - t0) / calls / 1000.0)
-            t0 = time.perf_counter_ns()
-            for i in range(calls):
-                put("/controller", i, cmd)
-            nt_samples.append((time.perf_counter_ns() - t0) / calls / 1000.0)
-            time.sleep(0.02)  # let the shipper and the writer keep up
-        log.close()
-        out["put_us"], out["put_p90_us"] = _median_p(samples, 0.9)
-        out["put_namedtuple_us"] = statistics.median(nt_samples)
-
-        # Pickling one record in a batch, by form (distinct records: no memo hits).
-        forms = {
-            "pickle_plain_us": [tuple(c[2][1]) for c in cycles],
-            "pickle_namedtuple_us": [c[2][1] for c in cycles],
-            "pickle_can_message_us": [can.Message(timestamp=c[4][1][0], arbitration_id=0x181,
-                                                  data=c[4][1][4]) for c in cycles],
-        }
-        for key, recs in forms.items():
-            batch = [("/x", 1_000_000 + i, r) for i, r in enumerate(recs)]
-            best = []
-            for _ in range(batches):
-                t0 = time.perf_counter_ns()
-                _pickle.dumps(batch, protocol=_pickle.HIGHEST_PROTOCOL)
-                best.append((time.perf_counter_ns() - t0) / len(batch) / 1000.0)
-            out[key] = statistics.median(best)
-
-        # The writer's pieces, timed on this thread.
-        specs = channel_table()
-        codecs = {t: ChannelCodec(specs[t]) for t, _ in cycles[0]}
-        plain = [[(t, codecs[t].values(r)) for t, r in c] for c in cycles]
-        encs = {t: c.encoders()[0] for t, c in codecs.items()}
-        enc = []
-        for _ in range(batches):
-            t0 = time.perf_counter_ns()
-            n = 0
-            for c in plain[:100]:
-                for t, v in c:
-                    encs[t](v, 1_700_000_000_000_000_000)
-                    n += 1
-            enc.append((time.perf_counter_ns() - t0) / n / 1000.0)
-        out["encode_us_per_msg"] = statistics.median(enc)
-
-
-        with open(d / "w.mcap", "wb") as f:
-            w = McapLogWriter(f, chunk_size=1 << 30)
-            w.start()
-            cid = w.register_channel("/x", "json", w.register_schema("x", "jsonschema", b"{}"))
-            data = codecs["/controller"].encode_values(plain[0][2][1], 0)
-            adds = []
-            for _ in range(batches):
-                t0 = time.perf_counter_ns()
-                for i in range(calls):
-                    w.add_message(cid, i, data, i)
-                adds.append((time.perf_counter_ns() - t0) / calls / 1000.0)
-                w.flush()
-            w.finish()
-        out["mcap_add_us"] = statistics.median(adds)
-
-        # The writer process draining a lockstep burst.
-        n_cycles = 3000 if quick else 20_000
-        msgs = n_cycles * len(cycles[0])
-        for comp, suffix in (("zstd", ""), ("lz4", "_lz4"), ("", "_none")):
-            if quick and comp != "zstd":
-                continue
-            st, wall = _drain_run(d, cycles, n_cycles, comp)
-            assert st.complete and st.total_messages == msgs, st
-            out[f"writer_us_per_msg{suffix}"] = st.writer_cpu_us_per_message
-            out[f"bytes_per_msg_{comp or 'none'}"] = st.path.stat().st_size / msgs
-            if comp == "zstd":
-                out["ship_us_per_record"] = st.shipper_cpu_us_per_record
-                out["writer_msgs_per_s"] = msgs / wall
-
-        # Interleaved rounds: the host's speed drifts by tens of % over seconds.
-        base_r: list[float] = []
-        log_r: list[float] = []
-        plain_r: list[float] = []
-        drain = []
-        plain = [[(t, r if type(r) is tuple else tuple(r)) for t, r in c] for c in cycles]
-        for _ in range(2 if quick else 8):
-            base_r.append(_lockstep(d, 5000, None)[0])
-            us, drain_s = _lockstep(d, 5000, cycles)
-            log_r.append(us)
-            drain.append(drain_s)
-            plain_r.append(_lockstep(d, 5000, plain)[0])
-        base_us = statistics.median(base_r)
-        out["lockstep_us_per_cycle_base"] = base_us
-        out["lockstep_us_per_cycle_logging"] = statistics.median(log_r)
-        out["lockstep_log_us_per_cycle"] = statistics.median(
-            [b - a for a, b in zip(base_r, log_r, strict=True)])
-        out["lockstep_log_us_per_cycle_plain"] = statistics.median(
-            [b - a for a, b in zip(base_r, plain_r, strict=True)])
-        out["lockstep_close_drain_s"] = statistics.median(drain)
+        out.update(_bench_put(d, cycles, calls, batches))
+        out.update(_bench_pickle(cycles, batches))
+        out.update(_bench_writer_pieces(d, cycles, calls, batches))
+        out.update(_bench_drain(d, cycles, quick))
+        out.update(_bench_lockstep(d, cycles, quick))
         out.update(_lateness_ab(d, 2 if quick else 8, 0.5 if quick else 1.0, cycles))
     return out
+
+
+def _bench_put(d: Path, cycles: list[list[tuple[str, Any]]], calls: int, batches: int
+               ) -> dict[str, float]:
+    """put(): the control thread's whole share of logging (a plain tuple, a Command)."""
+    log = RunLog(d / "put.mcap", fsync_interval_s=None)
+    put = log.put
+    rec = cycles[0][0][1]
+    cmd = cycles[0][2][1]  # a Command
+    samples, nt_samples = [], []
+    for _ in range(batches):
+        t0 = time.perf_counter_ns()
+        for i in range(calls):
+            put("/timing", i, rec)
+        samples.append((time.perf_counter_ns() - t0) / calls / 1000.0)
+        t0 = time.perf_counter_ns()
+        for i in range(calls):
+            put("/controller", i, cmd)
+        nt_samples.append((time.perf_counter_ns() - t0) / calls / 1000.0)
+        time.sleep(0.02)  # let the shipper and the writer keep up
+    log.close()
+    out: dict[str, float] = {}
+    out["put_us"], out["put_p90_us"] = _median_p(samples, 0.9)
+    out["put_namedtuple_us"] = statistics.median(nt_samples)
+    return out
+
+
+def _bench_pickle(cycles: list[list[tuple[str, Any]]], batches: int) -> dict[str, float]:
+    """Pickling one record in a batch, by form (distinct records: no memo hits)."""
+    import pickle
+
+    import can
+
+    forms = {
+        "pickle_plain_us": [tuple(c[2][1]) for c in cycles],
+        "pickle_namedtuple_us": [c[2][1] for c in cycles],
+        "pickle_can_message_us": [can.Message(timestamp=c[4][1][0], arbitration_id=0x181,
+                                              data=c[4][1][4]) for c in cycles],
+    }
+    out = {}
+    for key, recs in forms.items():
+        batch = [("/x", 1_000_000 + i, r) for i, r in enumerate(recs)]
+        best = []
+        for _ in range(batches):
+            t0 = time.perf_counter_ns()
+            pickle.dumps(batch, protocol=pickle.HIGHEST_PROTOCOL)
+            best.append((time.perf_counter_ns() - t0) / len(batch) / 1000.0)
+        out[key] = statistics.median(best)
+    return out
+
+
+def _bench_writer_pieces(d: Path, cycles: list[list[tuple[str, Any]]], calls: int,
+                         batches: int) -> dict[str, float]:
+    """The writer's pieces, timed on this thread: the generated encoders, and
+    :meth:`~hil.runlog.mcap_writer.McapLogWriter.add_message`."""
+    specs = channel_table()
+    codecs = {t: ChannelCodec(specs[t]) for t, _ in cycles[0]}
+    plain = [[(t, codecs[t].values(r)) for t, r in c] for c in cycles]
+    encs = {t: c.encoders()[0] for t, c in codecs.items()}
+    enc = []
+    for _ in range(batches):
+        t0 = time.perf_counter_ns()
+        n = 0
+        for c in plain[:100]:
+            for t, v in c:
+                encs[t](v, 1_700_000_000_000_000_000)
+                n += 1
+        enc.append((time.perf_counter_ns() - t0) / n / 1000.0)
+    with open(d / "w.mcap", "wb") as f:
+        w = McapLogWriter(f, chunk_size=1 << 30)
+        w.start()
+        cid = w.register_channel("/x", "json", w.register_schema("x", "jsonschema", b"{}"))
+        data = codecs["/controller"].encode_values(plain[0][2][1], 0)
+        adds = []
+        for _ in range(batches):
+            t0 = time.perf_counter_ns()
+            for i in range(calls):
+                w.add_message(cid, i, data, i)
+            adds.append((time.perf_counter_ns() - t0) / calls / 1000.0)
+            w.flush()
+        w.finish()
+    return {"encode_us_per_msg": statistics.median(enc),
+            "mcap_add_us": statistics.median(adds)}
+
+
+def _bench_drain(d: Path, cycles: list[list[tuple[str, Any]]], quick: bool
+                 ) -> dict[str, float]:
+    """The writer process draining a lockstep burst (by compression), and the shipper's
+    CPU per record in it."""
+    n_cycles = 3000 if quick else 20_000
+    msgs = n_cycles * len(cycles[0])
+    out = {}
+    for comp, suffix in (("zstd", ""), ("lz4", "_lz4"), ("", "_none")):
+        if quick and comp != "zstd":
+            continue
+        st, wall = _drain_run(d, cycles, n_cycles, comp)
+        assert st.complete and st.total_messages == msgs, st
+        out[f"writer_us_per_msg{suffix}"] = st.writer_cpu_us_per_message
+        out[f"bytes_per_msg_{comp or 'none'}"] = st.path.stat().st_size / msgs
+        if comp == "zstd":
+            out["ship_us_per_record"] = st.shipper_cpu_us_per_record
+            out["writer_msgs_per_s"] = msgs / wall
+    return out
+
+
+def _bench_lockstep(d: Path, cycles: list[list[tuple[str, Any]]], quick: bool
+                    ) -> dict[str, float]:
+    """A lockstep-like loop without and with logging, in interleaved rounds (the host's
+    speed drifts by tens of % over seconds)."""
+    base_r: list[float] = []
+    log_r: list[float] = []
+    plain_r: list[float] = []
+    drain = []
+    plain = [[(t, r if type(r) is tuple else tuple(r)) for t, r in c] for c in cycles]
+    for _ in range(2 if quick else 8):
+        base_r.append(_lockstep(d, 5000, None)[0])
+        us, drain_s = _lockstep(d, 5000, cycles)
+        log_r.append(us)
+        drain.append(drain_s)
+        plain_r.append(_lockstep(d, 5000, plain)[0])
+    return {
+        "lockstep_us_per_cycle_base": statistics.median(base_r),
+        "lockstep_us_per_cycle_logging": statistics.median(log_r),
+        "lockstep_log_us_per_cycle": statistics.median(
+            [b - a for a, b in zip(base_r, log_r, strict=True)]),
+        "lockstep_log_us_per_cycle_plain": statistics.median(
+            [b - a for a, b in zip(base_r, plain_r, strict=True)]),
+        "lockstep_close_drain_s": statistics.median(drain),
+    }
 
 
 def _loop_lateness(d: Path, seconds: float, cycles: list[list[tuple[str, Any]]] | None

@@ -479,7 +479,7 @@ needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="ne
 def test_killed_writer_is_reported_and_close_does_not_hang(tmp_path: Path) -> None:
     log = RunLog(tmp_path / "killed.mcap", flush_interval_s=0.01)
     write_samples(log)
-    _wait_for(lambda: log._counter(1) == 3 * len(SAMPLES), "the samples to be flushed")
+    _wait_for(lambda: log._proc.counter(1) == 3 * len(SAMPLES), "the samples to be flushed")
     assert log.writer_pid is not None
     os.kill(log.writer_pid, signal.SIGKILL)
     _wait_for(lambda: log.error is not None, "the shipper to notice the dead writer")
@@ -547,7 +547,7 @@ def test_full_queue_drops_newest_and_never_blocks(tmp_path: Path) -> None:
         assert done.is_set(), "put() blocked behind a stalled writer"
         # Queued plus shipped-and-unwritten never exceeds the bound: exactly cap accepted.
         assert sum(log._dropped.values()) == n - cap
-        _wait_for(lambda: log._high_water == cap, "the shipper to see the full queue")
+        _wait_for(lambda: log._shipper.high_water == cap, "the shipper to see the full queue")
     finally:
         os.kill(pid, signal.SIGCONT)
     st = log.close()
@@ -568,14 +568,14 @@ def test_close_timeout_gives_up_on_a_stuck_writer(tmp_path: Path) -> None:
     write_samples(log)
     pid = log.writer_pid
     assert pid is not None
-    _wait_for(lambda: log._counter(0) == 3 * len(SAMPLES), "the samples to be consumed")
+    _wait_for(lambda: log._proc.counter(0) == 3 * len(SAMPLES), "the samples to be consumed")
     os.kill(pid, signal.SIGSTOP)
     _wait_for(lambda: _stopped(pid), "the writer to stop")
     log.put("/timing", 7, (7, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
     st = log.close(timeout_s=0.5)
     assert not st.complete
     assert st.writer_error is not None and "still busy after 0.5 s" in st.writer_error
-    assert log._proc.poll() is not None, "the stuck writer was killed"
+    assert log._proc.popen.poll() is not None, "the stuck writer was killed"
     assert read_run(log.path).truncated
 
 
@@ -854,7 +854,7 @@ def test_a_bridge_run_log_validates_against_its_own_schemas(tmp_path: Path) -> N
 def test_close_from_a_signal_handler_inside_ship_is_a_clear_error(tmp_path: Path) -> None:
     log = RunLog(tmp_path / "sig.mcap", shipper="caller")
     errors: list[str] = []
-    send = log._send_items  # the write inside ship(), where a signal can land
+    send = log._feed.send_items  # the write inside ship(), where a signal can land
 
     def interrupted(part: Any) -> float:
         try:
@@ -863,7 +863,7 @@ def test_close_from_a_signal_handler_inside_ship_is_a_clear_error(tmp_path: Path
             errors.append(str(e))
         return send(part)
 
-    log._send_items = interrupted  # type: ignore[method-assign]
+    log._feed.send_items = interrupted  # type: ignore[method-assign]
     log.put("/timing", 1, (1, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
     log.ship()
     assert errors and "interrupted ship() on the same thread" in errors[0]
@@ -875,14 +875,14 @@ def test_close_from_another_thread_waits_for_a_ship_in_progress(tmp_path: Path) 
     log = RunLog(tmp_path / "thr.mcap", shipper="caller")
     in_ship = threading.Event()
     go_on = threading.Event()
-    send = log._send_items
+    send = log._feed.send_items
 
     def slow(part: Any) -> float:
         in_ship.set()
         assert go_on.wait(30.0)
         return send(part)
 
-    log._send_items = slow  # type: ignore[method-assign]
+    log._feed.send_items = slow  # type: ignore[method-assign]
     for k in range(100):
         log.put("/timing", k, (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0))
     shipper = threading.Thread(target=log.ship)
@@ -910,7 +910,7 @@ def test_close_drains_on_its_own_thread_when_no_thread_can_start(tmp_path: Path)
     def refuse() -> None:
         raise RuntimeError("can't create new thread at interpreter shutdown")
 
-    log._shipper.start = refuse  # type: ignore[method-assign]
+    log._shipper.thread.start = refuse  # type: ignore[method-assign]
     st = log.close({"cycles": 50})
     assert st.complete and st.messages == {"/timing": 50}
     run = read_run(log.path)
@@ -976,7 +976,7 @@ def _stalled_writer_log(tmp_path: Path, name: str, starved: bool = True,
     def times() -> tuple[int, bool]:
         return (0 if starved else time.perf_counter_ns() - t0), True
 
-    log._sched_times = times  # type: ignore[method-assign]
+    log._watch.sched_times = times  # type: ignore[method-assign]
     return log, pid
 
 
@@ -1016,7 +1016,7 @@ def test_a_writer_behind_but_busy_is_left_idle(tmp_path: Path) -> None:
     log, pid = _stalled_writer_log(tmp_path, "busy.mcap", starved=False)
     try:
         _put_for(log, 0.4)
-        assert log._lag_marks and time.perf_counter() - log._lag_marks[0][0] > 0.2
+        assert log._watch._marks and time.perf_counter() - log._watch._marks[0][0] > 0.2
         assert os.sched_getscheduler(pid) == os.SCHED_IDLE
     finally:
         os.kill(pid, signal.SIGCONT)
@@ -1026,7 +1026,7 @@ def test_a_writer_behind_but_busy_is_left_idle(tmp_path: Path) -> None:
 
 def test_the_writer_s_scheduler_times_are_read_where_linux_has_them(tmp_path: Path) -> None:
     log = RunLog(tmp_path / "times.mcap")
-    times = log._sched_times()
+    times = log._watch.sched_times()
     log.close()
     if not Path("/proc/self/schedstat").exists():
         assert times is None
@@ -1047,7 +1047,7 @@ def test_a_writer_that_cannot_be_raised_is_said_and_the_run_goes_on(
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     try:
         _put_for(log, 0.3)
-        _wait_for(lambda: bool(log._writer_priority), "the attempt")
+        _wait_for(lambda: bool(log._watch.priority), "the attempt")
         assert os.sched_getscheduler(pid) == os.SCHED_IDLE
     finally:
         os.kill(pid, signal.SIGCONT)
@@ -1069,12 +1069,12 @@ def test_a_writer_that_keeps_up_is_never_judged_behind(tmp_path: Path) -> None:
     pid = log.writer_pid
     assert pid is not None
     lifts: list[str] = []
-    log._lift_writer = lambda why, during_run: lifts.append(why)  # type: ignore[method-assign]
-    log._sched_times = lambda: (0, True)  # type: ignore[method-assign]
+    log._watch.lift = lambda why, during_run: lifts.append(why)  # type: ignore[method-assign]
+    log._watch.sched_times = lambda: (0, True)  # type: ignore[method-assign]
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
     _put_for(log, 1.5)
-    _wait_for(lambda: log._counter(1) > 0, "the first flush")
+    _wait_for(lambda: log._proc.counter(1) > 0, "the first flush")
     st = log.close()
     assert st.complete and st.total_dropped == 0
     assert lifts in ([], ["closing"]), lifts  # (close lifts an idle writer for its drain)

@@ -273,3 +273,16 @@ def test_a_script_without_a_main_guard_is_not_rerun_by_the_writer(tmp_path: Path
     msgs = read_run(tmp_path / "exp.mcap").messages("/supervisor/state")
     assert msgs == [{"state": "ARMING", "previous": "CHECKING", "reason": "captured",
                      "cycle": 7}]
+
+
+def test_the_writer_process_imports_only_what_it_needs() -> None:
+    # its start is in every RunLog's constructor: the loop side's modules (the queue, the
+    # shipper, the reader, the record builders, CAN) are not for it
+    code = "import sys; import hil.runlog.writer; print(' '.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True, timeout=60).stdout.split()
+    assert "hil.runlog.writer" in out
+    unwanted = {"hil.runlog.handoff", "hil.runlog.shipping", "hil.runlog.process",
+                "hil.runlog.read", "hil.runlog.records", "hil.runlog.bench",
+                "hil.runlog.handler", "hil.loop", "can", "mcap.reader", "numpy"}
+    assert not unwanted & set(out)
