@@ -19,6 +19,7 @@ from hil.runlog.encode import ChannelCodec
 from hil.runlog.files import unique_path
 from hil.runlog.handoff import RunLog
 from hil.runlog.mcap_writer import McapLogWriter
+from hil.runlog.records import measurement
 from hil.runlog.stats import RunStats
 
 
@@ -78,6 +79,8 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
         ``put_us``, ``put_p90_us``: one :meth:`RunLog.put` of a plain tuple on the control
             thread, with the shipper and the writer running.
         ``put_namedtuple_us``: the same for a controller ``Command`` (a NamedTuple).
+        ``record_builder_us``, ``record_tuple_us``: building one /measurement record with
+            :func:`hil.runlog.records.measurement` (11 keywords), and as a tuple display.
         ``ship_us_per_record``: the shipper thread's CPU per record in the loop's process
             (conversion of non-tuple records, pickling, pipe writes), for a lockstep burst
             of the loop's channels (10 messages a cycle, one a Command, i.e. converted).
@@ -116,6 +119,7 @@ def bench_handoff(quick: bool = False) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as dname:
         d = Path(dname)
         out.update(_bench_put(d, cycles, calls, batches))
+        out.update(_bench_builders(calls, batches))
         out.update(_bench_pickle(cycles, batches))
         out.update(_bench_writer_pieces(d, cycles, calls, batches))
         out.update(_bench_drain(d, cycles, quick))
@@ -147,6 +151,27 @@ def _bench_put(d: Path, cycles: list[list[tuple[str, Any]]], calls: int, batches
     out["put_us"], out["put_p90_us"] = _median_p(samples, 0.9)
     out["put_namedtuple_us"] = statistics.median(nt_samples)
     return out
+
+
+def _bench_builders(calls: int, batches: int) -> dict[str, float]:
+    """Building one /measurement record (11 fields) by name with its builder, against
+    the tuple display it returns, in a loop over local values as the bridge's is."""
+    build = measurement
+    th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale = (
+        0.1, 0.2, 0.3, 0.4, 1234, -567, 0, 7, 42, True, False)
+    kw, lit = [], []
+    for _ in range(batches):
+        t0 = time.perf_counter_ns()
+        for _ in range(calls):
+            build(theta=th, theta_dot=thd, x=x, x_dot=xd, angle_counts=ac, cart_counts=cc,
+                  status=st, counter=ctr, cycle=cyc, e2e_ok=ok, stale=stale)
+        kw.append((time.perf_counter_ns() - t0) / calls / 1000.0)
+        t0 = time.perf_counter_ns()
+        for _ in range(calls):
+            (th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale)  # noqa: B018 - the cost
+        lit.append((time.perf_counter_ns() - t0) / calls / 1000.0)
+    return {"record_builder_us": statistics.median(kw),
+            "record_tuple_us": statistics.median(lit)}
 
 
 def _bench_pickle(cycles: list[list[tuple[str, Any]]], batches: int) -> dict[str, float]:

@@ -4,7 +4,8 @@ Every channel of the MCAP run log is one :class:`ChannelSpec` in :data:`CHANNELS
 spec lists its fields in record order; the writer turns a record (a tuple or NamedTuple
 in that order, a mapping by field name, or any object with those attributes) into a JSON
 object by the field names, with no per-channel code (:mod:`hil.runlog.encode`). Adding a
-channel is one entry.
+channel is one entry; its keyword-only record builder is generated from it
+(:mod:`hil.runlog.records`).
 
 Field kinds and their JSON form (:class:`Kind`):
 
