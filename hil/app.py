@@ -31,6 +31,7 @@ from hil.config import Config
 from hil.limits import CommandLimiter
 from hil.loop import Bridge, BusLike, LoopStats, Peer, Recorder, TruthSource, TxTap
 from hil.rtknobs import KnobReport, apply_knobs
+from hil.runlog.records import truth_disturbance, truth_state
 from hil.supervisor import Event, Supervisor
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults import load_schedule
@@ -114,7 +115,8 @@ def _truth_source(rig: VirtualRig) -> Callable[[], tuple[tuple[float, ...], tupl
     # effect is in n1 and n2 (the lumped disturbance the DOB estimates)
     def truth() -> tuple[tuple[float, ...], tuple[float, ...]]:
         s = rig.truth()
-        return (s.theta, s.omega, s.x, s.v, s.force), (s.n1, s.n2)
+        return (truth_state(theta=s.theta, theta_dot=s.omega, x=s.x, x_dot=s.v, force=s.force),
+                truth_disturbance(n1=s.n1, n2=s.n2))
 
     return truth
 

@@ -52,6 +52,15 @@ from drivers.protocol import (
 )
 from hil.clock import Clock, Tick
 from hil.limits import CommandLimiter
+from hil.runlog.records import (
+    can_frame_of,
+    command,
+    controller_record,
+    measurement,
+    supervisor_log,
+    supervisor_state,
+    timing,
+)
 from hil.supervisor import Decision, Event, Observation, State, Supervisor, Trip
 
 #: How an operator command is written to ``/supervisor/log`` (replay reads it back).
@@ -195,11 +204,6 @@ def nearest_rank(sorted_vals: list[float], q: float) -> float:
     return sorted_vals[min(len(sorted_vals) - 1, math.ceil(q * len(sorted_vals)) - 1)]
 
 
-def _frame_tuple(msg: can.Message) -> tuple[Any, ...]:
-    return (msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data),
-            msg.is_error_frame, msg.is_remote_frame)
-
-
 class Bridge:
     """The loop. Build it with its parts, then :meth:`run`.
 
@@ -290,19 +294,17 @@ class Bridge:
             # logged at its cycle's time (as /can/rx), with the send time in ``timestamp``
             # on the receive timestamps' base (python-can's virtual bus stamps time.time(),
             # SocketCAN the kernel's realtime clock)
-            rec = (time.time(), msg.arbitration_id, msg.is_extended_id, msg.dlc,
-                   bytes(msg.data), msg.is_error_frame, msg.is_remote_frame)
-            self.log.put("/can/tx", self._t_ns_cycle, rec)
+            self.log.put("/can/tx", self._t_ns_cycle, can_frame_of(msg, timestamp=time.time()))
 
     def _tx_failed(self, msg: can.Message, exc: BaseException) -> None:
         """A frame the bus refused: not logged as sent, not bus load; counted (the
         sender's ``tx_failed``), and the first one of a run said in the log."""
         self._tx_failures += 1
         if self._tx_failures == 1 and self.log is not None:
-            self.log.put("/supervisor/log", self._now_ns(), (
-                3, f"send failed: frame {msg.arbitration_id:#x} ({type(exc).__name__}: {exc});"
-                " further failures are only counted (link tx_failed)", "bridge",
-                "hil/loop.py", 0))
+            self.log.put("/supervisor/log", self._now_ns(), supervisor_log(
+                level=3, message=f"send failed: frame {msg.arbitration_id:#x} "
+                f"({type(exc).__name__}: {exc}); further failures are only counted (link"
+                " tx_failed)", name="bridge", file="hil/loop.py", line=0))
 
     def _now_ns(self) -> int:
         return int(self.clock.now() * 1e9)
@@ -331,8 +333,9 @@ class Bridge:
             except queue.Empty:
                 return
             if self.log is not None:  # logged, so that a replay can repeat it
-                self.log.put("/supervisor/log", t_ns, (2, f"{OPERATOR_PREFIX}{what}",
-                                                       "operator", "hil/loop.py", 0))
+                self.log.put("/supervisor/log", t_ns, supervisor_log(
+                    level=2, message=f"{OPERATOR_PREFIX}{what}", name="operator",
+                    file="hil/loop.py", line=0))
             if what == "arm":
                 self.sup.request_arm()
             elif what == "stop":
@@ -413,7 +416,11 @@ class Bridge:
             (Arguments, not a closure: the loop's own locals stay fast locals.)"""
             late = clock.overran(tick)
             if log is not None and rec is not None:
-                log.put("/timing", t_ns, (*rec, late, tick.missed))
+                cycle, period_us, jitter_us, read_us, compute_us, write_us = rec
+                log.put("/timing", t_ns, timing(
+                    cycle=cycle, period_us=period_us, jitter_us=jitter_us, read_us=read_us,
+                    compute_us=compute_us, write_us=write_us, overrun=late,
+                    missed=tick.missed))
             return late
 
         try:
@@ -456,7 +463,7 @@ class Bridge:
                         break
                     self._bits += _FRAME_BITS[min(len(msg.data), 8)]
                     if log is not None:
-                        log.put("/can/rx", t_ns, _frame_tuple(msg))
+                        log.put("/can/rx", t_ns, can_frame_of(msg))
                     if msg.arbitration_id == DRIVE_STATUS_ID:
                         drive.on_frame(msg)
                         continue
@@ -575,15 +582,18 @@ class Bridge:
                     per_us = (t_wake - wakes[-1]) * 1e6 if (realtime and wakes) else period * 1e6
                     pending = (k, per_us, jit_us, (t_read - t_wake) * 1e6,
                                (t_compute - t_read) * 1e6, (t_write - t_compute) * 1e6)
-                    log.put("/measurement", t_ns, (theta, theta_dot, x, x_dot, angle_counts,
-                                                   cart_counts, status, counter, cyc,
-                                                   frame_ok, not encoder_ok))
+                    log.put("/measurement", t_ns, measurement(
+                        theta=theta, theta_dot=theta_dot, x=x, x_dot=x_dot,
+                        angle_counts=angle_counts, cart_counts=cart_counts, status=status,
+                        counter=counter, cycle=cyc, e2e_ok=frame_ok, stale=not encoder_ok))
                     if ran and cmd is not None:
-                        log.put("/controller", t_ns, tuple(cmd))
+                        log.put("/controller", t_ns, controller_record(cmd))
                     limit_a = d.current_limit
-                    log.put("/command", t_ns, (f_req, u_force, i_req, i_out, limited,
-                                               abs(drive_cal.force_for_current(limit_a)),
-                                               limit_a))
+                    log.put("/command", t_ns, command(
+                        force_cmd=f_req, force=u_force, current_cmd=i_req, current=i_out,
+                        limited=limited,
+                        force_limit=abs(drive_cal.force_for_current(limit_a)),
+                        current_limit=limit_a))
                     if truth is not None:
                         tr = truth()
                         if tr is not None:
@@ -592,14 +602,17 @@ class Bridge:
                 if d.state is not prev_state:
                     if log is not None:
                         reason = sup.events[-1].message if sup.events else ""
-                        log.put("/supervisor/state", t_ns,
-                                (d.state.value, prev_state.value, reason, k))
+                        log.put("/supervisor/state", t_ns, supervisor_state(
+                            state=d.state.value, previous=prev_state.value, reason=reason,
+                            cycle=k))
                     prev_state = d.state
                 if sup.events:
                     for ev in sup.events:
                         if log is not None:
                             log.put("/supervisor/log", int((ev.t + t_clock0) * 1e9),
-                                    (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+                                    supervisor_log(level=ev.level, message=ev.message,
+                                                   name="supervisor",
+                                                   file="hil/supervisor.py", line=0))
                         if on_event is not None:
                             on_event(ev)
                     sup.events.clear()
@@ -667,8 +680,8 @@ class Bridge:
             pass
         if self.log is not None and self.sup.state is not before:
             reason = self.sup.events[-1].message if self.sup.events else ""
-            self.log.put("/supervisor/state", self._now_ns(),
-                         (self.sup.state.value, before.value, reason, -1))
+            self.log.put("/supervisor/state", self._now_ns(), supervisor_state(
+                state=self.sup.state.value, previous=before.value, reason=reason, cycle=-1))
         if not sent:  # after the state change's reason was taken from the events
             self.sup.events.append(Event(
                 t, 4, self.sup.state, "the final disabled, zero-current command could not be"
@@ -676,8 +689,9 @@ class Bridge:
                 " the force"))
         for ev in self.sup.events:
             if self.log is not None:
-                self.log.put("/supervisor/log", self._now_ns(),
-                             (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+                self.log.put("/supervisor/log", self._now_ns(), supervisor_log(
+                    level=ev.level, message=ev.message, name="supervisor",
+                    file="hil/supervisor.py", line=0))
             if on_event is not None:
                 with contextlib.suppress(Exception):
                     on_event(ev)

@@ -19,7 +19,14 @@ from hil.runlog.encode import ChannelCodec
 from hil.runlog.files import unique_path
 from hil.runlog.handoff import RunLog
 from hil.runlog.mcap_writer import McapLogWriter
-from hil.runlog.records import measurement
+from hil.runlog.records import (
+    can_frame,
+    command,
+    measurement,
+    timing,
+    truth_disturbance,
+    truth_state,
+)
 from hil.runlog.stats import RunStats
 
 
@@ -41,17 +48,25 @@ def _bench_cycles(n: int, seed: int = 1) -> list[list[tuple[str, Any]]]:
         frame_t = 1_700_000_000.0 + k * 1e-3 + g(0, 1e-5)
         cmd = Command._make([*(g(0, 1) for _ in range(14)), False])
         out.append([
-            ("/timing", (k, 1000.0 + g(0, 5), abs(g(0, 10)), 40 + g(0, 3), 25 + g(0, 3),
-                         30 + g(0, 3), False, 0)),
-            ("/measurement", (g(0, 0.01), math.nan, g(0, 0.05), math.nan, k % 4096,
-                              -(k % 977), 0, k % 16, k, True, False)),
-            ("/controller", cmd),
-            ("/command", (g(0, 5), g(0, 5), g(0, 1), g(0, 1), False, 20.0, 2.5)),
-            *[(topic, (frame_t, 0x100 + i, False, 8, bytes(rnd.randrange(256) for _ in
-                                                             range(8)), False, False))
+            ("/timing", timing(cycle=k, period_us=1000.0 + g(0, 5), jitter_us=abs(g(0, 10)),
+                               read_us=40 + g(0, 3), compute_us=25 + g(0, 3),
+                               write_us=30 + g(0, 3), overrun=False, missed=0)),
+            ("/measurement", measurement(
+                theta=g(0, 0.01), theta_dot=math.nan, x=g(0, 0.05), x_dot=math.nan,
+                angle_counts=k % 4096, cart_counts=-(k % 977), status=0, counter=k % 16,
+                cycle=k, e2e_ok=True, stale=False)),
+            ("/controller", cmd),  # a NamedTuple: the shipper converts it
+            ("/command", command(force_cmd=g(0, 5), force=g(0, 5), current_cmd=g(0, 1),
+                                 current=g(0, 1), limited=False, force_limit=20.0,
+                                 current_limit=2.5)),
+            *[(topic, can_frame(timestamp=frame_t, arbitration_id=0x100 + i,
+                                is_extended_id=False, dlc=8,
+                                data=bytes(rnd.randrange(256) for _ in range(8)),
+                                is_error_frame=False, is_remote_frame=False))
               for i, topic in enumerate(("/can/tx", "/can/rx", "/can/tx", "/can/rx"))],
-            ("/truth/state", (g(0, 0.01), g(0, 0.1), g(0, 0.05), g(0, 0.1), g(0, 5))),
-            ("/truth/disturbance", (g(0, 0.1), g(0, 0.1))),
+            ("/truth/state", truth_state(theta=g(0, 0.01), theta_dot=g(0, 0.1), x=g(0, 0.05),
+                                         x_dot=g(0, 0.1), force=g(0, 5))),
+            ("/truth/disturbance", truth_disturbance(n1=g(0, 0.1), n2=g(0, 0.1))),
         ])
     return out
 

@@ -6,6 +6,7 @@ import logging
 from typing import TYPE_CHECKING
 
 from hil.runlog.channels import foxglove_level
+from hil.runlog.records import supervisor_log
 
 if TYPE_CHECKING:  # for the annotation only
     from hil.runlog.handoff import RunLog
@@ -20,7 +21,7 @@ class RunLogHandler(logging.Handler):
 
     Args:
         log: the run log.
-        topic: the channel, ``/supervisor/log`` by default.
+        topic: the channel, ``/supervisor/log`` by default (another must have its fields).
         name: the Log ``name``; default the logger's name.
     """
 
@@ -35,9 +36,9 @@ class RunLogHandler(logging.Handler):
         """Hand the record to the run log (never blocks)."""
         try:
             msg = self.format(record)
-            self._runlog.put(self._topic, self._runlog.now_ns(), (
-                foxglove_level(record.levelno), msg, self._name or record.name,
-                record.pathname, record.lineno,
+            self._runlog.put(self._topic, self._runlog.now_ns(), supervisor_log(
+                level=foxglove_level(record.levelno), message=msg,
+                name=self._name or record.name, file=record.pathname, line=record.lineno,
             ))
         except Exception:
             self.handleError(record)
