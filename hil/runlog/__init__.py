@@ -21,7 +21,7 @@ The modules:
 ``records``               one keyword-only record builder per channel, from the table
 ``encode``                :class:`~hil.runlog.encode.ChannelCodec` and the generated encoders
 ``handoff``               :class:`RunLog` in the loop's process: ``put``, the queue, close
-``shipping``              the queue's records pickled onto the writer's pipe
+``shipping``              when and how the queue's records go onto the writer's pipe
 ``process``               the writer process seen from the loop's process: start, status, end
 ``scheduling``            the writer's CPU: SCHED_IDLE, and the lift when it starves
 ``wire``                  what crosses between the two processes (messages, counters, config)
