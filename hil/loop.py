@@ -51,6 +51,15 @@ from drivers.e2e import LinkHealth
 from drivers.protocol import BITRATE
 from hil.clock import Clock, Tick
 from hil.limits import CommandLimiter
+from hil.runlog.records import (
+    can_frame_of,
+    command,
+    controller_record,
+    measurement,
+    supervisor_log,
+    supervisor_state,
+    timing,
+)
 from hil.supervisor import Decision, Event, State, Supervisor, Trip, observation
 
 _new_tuple = tuple.__new__
@@ -189,21 +198,16 @@ def nearest_rank(sorted_vals: list[float], q: float) -> float:
     return sorted_vals[min(len(sorted_vals) - 1, math.ceil(q * len(sorted_vals)) - 1)]
 
 
-def _frame_tuple(msg: can.Message) -> tuple[Any, ...]:
-    return (msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data),
-            msg.is_error_frame, msg.is_remote_frame)
-
-
 class _Cycle:
     """The values one cycle hands from phase to phase: one instance per run, overwritten
     cycle by cycle (no allocation), so that what a cycle without a sample holds (the last
     good reading, the last command: a zero-order hold) is simply what is there."""
 
     __slots__ = ("angle_counts", "cart_counts", "cmd", "counter", "cycle", "d", "f_req",
-                 "finite", "frame_ok", "have_meas", "i_out", "i_req", "k", "limited", "m",
-                 "pending", "ran", "sample_ok", "status", "t", "t_compute", "t_enc", "t_log",
-                 "t_logged", "t_ns", "t_prev_wake", "t_read", "t_wake", "t_write", "theta",
-                 "theta_dot", "tick", "timing", "u_force", "x", "x_dot")
+                 "finite", "frame_ok", "have_meas", "i_out", "i_req", "jitter_us", "k",
+                 "limited", "m", "pending", "period_us", "ran", "sample_ok", "status", "t",
+                 "t_compute", "t_enc", "t_log", "t_logged", "t_ns", "t_prev_wake", "t_read",
+                 "t_wake", "t_write", "theta", "theta_dot", "tick", "u_force", "x", "x_dot")
 
     def __init__(self, decision: Decision) -> None:
         self.tick: Tick | None = None
@@ -214,9 +218,7 @@ class _Cycle:
         self.t_wake = self.t_enc = self.t_read = self.t_compute = self.t_write = 0.0
         self.t_log = self.t_logged = 0.0
         self.t_prev_wake: float | None = None  # the previous cycle's wake (real time)
-        #: this cycle's /timing record but its overrun flag and skipped periods
-        self.timing: tuple[int, float, float, float, float, float] = (0, 0.0, 0.0, 0.0,
-                                                                      0.0, 0.0)
+        self.period_us = self.jitter_us = 0.0  # for the cycle's /timing record
         self.frame_ok = False  # a sample arrived and passed the link checks
         self.sample_ok = False  # ... and its status flags no invalid reading
         self.have_meas = False  # a valid sample arrived since the start
@@ -340,19 +342,17 @@ class Bridge:
             # logged at its cycle's time (as /can/rx), with the send time in ``timestamp``
             # on the receive timestamps' base (python-can's virtual bus stamps time.time(),
             # SocketCAN the kernel's realtime clock)
-            rec = (time.time(), msg.arbitration_id, msg.is_extended_id, msg.dlc,
-                   bytes(msg.data), msg.is_error_frame, msg.is_remote_frame)
-            self.log.put("/can/tx", self._t_ns_cycle, rec)
+            self.log.put("/can/tx", self._t_ns_cycle, can_frame_of(msg, timestamp=time.time()))
 
     def _tx_failed(self, msg: can.Message, exc: BaseException) -> None:
         """A frame the bus refused: not logged as sent, not bus load; counted (the
         sender's ``tx_failed``), and the first one of a run said in the log."""
         self._tx_failures += 1
         if self._tx_failures == 1 and self.log is not None:
-            self.log.put("/supervisor/log", self._now_ns(), (
-                3, f"send failed: frame {msg.arbitration_id:#x} ({type(exc).__name__}: {exc});"
-                " further failures are only counted (link tx_failed)", "bridge",
-                "hil/loop.py", 0))
+            self.log.put("/supervisor/log", self._now_ns(), supervisor_log(
+                level=3, message=f"send failed: frame {msg.arbitration_id:#x}"
+                f" ({type(exc).__name__}: {exc}); further failures are only counted (link"
+                " tx_failed)", name="bridge", file="hil/loop.py", line=0))
 
     def _now_ns(self) -> int:
         return int(self.clock.now() * 1e9)
@@ -369,8 +369,9 @@ class Bridge:
             except queue.Empty:
                 return
             if self.log is not None:  # logged, so that a replay can repeat it
-                self.log.put("/supervisor/log", t_ns, (2, f"{OPERATOR_PREFIX}{what}",
-                                                       "operator", "hil/loop.py", 0))
+                self.log.put("/supervisor/log", t_ns, supervisor_log(
+                    level=2, message=f"{OPERATOR_PREFIX}{what}", name="operator",
+                    file="hil/loop.py", line=0))
             if what == "arm":
                 self.sup.request_arm()
             elif what == "stop":
@@ -488,7 +489,7 @@ class Bridge:
                 return
             self._bits += _FRAME_BITS[min(len(msg.data), 8)]
             if log is not None:
-                log.put("/can/rx", c.t_ns, _frame_tuple(msg))
+                log.put("/can/rx", c.t_ns, can_frame_of(msg))
             if drive.on_frame(msg) and drive.sample is not None:
                 c.t_enc = perf()
                 return
@@ -600,20 +601,20 @@ class Bridge:
             tick = c.tick
             assert tick is not None
             prev = c.t_prev_wake
-            c.timing = (c.k,
-                        (c.t_wake - prev) * 1e6 if (realtime and prev is not None)
-                        else self.period * 1e6,
-                        (c.t_wake - tick.deadline) * 1e6 if realtime else 0.0,
-                        (c.t_read - c.t_wake) * 1e6, (c.t_compute - c.t_read) * 1e6,
-                        (c.t_write - c.t_compute) * 1e6)
-            log.put("/measurement", t_ns, (c.theta, c.theta_dot, c.x, c.x_dot, c.angle_counts,
-                                           c.cart_counts, c.status, c.counter, c.cycle,
-                                           c.frame_ok, not c.sample_ok))
+            c.period_us = ((c.t_wake - prev) * 1e6 if (realtime and prev is not None)
+                           else self.period * 1e6)
+            c.jitter_us = (c.t_wake - tick.deadline) * 1e6 if realtime else 0.0
+            log.put("/measurement", t_ns, measurement(
+                theta=c.theta, theta_dot=c.theta_dot, x=c.x, x_dot=c.x_dot,
+                angle_counts=c.angle_counts, cart_counts=c.cart_counts, status=c.status,
+                counter=c.counter, cycle=c.cycle, e2e_ok=c.frame_ok, stale=not c.sample_ok))
             if c.ran and c.cmd is not None:
-                log.put("/controller", t_ns, tuple(c.cmd))
+                log.put("/controller", t_ns, controller_record(c.cmd))
             limit_a = c.d.current_limit
-            log.put("/command", t_ns, (c.f_req, c.u_force, c.i_req, c.i_out, c.limited,
-                                       abs(self._force_for_current(limit_a)), limit_a))
+            log.put("/command", t_ns, command(
+                force_cmd=c.f_req, force=c.u_force, current_cmd=c.i_req, current=c.i_out,
+                limited=c.limited, force_limit=abs(self._force_for_current(limit_a)),
+                current_limit=limit_a))
             if self.truth is not None:
                 tr = self.truth()
                 if tr is not None:
@@ -630,14 +631,17 @@ class Bridge:
         if state is not self._prev_state:
             if log is not None:
                 reason = sup.events[-1].message if sup.events else ""
-                log.put("/supervisor/state", t_ns, (state.value, self._prev_state.value,
-                                                    reason, k))
+                log.put("/supervisor/state", t_ns, supervisor_state(
+                    state=state.value, previous=self._prev_state.value, reason=reason,
+                    cycle=k))
             self._prev_state = state
         if sup.events:
             for ev in sup.events:
                 if log is not None:
                     log.put("/supervisor/log", int((ev.t + self._t_clock0) * 1e9),
-                            (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+                            supervisor_log(level=ev.level, message=ev.message,
+                                           name="supervisor", file="hil/supervisor.py",
+                                           line=0))
                 if on_event is not None:
                     on_event(ev)
             sup.events.clear()
@@ -666,7 +670,10 @@ class Bridge:
         assert tick is not None
         late = self.clock.overran(tick)
         if self.log is not None:
-            self.log.put("/timing", c.t_ns, (*c.timing, late, tick.missed))
+            self.log.put("/timing", c.t_ns, timing(
+                cycle=c.k, period_us=c.period_us, jitter_us=c.jitter_us,
+                read_us=(c.t_read - c.t_wake) * 1e6, compute_us=(c.t_compute - c.t_read) * 1e6,
+                write_us=(c.t_write - c.t_compute) * 1e6, overrun=late, missed=tick.missed))
         c.pending = False
         return late
 
@@ -706,8 +713,8 @@ class Bridge:
             pass
         if self.log is not None and sup.state is not before:
             reason = sup.events[-1].message if sup.events else ""
-            self.log.put("/supervisor/state", self._now_ns(),
-                         (sup.state.value, before.value, reason, -1))
+            self.log.put("/supervisor/state", self._now_ns(), supervisor_state(
+                state=sup.state.value, previous=before.value, reason=reason, cycle=-1))
         if not sent:  # after the state change's reason was taken from the events
             sup.events.append(Event(
                 t, 4, sup.state, "the final disabled, zero-current command could not be"
@@ -715,8 +722,9 @@ class Bridge:
                 " the force"))
         for ev in sup.events:
             if self.log is not None:
-                self.log.put("/supervisor/log", self._now_ns(),
-                             (ev.level, ev.message, "supervisor", "hil/supervisor.py", 0))
+                self.log.put("/supervisor/log", self._now_ns(), supervisor_log(
+                    level=ev.level, message=ev.message, name="supervisor",
+                    file="hil/supervisor.py", line=0))
             if on_event is not None:
                 with contextlib.suppress(Exception):
                     on_event(ev)
