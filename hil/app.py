@@ -29,7 +29,8 @@ from drivers.protocol import BITRATE, dbc_path
 from hil.clock import Clock, make_clock
 from hil.config import Config
 from hil.limits import CommandLimiter
-from hil.loop import Bridge, BusLike, LoopStats, Peer, Recorder, TruthSource, TxTap
+from hil.loop import Bridge, BusLike, Peer, Recorder, TruthSource, TxTap
+from hil.loop_stats import LoopStats
 from hil.rtknobs import KnobReport, apply_knobs
 from hil.runlog.records import truth_disturbance, truth_state
 from hil.supervisor import Event, Supervisor, default_monitors

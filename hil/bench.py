@@ -26,7 +26,7 @@ from controller.model import CartPoleParams
 from controller.observer import TanhGains
 from controller.registry import make_controller, names
 from drivers.inproc_bus import INTERFACE as INPROC
-from hil.loop import nearest_rank
+from hil.loop_stats import nearest_rank
 
 #: The in-process buses the bus-bound rows are measured on, side by side: python-can's
 #: own (the default everywhere) and the project's copy-light one (``drivers.inproc_bus``).

@@ -13,7 +13,7 @@ from typing import Any, TextIO
 from controller import registry
 from hil.app import Session, build, run, stop_on_signals
 from hil.config import Config, load_config
-from hil.loop import LoopStats
+from hil.loop_stats import LoopStats
 from hil.supervisor import Event, State
 
 LEVEL_NAMES = {1: "debug", 2: "info", 3: "WARNING", 4: "ERROR", 5: "FATAL"}

@@ -29,14 +29,11 @@ zero current and the drive disabled (the adapter's ``deactivate``), and the log 
 from __future__ import annotations
 
 import contextlib
-import itertools
 import math
 import queue
-import statistics
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import can
@@ -51,6 +48,7 @@ from drivers.e2e import LinkHealth
 from drivers.protocol import BITRATE
 from hil.clock import Clock, Tick
 from hil.limits import CommandLimiter
+from hil.loop_stats import CycleTimings, LoopStats
 from hil.runlog.records import (
     can_frame_of,
     command,
@@ -147,55 +145,9 @@ class TxTap:
 DriveFactory = Callable[[TxTap], DriveAdapter]
 
 
-@dataclass
-class LoopStats:
-    """End-of-run statistics (times in µs unless the name says otherwise). ``enc_to_cmd``
-    runs from the encoder sample taken (received and judged) to the cycle's command handed
-    to the bus (real time only)."""
-
-    cycles: int = 0
-    duration_s: float = 0.0
-    period_mean_us: float = 0.0
-    period_std_us: float = 0.0
-    jitter_p50_us: float = 0.0
-    jitter_p99_us: float = 0.0
-    jitter_max_us: float = 0.0
-    enc_to_cmd_p50_us: float = 0.0
-    enc_to_cmd_p99_us: float = 0.0
-    enc_to_cmd_max_us: float = 0.0
-    read_p50_us: float = 0.0
-    compute_p50_us: float = 0.0
-    write_p50_us: float = 0.0
-    log_p50_us: float = 0.0
-    overruns: int = 0
-    missed_cycles: int = 0
-    encoder_timeouts: int = 0
-    bus_load: float = 0.0
-    bus_bitrate: int = BITRATE
-    final_state: str = ""
-    trip: str = ""
-    trip_detail: str = ""
-    cycles_per_s: float = 0.0
-    link: dict[str, int] = field(default_factory=dict)
-
-    def as_flat(self) -> dict[str, object]:
-        """One level of str → value, for MCAP metadata."""
-        d = asdict(self)
-        link = d.pop("link")
-        d.update({f"link.{k}": v for k, v in link.items()})
-        return d
-
-
 #: worst-case wire bits of a classic frame by payload length (bus load, counted per frame;
 #: a longer, FD frame, which the receive path refuses, counts as 8 bytes)
 _FRAME_BITS = tuple(frame_bits(n) for n in range(9))
-
-
-def nearest_rank(sorted_vals: list[float], q: float) -> float:
-    """The nearest-rank ``q`` quantile of sorted values (0 for none)."""
-    if not sorted_vals:
-        return 0.0
-    return sorted_vals[min(len(sorted_vals) - 1, math.ceil(q * len(sorted_vals)) - 1)]
 
 
 class _Cycle:
@@ -231,21 +183,6 @@ class _Cycle:
         self.d = decision
         self.i_req = self.i_out = self.f_req = self.u_force = 0.0
         self.limited = False
-
-
-class _Timings:
-    """Per-cycle timings for the end-of-run statistics (s, perf_counter base)."""
-
-    __slots__ = ("computes", "enc_cmd", "jitter", "logs", "reads", "wakes", "writes")
-
-    def __init__(self) -> None:
-        self.jitter: list[float] = []
-        self.wakes: list[float] = []
-        self.enc_cmd: list[float] = []
-        self.reads: list[float] = []
-        self.computes: list[float] = []
-        self.writes: list[float] = []
-        self.logs: list[float] = []
 
 
 class Bridge:
@@ -394,7 +331,7 @@ class Bridge:
         c = _Cycle(Decision(state=self.sup.state, enable=False, use_controller=False,
                             current_limit=0.0, estop=None, fault_reset=False,
                             reset_controller=False))
-        tm = _Timings()
+        tm = CycleTimings()
         cycles = overruns = missed = timeouts = 0
         overran = False
         error: BaseException | None = None
@@ -646,7 +583,7 @@ class Bridge:
                     on_event(ev)
             sup.events.clear()
 
-    def _account(self, c: _Cycle, tm: _Timings) -> None:
+    def _account(self, c: _Cycle, tm: CycleTimings) -> None:
         """The cycle's timings, for the end-of-run statistics."""
         tick = c.tick
         assert tick is not None
@@ -677,7 +614,7 @@ class Bridge:
         c.pending = False
         return late
 
-    def _status(self, c: _Cycle, tm: _Timings, overruns: int) -> dict[str, Any]:
+    def _status(self, c: _Cycle, tm: CycleTimings, overruns: int) -> dict[str, Any]:
         return {"state": c.d.state.value, "theta": c.theta, "x": c.x, "current": c.i_out,
                 "jitter_us": tm.jitter[-1] * 1e6 if tm.jitter else 0.0,
                 "overruns": overruns, "t": c.t}
@@ -730,42 +667,11 @@ class Bridge:
                     on_event(ev)
         sup.events.clear()
 
-    def _finish_stats(self, cycles: int, elapsed: float, tm: _Timings, overruns: int,
+    def _finish_stats(self, cycles: int, elapsed: float, tm: CycleTimings, overruns: int,
                       missed: int, timeouts: int) -> LoopStats:
-        us = 1e6
-        realtime = self.clock.realtime
-        wakes = tm.wakes
-        periods = [b - a for a, b in itertools.pairwise(wakes)] if realtime else []
-        js = sorted(tm.jitter)
-        ec = sorted(tm.enc_cmd)
-        span = (wakes[-1] - wakes[0]) if (realtime and len(wakes) > 1) else cycles * self.period
-
-        def median_us(xs: list[float]) -> float:
-            return statistics.median(xs) * us if xs else 0.0
-
-        return LoopStats(
-            cycles=cycles,
-            duration_s=elapsed,
-            period_mean_us=statistics.fmean(periods) * us if periods else self.period * us,
-            period_std_us=statistics.pstdev(periods) * us if len(periods) > 1 else 0.0,
-            jitter_p50_us=nearest_rank(js, 0.5) * us,
-            jitter_p99_us=nearest_rank(js, 0.99) * us,
-            jitter_max_us=(js[-1] * us) if js else 0.0,
-            enc_to_cmd_p50_us=nearest_rank(ec, 0.5) * us,
-            enc_to_cmd_p99_us=nearest_rank(ec, 0.99) * us,
-            enc_to_cmd_max_us=(ec[-1] * us) if ec else 0.0,
-            read_p50_us=median_us(tm.reads),
-            compute_p50_us=median_us(tm.computes),
-            write_p50_us=median_us(tm.writes),
-            log_p50_us=median_us(tm.logs),
-            overruns=overruns,
-            missed_cycles=missed,
-            encoder_timeouts=timeouts,
-            bus_load=self._bits / (span * self.bitrate) if span > 0 else 0.0,
-            bus_bitrate=self.bitrate,
-            final_state=self.sup.state.value,
-            trip=self.sup.trip.name if self.sup.trip else "",
-            trip_detail=self.sup.trip_detail,
-            cycles_per_s=cycles / elapsed if elapsed > 0 else 0.0,
-            link=self.health.as_dict(),
-        )
+        sup = self.sup
+        return tm.stats(cycles=cycles, elapsed=elapsed, period=self.period,
+                        realtime=self.clock.realtime, overruns=overruns, missed=missed,
+                        timeouts=timeouts, bits=self._bits, bitrate=self.bitrate,
+                        final_state=sup.state.value, trip=sup.trip.name if sup.trip else "",
+                        trip_detail=sup.trip_detail, link=self.health.as_dict())
