@@ -295,7 +295,22 @@ class CartPolePlant:
     @property
     def in_contact(self) -> bool:
         """True if the cart touched an end stop during the last advance, or touches one now."""
+        return self.touches_stop()
+
+    # The three below are what the rig's nodes read every period, as plain methods so
+    # that a node's bound reference reaches the plant in one call.
+
+    def pose(self) -> tuple[float, float]:
+        """The encoder's view: true (θ, x_c) now, rad and m."""
+        return self._th, self._x
+
+    def touches_stop(self) -> bool:
+        """:attr:`in_contact` as a method."""
         return self._contact or abs(self._x) > self._x_max
+
+    def motor_current(self) -> float:
+        """The drive's current sensor: the instantaneous motor current, A."""
+        return self.actuator.current
 
     def state(self) -> RigState:
         """The truth record at the present instant (see ``RigState``)."""

@@ -74,19 +74,20 @@ _Handler = Callable[[can.Message, float], None]
 class _Link:
     """The rig as its nodes see it (``NodeLink`` and ``PlantPort``).
 
-    The hot entries are the rig's own bound methods, stored as attributes, so a node's
-    call costs one call, not two.
+    The hot entries are bound methods of the rig or of its plant, stored as attributes,
+    so a node's call costs one call, not two or three.
     """
 
-    __slots__ = ("_rig", "apply_current_fn", "in_contact", "measured_current", "post", "send")
+    __slots__ = ("_rig", "apply_current", "in_contact", "measured_current", "post", "send")
 
     def __init__(self, rig: VirtualRig) -> None:
         self._rig = rig
         self.send = rig._send
         self.post = rig.post
-        self.measured_current = rig._measured_current
-        self.in_contact = rig._in_contact
-        self.apply_current_fn = rig._apply_current
+        self.measured_current = rig.plant.motor_current
+        self.in_contact = rig.plant.touches_stop
+        # takes ``from_frame`` by keyword as PlantPort says, in one call
+        self.apply_current = rig._apply_current
 
     @property
     def now(self) -> float:
@@ -95,9 +96,6 @@ class _Link:
     @property
     def period(self) -> float:
         return self._rig.period
-
-    def apply_current(self, current_A: float, *, from_frame: bool) -> None:
-        self.apply_current_fn(current_A, from_frame)
 
 
 class _Controls:
@@ -256,7 +254,7 @@ class VirtualRig:
         self.nodes: dict[str, Node] = {}
         self._timed: list[Node] = []
 
-        self.encoder = EncoderNode(self.profile.sensors, self._sample, seed=seed)
+        self.encoder = EncoderNode(self.profile.sensors, self.plant.pose, seed=seed)
         self.drive = DriveNode(
             nodes_params, self._link, i_peak=self.profile.actuator.i_peak, period=self.period
         )
@@ -625,17 +623,6 @@ class VirtualRig:
             self._local.append(msg)
 
     # -- internals: physics ----------------------------------------------------------------
-
-    def _measured_current(self) -> float:
-        return self.plant.actuator.current
-
-    def _in_contact(self) -> bool:
-        return self.plant.in_contact
-
-    def _sample(self) -> tuple[float, float]:
-        """The encoder's view: true (θ, x_c) now."""
-        theta, _, x, _ = self.plant.q
-        return theta, x
 
     def _release(self) -> None:
         """The hand lets go: from now on the physics runs; the scenario clock starts."""
