@@ -74,10 +74,13 @@ from drivers.protocol import (
 from virtual_rig.nodes.base import TIME_EPS, Node, PlantPort
 from virtual_rig.profiles.schema import NodeParams
 
-_S = DriveState
-_ENABLED = _S.OPERATION_ENABLED
-_FAULT = _S.FAULT
-_QUICK_STOP = _S.QUICK_STOP_ACTIVE
+# The states as module constants: ``DriveState.FAULT`` is a class attribute lookup
+# through the enum's metaclass, ~0.25 µs each, and the command path compares several.
+_DISABLED = DriveState.SWITCH_ON_DISABLED
+_READY = DriveState.READY_TO_SWITCH_ON
+_ENABLED = DriveState.OPERATION_ENABLED
+_FAULT = DriveState.FAULT
+_QUICK_STOP = DriveState.QUICK_STOP_ACTIVE
 _POWERED = frozenset({_ENABLED, _QUICK_STOP})  # states that can make force
 # Fault bits as plain ints: IntFlag arithmetic costs a microsecond per operation.
 _WATCHDOG = int(DriveFault.WATCHDOG)
@@ -133,7 +136,7 @@ class DriveNode(Node):
         self._rx = FrameReceiver(list(self.listens))
         self.health = self._rx.health
         self._tx = FrameTransmitter()
-        self.state = _S.SWITCH_ON_DISABLED
+        self.state = _DISABLED
         self._faults = 0  # latched DriveFault bits
         self._forced = 0
         self._last_valid = -math.inf  # rig time of the last valid command
@@ -201,21 +204,21 @@ class DriveNode(Node):
             return
         enable, quick = cmd.enable, cmd.quick_stop
         new = state
-        if state == _S.SWITCH_ON_DISABLED:
-            if not enable and not quick:
-                new = _S.READY_TO_SWITCH_ON
-        elif state == _S.READY_TO_SWITCH_ON:
+        if state == _ENABLED:  # the running drive's case first
             if quick:
-                new = _S.SWITCH_ON_DISABLED
+                new = _QUICK_STOP
+            elif not enable:
+                new = _READY
+        elif state == _DISABLED:
+            if not enable and not quick:
+                new = _READY
+        elif state == _READY:
+            if quick:
+                new = _DISABLED
             elif enable:
                 new = _ENABLED
-        elif state == _ENABLED:
-            if quick:
-                new = _S.QUICK_STOP_ACTIVE
-            elif not enable:
-                new = _S.READY_TO_SWITCH_ON
-        elif state == _S.QUICK_STOP_ACTIVE and not quick:
-            new = _S.SWITCH_ON_DISABLED
+        elif state == _QUICK_STOP and not quick:
+            new = _DISABLED
         if new == _ENABLED:
             current = cmd.current_mA * 0.001
             if abs(current) > self.trip_level:
@@ -286,7 +289,7 @@ class DriveNode(Node):
             return
         self._faults = remaining
         if not remaining:
-            self.state = _S.SWITCH_ON_DISABLED
+            self.state = _DISABLED
         self._changed(t)
 
     def _set_demand(self, current: float, *, from_frame: bool) -> None:
@@ -307,8 +310,7 @@ class DriveNode(Node):
             self._trip(_WATCHDOG, t)
         if abs(self._measured()) > self.trip_level:
             self._trip(_OVERCURRENT, t)
-        state = self.state
-        if state in (_ENABLED, _QUICK_STOP) and self._in_contact():
+        if self.state in _POWERED and self._in_contact():
             self._trip(_END_STOP, t)
         status_period = self.params.status_period
         if t >= self._status_k * status_period - TIME_EPS:
