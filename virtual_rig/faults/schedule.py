@@ -78,6 +78,10 @@ FRAME_FAULTS = (
 CONTROL_FAULTS = ("babble", "drive_fault", "silence")
 FAULT_KINDS = FRAME_FAULTS + CONTROL_FAULTS
 
+#: Tolerance of a time-based entry's bounds, s: a window starting at 0.01 s opens at the
+#: SYNC whose rig time is 0.01 - 1 ulp.
+_TIME_TOL = 1e-9
+
 _COMMON_KEYS = ("fault", "message", "start_cycle", "start_s", "duration")
 _ALL_MESSAGES = tuple(m.name for m in MESSAGES)
 _E2E_MESSAGES = tuple(m.name for m in MESSAGES if m.data_id is not None)
@@ -229,7 +233,17 @@ class FaultEntry:
         if self.start_cycle is not None:
             return self.start_cycle <= cycle < self.start_cycle + self.duration
         assert self.start_s is not None
-        return self.start_s - 1e-9 <= t < self.start_s + self.duration - 1e-9
+        return self.start_s - _TIME_TOL <= t < self.start_s + self.duration - _TIME_TOL
+
+    def window(self) -> tuple[float, float, float, float]:
+        """``(k_lo, k_hi, t_lo, t_hi)``, the bounds :meth:`active` tests: the entry is
+        active exactly when ``k_lo <= cycle < k_hi`` or ``t_lo <= t < t_hi`` (the range
+        of the other kind is empty)."""
+        if self.start_cycle is not None:
+            return self.start_cycle, self.start_cycle + self.duration, math.inf, -math.inf
+        assert self.start_s is not None
+        t_lo, t_hi = self.start_s - _TIME_TOL, self.start_s + self.duration - _TIME_TOL
+        return math.inf, -math.inf, t_lo, t_hi
 
     def bounds_s(self) -> tuple[float, float] | None:
         """``(start, end)`` rig times of a time-based entry, else None."""

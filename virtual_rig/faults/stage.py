@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Protocol
 
 import can
 
 from drivers.codec import decode_encoder, encode_encoder
 from drivers.frames import make_message
-from drivers.protocol import MESSAGES_BY_NAME, DriveFault, EncoderStatus
+from drivers.protocol import ENCODER_DLC, MESSAGES_BY_NAME, DriveFault, EncoderStatus
 from virtual_rig.faults.schedule import FaultEntry, FaultSchedule
 
 _EPS = 1e-9
@@ -164,12 +164,14 @@ class _Frozen(_FrameFault):
     def __init__(self, entry: FaultEntry, rng: random.Random) -> None:
         super().__init__(entry, rng)
         self.counts: tuple[int, int] | None = None
+        self._seen: can.Message | None = None  # the last sample seen, not decoded yet
         self.stale = bool(entry.params["stale_flag"])
 
     def observe(self, msg: can.Message) -> None:
-        frame = decode_encoder(msg.data)
-        if frame is not None:
-            self.counts = (frame.angle_counts, frame.cart_counts)
+        # Only the last sample before the fault matters: keep it, decode it when the
+        # fault needs it (decoding every sample of a run cost ~2 µs each).
+        if len(msg.data) == ENCODER_DLC:  # what decode_encoder accepts
+            self._seen = msg
 
     def transform(
         self, msg: can.Message, k: int, t: float, stage: FaultStage
@@ -177,6 +179,12 @@ class _Frozen(_FrameFault):
         frame = decode_encoder(msg.data)
         if frame is None:
             return [msg]
+        seen = self._seen
+        if seen is not None:
+            self._seen = None
+            last = decode_encoder(seen.data)
+            assert last is not None
+            self.counts = (last.angle_counts, last.cart_counts)
         if self.counts is None:  # frozen from the very first sample: freeze that one
             self.counts = (frame.angle_counts, frame.cart_counts)
         status = frame.status | _STALE if self.stale else frame.status
@@ -195,6 +203,42 @@ _FRAME_FAULT_CLASSES: dict[str, type[_FrameFault]] = {
     "bit_flip": _BitFlip,
     "frozen_encoder": _Frozen,
 }
+
+
+class _Envelope:
+    """Where in (cycle, rig time) any of some entries can be active: a frame outside it
+    passes untouched without asking each entry (in a run with a schedule most frames
+    fall outside every window, and an entry's ``active`` costs ~0.3 µs)."""
+
+    __slots__ = ("k_hi", "k_lo", "t_hi", "t_lo")
+
+    def __init__(self, entries: Iterable[FaultEntry]) -> None:
+        windows = [entry.window() for entry in entries]
+        self.k_lo = min((w[0] for w in windows), default=math.inf)
+        self.k_hi = max((w[1] for w in windows), default=-math.inf)
+        self.t_lo = min((w[2] for w in windows), default=math.inf)
+        self.t_hi = max((w[3] for w in windows), default=-math.inf)
+
+    def covers(self, k: int, t: float) -> bool:
+        """False only if no entry is active at cycle k, rig time t."""
+        return self.k_lo <= k < self.k_hi or self.t_lo <= t < self.t_hi
+
+
+class _Chain:
+    """The frame faults on one identifier and direction, in schedule order."""
+
+    __slots__ = ("envelope", "faults", "observers")
+
+    def __init__(self) -> None:
+        self.faults: list[_FrameFault] = []
+        self.observers: list[_FrameFault] = []
+        self.envelope = _Envelope(())
+
+    def add(self, fault: _FrameFault) -> None:
+        self.faults.append(fault)
+        if fault.observes:
+            self.observers.append(fault)
+        self.envelope = _Envelope(f.entry for f in self.faults)
 
 
 def entry_rng(seed: int, index: int) -> random.Random:
@@ -217,8 +261,8 @@ class FaultStage:
     def __init__(self, schedule: FaultSchedule, controls: FaultControls) -> None:
         self.schedule = schedule
         self._controls = controls
-        self._tx: dict[int, list[_FrameFault]] = {}
-        self._rx: dict[int, list[_FrameFault]] = {}
+        self._tx: dict[int, _Chain] = {}
+        self._rx: dict[int, _Chain] = {}
         self._frame_faults: list[_FrameFault] = []
         self._controls_entries: list[FaultEntry] = []
         self._control_on: dict[int, bool] = {}
@@ -238,13 +282,17 @@ class FaultStage:
                 )
                 frame_id = MESSAGES_BY_NAME[entry.message].frame_id
                 table = self._rx if entry.direction == "rx" else self._tx
-                table.setdefault(frame_id, []).append(fault)
+                table.setdefault(frame_id, _Chain()).add(fault)
                 self._frame_faults.append(fault)
             else:
                 self._controls_entries.append(entry)
                 self._control_on[entry.index] = False
                 self._control_count[entry.index] = 0
         self._silence_count = {e.index: 0 for e in self._silence}
+        self._silence_window = _Envelope(self._silence)
+        self._silence_rx_window = _Envelope(self._silence_rx)
+        self._controls_window = _Envelope(self._controls_entries)
+        self._controls_on = 0  # control entries switched on now
 
     @property
     def affected(self) -> dict[int, int]:
@@ -265,11 +313,13 @@ class FaultStage:
                 return True
         return False
 
-    def _run(
-        self, chain: list[_FrameFault], msg: can.Message, k: int, t: float
-    ) -> Sequence[can.Message]:
+    def _run(self, chain: _Chain, msg: can.Message, k: int, t: float) -> Sequence[can.Message]:
+        if not chain.envelope.covers(k, t):  # every fault inactive: only observers see it
+            for fault in chain.observers:
+                fault.observe(msg)
+            return (msg,)
         frames: list[can.Message] = [msg]
-        for fault in chain:
+        for fault in chain.faults:
             if fault.entry.active(k, t):
                 out: list[can.Message] = []
                 for frame in frames:
@@ -284,7 +334,7 @@ class FaultStage:
 
     def tx(self, msg: can.Message, k: int, t: float) -> Sequence[can.Message]:
         """Frames to put on the bus for one frame a node sends at cycle k, time t."""
-        if self._silence and self._silenced(self._silence, k, t):
+        if self._silence_window.covers(k, t) and self._silenced(self._silence, k, t):
             return ()
         chain = self._tx.get(msg.arbitration_id)
         if chain is None:
@@ -293,7 +343,7 @@ class FaultStage:
 
     def rx(self, msg: can.Message, k: int, t: float) -> Sequence[can.Message]:
         """Frames to hand to the nodes for one frame received from the bus."""
-        if self._silence_rx and self._silenced(self._silence_rx, k, t):
+        if self._silence_rx_window.covers(k, t) and self._silenced(self._silence_rx, k, t):
             return ()
         chain = self._rx.get(msg.arbitration_id)
         if chain is None:
@@ -307,16 +357,8 @@ class FaultStage:
             ``(to_bus, to_nodes)``: released frames in the order they were held; they
             do not pass the stage again.
         """
-        for entry in self._controls_entries:
-            on = entry.active(k, t)
-            if on != self._control_on[entry.index]:
-                self._control_on[entry.index] = on
-                if on:
-                    self._control_count[entry.index] += 1
-                if entry.fault == "babble":
-                    self._controls.set_babble(entry, on)
-                else:
-                    self._controls.set_drive_fault(DriveFault[str(entry.params["cause"])], on)
+        if self._controls_on or self._controls_window.covers(k, t):
+            self._switch_controls(k, t)
         to_bus: list[can.Message] = []
         to_nodes: list[can.Message] = []
         if self._held:
@@ -331,6 +373,19 @@ class FaultStage:
                     keep.append(held)
             self._held = keep
         return to_bus, to_nodes
+
+    def _switch_controls(self, k: int, t: float) -> None:
+        for entry in self._controls_entries:
+            on = entry.active(k, t)
+            if on != self._control_on[entry.index]:
+                self._control_on[entry.index] = on
+                self._controls_on += 1 if on else -1
+                if on:
+                    self._control_count[entry.index] += 1
+                if entry.fault == "babble":
+                    self._controls.set_babble(entry, on)
+                else:
+                    self._controls.set_drive_fault(DriveFault[str(entry.params["cause"])], on)
 
     def next_due(self, t: float) -> float:
         """The next rig time after ``t`` at which :meth:`tick` has work (real time);
