@@ -232,6 +232,8 @@ class CartPolePlant:
         self._acc = make_accelerations(profile)
         self._t = self._th = self._om = self._x = self._v = 0.0
         self._contact = False
+        self._split_key: tuple[float, float, float] | None = None
+        self._split_value = (1, 0)
 
     # -- configuration -------------------------------------------------------------------
 
@@ -368,18 +370,20 @@ class CartPolePlant:
         """Latch a new motor current command, A (held until the next one)."""
         self.actuator.set_command(i_cmd)
 
-    def step(self, period: float, i_cmd: float, substeps: int | None = None) -> None:
+    def step(self, period: float, i_cmd: float | None, substeps: int | None = None) -> None:
         """Latch ``i_cmd`` (A) and advance exactly one control period (s).
 
         Args:
             period: control period, s.
-            i_cmd: motor current command, A, held for the period.
+            i_cmd: motor current command, A, held for the period; None keeps the
+                latched one.
             substeps: number of equal RK4 sub-steps; default ceil(period / max_substep).
                 Sub-steps near an end stop are refined further, locally.
         """
         if substeps is not None and substeps < 1:
             raise ValueError(f"substeps = {substeps!r}: need at least 1")
-        self.actuator.set_command(i_cmd)
+        if i_cmd is not None:
+            self.actuator.set_command(i_cmd)
         self._advance(period, substeps)
 
     def step_delayed(self, period: float, delay: float, i_cmd: float) -> None:
@@ -399,10 +403,8 @@ class CartPolePlant:
         if delay == 0.0:
             self.step(period, i_cmd)
             return
-        n = max(1, math.ceil(period / self.max_substep - 1e-9))
-        j = delay * n / period
-        switch = round(j)
-        if 0 < switch < n and abs(j - switch) < 1e-9:
+        n, switch = self._split(period, delay)
+        if switch > 0:
             self._advance(period, n, switch, i_cmd)
             return
         self._advance(delay)
@@ -410,6 +412,20 @@ class CartPolePlant:
         self.actuator.set_command(i_cmd)
         self._advance(period - delay)
         self._contact = self._contact or touched
+
+    def _split(self, period: float, delay: float) -> tuple[int, int]:
+        """(sub-steps of the period, the one before which ``delay`` falls), or (n, 0) if
+        it falls inside one. Remembered for the last arguments: a lockstep rig asks the
+        same every period, and working it out costs more than a comparison."""
+        key = (period, delay, self.max_substep)
+        if key != self._split_key:
+            n = max(1, math.ceil(period / self.max_substep - 1e-9))
+            j = delay * n / period
+            switch = round(j)
+            on_boundary = 0 < switch < n and abs(j - switch) < 1e-9
+            self._split_key = key
+            self._split_value = (n, switch if on_boundary else 0)
+        return self._split_value
 
     def advance_to(self, t: float) -> None:
         """Integrate with the latched command up to plant time t (s), in equal sub-steps

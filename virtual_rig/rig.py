@@ -672,7 +672,7 @@ class VirtualRig:
             plant.step(self.period - delay, current)
             return
         if pending is None:
-            plant.step(self.period, plant.actuator.command)
+            plant.step(self.period, None)  # the latched command holds
         else:
             self._pending = None
             plant.step_delayed(self.period, self._delay, pending)
