@@ -234,6 +234,8 @@ class CartPolePlant:
         self._contact = False
         self._split_key: tuple[float, float, float] | None = None
         self._split_value = (1, 0)
+        self._substeps_for = self._substeps_h = math.nan  # nothing remembered yet
+        self._substeps_n = 1
 
     # -- configuration -------------------------------------------------------------------
 
@@ -419,13 +421,21 @@ class CartPolePlant:
         same every period, and working it out costs more than a comparison."""
         key = (period, delay, self.max_substep)
         if key != self._split_key:
-            n = max(1, math.ceil(period / self.max_substep - 1e-9))
+            n = self._substeps(period)
             j = delay * n / period
             switch = round(j)
             on_boundary = 0 < switch < n and abs(j - switch) < 1e-9
             self._split_key = key
             self._split_value = (n, switch if on_boundary else 0)
         return self._split_value
+
+    def _substeps(self, duration: float) -> int:
+        """The equal sub-steps no longer than ``max_substep`` that make up ``duration``
+        s; remembered for the last duration (a lockstep rig's is always its period)."""
+        if duration != self._substeps_for or self.max_substep != self._substeps_h:
+            self._substeps_for, self._substeps_h = duration, self.max_substep
+            self._substeps_n = max(1, math.ceil(duration / self.max_substep - 1e-9))
+        return self._substeps_n
 
     def advance_to(self, t: float) -> None:
         """Integrate with the latched command up to plant time t (s), in equal sub-steps
@@ -451,7 +461,7 @@ class CartPolePlant:
             if duration == 0.0:
                 return
             raise ValueError(f"cannot advance by {duration!r} s")
-        n = substeps or max(1, math.ceil(duration / self.max_substep - 1e-9))
+        n = substeps or self._substeps(duration)
         h = duration / n
         t0 = self._t
         th, om, x, v = self._th, self._om, self._x, self._v
