@@ -87,13 +87,14 @@ def rk4_step(
     Returns the new (θ, θ̇, x_c, ẋ_c).
     """
     hh = 0.5 * h
+    t_mid = t + hh  # stages 2 and 3 share it: the same sum, formed once
     a1, b1 = acc(t, th, om, x, v, F)
     om2 = om + hh * a1
     v2 = v + hh * b1
-    a2, b2 = acc(t + hh, th + hh * om, om2, x + hh * v, v2, F)
+    a2, b2 = acc(t_mid, th + hh * om, om2, x + hh * v, v2, F)
     om3 = om + hh * a2
     v3 = v + hh * b2
-    a3, b3 = acc(t + hh, th + hh * om2, om3, x + hh * v2, v3, F)
+    a3, b3 = acc(t_mid, th + hh * om2, om3, x + hh * v2, v3, F)
     om4 = om + h * a3
     v4 = v + h * b3
     a4, b4 = acc(t + h, th + h * om3, om4, x + h * v3, v4, F)
