@@ -148,8 +148,7 @@ def make_accelerations(
     else:
         d1 = d2 = df1s = df1c = df2s = f_amp = f_until = t_start = 0.0
     neg_x_max = -x_max
-    # one test for all optional generalised forces when none is set (the usual rig)
-    has_inputs = F_ext_fn is not None or tq_fn is not None or has_scn
+    has_ext = F_ext_fn is not None or tq_fn is not None  # one test when neither is set
     sin, cos, tanh = math.sin, math.cos, math.tanh
 
     def acc(
@@ -170,25 +169,23 @@ def make_accelerations(
                 push = k_stop * (neg_x_max - x) * (1.0 - lam * v)
                 if push > 0.0:
                     r_x += push
-        if has_inputs:
+        if has_ext:
             if F_ext_fn is not None:
                 r_x += F_ext_fn(t, th, om, x, v)
             if tq_fn is not None:
                 r_th += tq_fn(t, th, om, x, v)
-            if has_scn:
-                ts = t - t_start  # the scenario's own time
-                if 0.0 <= ts < f_until:
-                    r_x += f_amp * sin(ts)
+        if has_scn:
+            ts = t - t_start  # the scenario's own time (only formed with a scenario)
+            if 0.0 <= ts < f_until:
+                r_x += f_amp * sin(ts)
         m12 = mpL * c  # M's off-diagonal is −m12
         det = Jm_t - m12 * m12
         th_dd = (m_t * r_th + m12 * r_x) / det
         x_dd = (m12 * r_th + J * r_x) / det
-        if has_scn:
-            ts = t - t_start
-            if ts >= 0.0:
-                st = sin(ts)
-                th_dd += d1 * st + df1s * s + df1c * c
-                x_dd += d2 * st + df2s * sin(x)
+        if has_scn and ts >= 0.0:
+            st = sin(ts)
+            th_dd += d1 * st + df1s * s + df1c * c
+            x_dd += d2 * st + df2s * sin(x)
         return th_dd, x_dd
 
     return acc

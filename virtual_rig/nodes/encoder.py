@@ -176,7 +176,8 @@ class EncoderNode(Node):
         # so its length is all the receiver would judge: the good frame is counted here,
         # without the receiver's generic path and its decoded record (1 µs a period).
         self._sync_health.good += 1
-        status, angle, cart = self.counts(*self._sample())
+        theta, x = self._sample()
+        status, angle, cart = self.counts(theta, x)
         payload, _ = encode_encoder(self._counter.next(), status, data[0], angle, cart)
         reply = make_message(ENCODER_ID, payload)
         self.samples += 1
