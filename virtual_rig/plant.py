@@ -87,13 +87,14 @@ def rk4_step(
     Returns the new (θ, θ̇, x_c, ẋ_c).
     """
     hh = 0.5 * h
+    t_mid = t + hh  # stages 2 and 3 share it: the same sum, formed once
     a1, b1 = acc(t, th, om, x, v, F)
     om2 = om + hh * a1
     v2 = v + hh * b1
-    a2, b2 = acc(t + hh, th + hh * om, om2, x + hh * v, v2, F)
+    a2, b2 = acc(t_mid, th + hh * om, om2, x + hh * v, v2, F)
     om3 = om + hh * a2
     v3 = v + hh * b2
-    a3, b3 = acc(t + hh, th + hh * om2, om3, x + hh * v2, v3, F)
+    a3, b3 = acc(t_mid, th + hh * om2, om3, x + hh * v2, v3, F)
     om4 = om + h * a3
     v4 = v + h * b3
     a4, b4 = acc(t + h, th + h * om3, om4, x + h * v3, v4, F)
@@ -146,6 +147,8 @@ def make_accelerations(
         t_start = scenario.start
     else:
         d1 = d2 = df1s = df1c = df2s = f_amp = f_until = t_start = 0.0
+    neg_x_max = -x_max
+    has_ext = F_ext_fn is not None or tq_fn is not None  # one test when neither is set
     sin, cos, tanh = math.sin, math.cos, math.tanh
 
     def acc(
@@ -162,17 +165,19 @@ def make_accelerations(
                 push = k_stop * (x - x_max) * (1.0 + lam * v)
                 if push > 0.0:
                     r_x -= push
-            elif x < -x_max:
-                push = k_stop * (-x_max - x) * (1.0 - lam * v)
+            elif x < neg_x_max:
+                push = k_stop * (neg_x_max - x) * (1.0 - lam * v)
                 if push > 0.0:
                     r_x += push
-        if F_ext_fn is not None:
-            r_x += F_ext_fn(t, th, om, x, v)
-        if tq_fn is not None:
-            r_th += tq_fn(t, th, om, x, v)
-        ts = t - t_start  # the scenario's own time
-        if has_scn and 0.0 <= ts < f_until:
-            r_x += f_amp * sin(ts)
+        if has_ext:
+            if F_ext_fn is not None:
+                r_x += F_ext_fn(t, th, om, x, v)
+            if tq_fn is not None:
+                r_th += tq_fn(t, th, om, x, v)
+        if has_scn:
+            ts = t - t_start  # the scenario's own time (only formed with a scenario)
+            if 0.0 <= ts < f_until:
+                r_x += f_amp * sin(ts)
         m12 = mpL * c  # M's off-diagonal is −m12
         det = Jm_t - m12 * m12
         th_dd = (m_t * r_th + m12 * r_x) / det
@@ -225,6 +230,10 @@ class CartPolePlant:
         self._acc = make_accelerations(profile)
         self._t = self._th = self._om = self._x = self._v = 0.0
         self._contact = False
+        self._split_key: tuple[float, float, float] | None = None
+        self._split_value = (1, 0)
+        self._substeps_for = self._substeps_h = math.nan  # nothing remembered yet
+        self._substeps_n = 1
 
     # -- configuration -------------------------------------------------------------------
 
@@ -295,7 +304,22 @@ class CartPolePlant:
     @property
     def in_contact(self) -> bool:
         """True if the cart touched an end stop during the last advance, or touches one now."""
+        return self.touches_stop()
+
+    # The three below are what the rig's nodes read every period, as plain methods so
+    # that a node's bound reference reaches the plant in one call.
+
+    def pose(self) -> tuple[float, float]:
+        """The encoder's view: true (θ, x_c) now, rad and m."""
+        return self._th, self._x
+
+    def touches_stop(self) -> bool:
+        """:attr:`in_contact` as a method."""
         return self._contact or abs(self._x) > self._x_max
+
+    def motor_current(self) -> float:
+        """The drive's current sensor: the instantaneous motor current, A."""
+        return self.actuator.current
 
     def state(self) -> RigState:
         """The truth record at the present instant (see ``RigState``)."""
@@ -346,18 +370,20 @@ class CartPolePlant:
         """Latch a new motor current command, A (held until the next one)."""
         self.actuator.set_command(i_cmd)
 
-    def step(self, period: float, i_cmd: float, substeps: int | None = None) -> None:
+    def step(self, period: float, i_cmd: float | None, substeps: int | None = None) -> None:
         """Latch ``i_cmd`` (A) and advance exactly one control period (s).
 
         Args:
             period: control period, s.
-            i_cmd: motor current command, A, held for the period.
+            i_cmd: motor current command, A, held for the period; None keeps the
+                latched one.
             substeps: number of equal RK4 sub-steps; default ceil(period / max_substep).
                 Sub-steps near an end stop are refined further, locally.
         """
         if substeps is not None and substeps < 1:
             raise ValueError(f"substeps = {substeps!r}: need at least 1")
-        self.actuator.set_command(i_cmd)
+        if i_cmd is not None:
+            self.actuator.set_command(i_cmd)
         self._advance(period, substeps)
 
     def step_delayed(self, period: float, delay: float, i_cmd: float) -> None:
@@ -377,10 +403,8 @@ class CartPolePlant:
         if delay == 0.0:
             self.step(period, i_cmd)
             return
-        n = max(1, math.ceil(period / self.max_substep - 1e-9))
-        j = delay * n / period
-        switch = round(j)
-        if 0 < switch < n and abs(j - switch) < 1e-9:
+        n, switch = self._split(period, delay)
+        if switch > 0:
             self._advance(period, n, switch, i_cmd)
             return
         self._advance(delay)
@@ -388,6 +412,28 @@ class CartPolePlant:
         self.actuator.set_command(i_cmd)
         self._advance(period - delay)
         self._contact = self._contact or touched
+
+    def _split(self, period: float, delay: float) -> tuple[int, int]:
+        """(sub-steps of the period, the one before which ``delay`` falls), or (n, 0) if
+        it falls inside one. Remembered for the last arguments: a lockstep rig asks the
+        same every period, and working it out costs more than a comparison."""
+        key = (period, delay, self.max_substep)
+        if key != self._split_key:
+            n = self._substeps(period)
+            j = delay * n / period
+            switch = round(j)
+            on_boundary = 0 < switch < n and abs(j - switch) < 1e-9
+            self._split_key = key
+            self._split_value = (n, switch if on_boundary else 0)
+        return self._split_value
+
+    def _substeps(self, duration: float) -> int:
+        """The equal sub-steps no longer than ``max_substep`` that make up ``duration``
+        s; remembered for the last duration (a lockstep rig's is always its period)."""
+        if duration != self._substeps_for or self.max_substep != self._substeps_h:
+            self._substeps_for, self._substeps_h = duration, self.max_substep
+            self._substeps_n = max(1, math.ceil(duration / self.max_substep - 1e-9))
+        return self._substeps_n
 
     def advance_to(self, t: float) -> None:
         """Integrate with the latched command up to plant time t (s), in equal sub-steps
@@ -413,7 +459,7 @@ class CartPolePlant:
             if duration == 0.0:
                 return
             raise ValueError(f"cannot advance by {duration!r} s")
-        n = substeps or max(1, math.ceil(duration / self.max_substep - 1e-9))
+        n = substeps or self._substeps(duration)
         h = duration / n
         t0 = self._t
         th, om, x, v = self._th, self._om, self._x, self._v
