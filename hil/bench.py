@@ -6,6 +6,7 @@ the median over batches of the mean time per call, with the 90th percentile besi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -579,7 +580,26 @@ def bench_logging(quick: bool) -> list[BenchResult]:
             for k, label in keys if k in r]
 
 
+def bench_machine(quick: bool) -> list[BenchResult]:
+    """The machine's speed this minute, beside which the other rows are read: a plain
+    Python loop (``s += i``), ns per turn. On a shared VM it changes by 2× from one minute
+    to the next; a row measured twice as slow in a minute where this is twice as slow
+    says nothing about the code."""
+    turns = 200_000
+
+    def spin() -> None:
+        s = 0
+        for i in range(turns):
+            s += i
+
+    samples = time_batches(spin, turns, 5 if quick else 15)
+    return [_summary("the machine now: a plain Python loop turn (s += i)", [x * 1000 for x in
+                                                                            samples],
+                     None, turns, "ns")]
+
+
 BENCHES: dict[str, Callable[[bool], list[BenchResult]]] = {
+    "machine": bench_machine,
     "controller": bench_controllers,
     "codecs": bench_codecs,
     "rig": bench_rig,
@@ -609,6 +629,9 @@ def main(as_json: bool = False, quick: bool = False, only: list[str] | None = No
     if unknown:
         raise ValueError(f"unknown benchmark(s) {unknown}; choose from {', '.join(BENCHES)}")
     results = [r for n in names for r in BENCHES[n](quick)]
+    if "machine" in names and len(names) > 1:  # how the machine was when the rows ended
+        again = bench_machine(quick)[0]
+        results.append(dataclasses.replace(again, name=again.name + ", again at the end"))
     if as_json:
         doc = {
             "machine": machine(),
