@@ -17,12 +17,13 @@ Chosen by configuration name (``CLOCKS``), never by code path.
 
 from __future__ import annotations
 
-import math
 import select
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import NamedTuple
+
+from controller.checks import finite_positive
 
 
 def release_gil() -> None:
@@ -65,9 +66,7 @@ class Clock(ABC):
     realtime: bool = False
 
     def __init__(self, period: float) -> None:
-        if not (isinstance(period, int | float) and math.isfinite(period) and period > 0):
-            raise ValueError(f"clock period = {period!r} s must be a finite number > 0")
-        self.period = float(period)
+        self.period = finite_positive(f"{type(self).__name__}.period", period, unit="s")
         self._k = -1
         self._t0 = 0.0
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 
+from controller.checks import finite_positive
+
 
 class CommandLimiter:
     """Saturate a current request to ±limit and its change to ``slew_rate·period``.
@@ -21,10 +23,8 @@ class CommandLimiter:
     def __init__(self, slew_rate: float, period: float) -> None:
         if not (slew_rate > 0):
             raise ValueError(f"limits.slew_rate = {slew_rate!r} A/s: must be > 0 (or inf)")
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"period = {period!r} s: must be a finite number > 0")
         self.slew_rate = slew_rate
-        self.period = period
+        self.period = finite_positive("CommandLimiter.period", period, unit="s")
         self._step = slew_rate * period
         self._last = 0.0
 
