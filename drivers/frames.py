@@ -92,6 +92,15 @@ class FramePayload(bytearray):
         return bytearray(self)
 
 
+def _constructed(frame_id: int, payload: bytes, timestamp: float = 0.0) -> can.Message:
+    return can.Message(timestamp=timestamp, arbitration_id=frame_id,
+                       data=FramePayload(payload), is_extended_id=False)
+
+
+_new_object = object.__new__
+_Message = can.Message
+
+
 def make_message(frame_id: int, payload: bytes, timestamp: float = 0.0) -> can.Message:
     """Wrap a payload in a classic base ``can.Message``.
 
@@ -101,13 +110,41 @@ def make_message(frame_id: int, payload: bytes, timestamp: float = 0.0) -> can.M
         timestamp: seconds, for logs and replays (python-can's receive stamps its own).
 
     Returns:
-        ``can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False)``,
-        its data a :class:`FramePayload`.
+        A message equal, attribute by attribute, to ``can.Message(timestamp=timestamp,
+        arbitration_id=frame_id, data=payload, is_extended_id=False)``, its data a
+        :class:`FramePayload`.
     """
-    return can.Message(
-        timestamp=timestamp, arbitration_id=frame_id, data=FramePayload(payload),
-        is_extended_id=False,
-    )
+    # the constructor's work for this one kind of frame, slot by slot: under half its
+    # cost (~1 µs a frame saved on the CI machine; every frame of both sides is built
+    # here). Checked against the constructor below, once.
+    m = _new_object(_Message)
+    m.timestamp = timestamp
+    m.arbitration_id = frame_id
+    m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    m.data = data = FramePayload(payload)
+    m.dlc = len(data)
+    return m
+
+
+def same_message(a: can.Message, b: can.Message) -> bool:
+    """Every attribute of ``a`` and ``b`` equal (and their data of one type)."""
+    slots = [s for s in type(a).__slots__ if s != "__weakref__"]
+    missing = object()
+    return all(getattr(a, s, missing) == getattr(b, s, missing) for s in slots) \
+        and type(a.data) is type(b.data)
+
+
+if not same_message(make_message(0x123, b"\x01\x02", 1.5),
+                    _constructed(0x123, b"\x01\x02", 1.5)):
+    # a python-can whose Message has other attributes: its constructor, then
+    make_message = _constructed
 
 
 class _Stream:

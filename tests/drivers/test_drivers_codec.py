@@ -407,3 +407,20 @@ def test_frames_cross_the_virtual_bus_unchanged() -> None:
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_make_message_builds_what_the_constructor_builds() -> None:
+    # make_message fills the Message's slots itself (a third of the constructor's cost):
+    # the same frame, attribute by attribute, as python-can's constructor makes
+    import can
+
+    from drivers.frames import FramePayload, make_message, same_message
+
+    for frame_id, payload, ts in ((0x080, b"\x07", 0.0), (0x210, b"\x01\x02\x03\x04", 12.5),
+                                  (0x7FF, b"", 3.0)):
+        built = make_message(frame_id, payload, ts)
+        ref = can.Message(timestamp=ts, arbitration_id=frame_id, data=FramePayload(payload),
+                          is_extended_id=False)
+        assert same_message(built, ref) and built.equals(ref)
+        assert isinstance(built.data, FramePayload) and built.dlc == len(payload)
+    assert not same_message(make_message(0x080, b"\x07"), make_message(0x081, b"\x07"))
