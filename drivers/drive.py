@@ -24,9 +24,8 @@ implements four hooks: :meth:`DriveAdapter._sync` (send SYNC), :meth:`DriveAdapt
 e-stop into :attr:`DriveAdapter.sample` and :attr:`DriveAdapter.estop_frame`, as a
 ros2_control ``read()`` fills its state interfaces), :meth:`DriveAdapter._write` (put one
 command on the bus) and :meth:`DriveAdapter._estop` (put the host's e-stop on the bus),
-and may override
-:meth:`DriveAdapter._configure` and :meth:`DriveAdapter._activate` (a CANopen drive's
-NMT and SDO set-up). The rig protocol is :class:`drivers.rig_drive.RigDriveAdapter`;
+and may override :meth:`DriveAdapter._configure` and :meth:`DriveAdapter._activate` (a
+CANopen drive's NMT and SDO set-up). The rig protocol is :class:`drivers.rig_drive.RigDriveAdapter`;
 protocols are picked by configuration name in :mod:`drivers.adapters`.
 
 No method here raises for a value or a frame: out-of-range currents are clamped and
@@ -54,12 +53,12 @@ from drivers.protocol import DriveFault, DriveState
 
 
 class Lifecycle(Enum):
-    """A drive adapter's lifecycle state (ros2_control's, without its error states)."""
+    """A drive adapter's lifecycle state (ros2_control's, without its finalized and error
+    states: an adapter is dropped with the bus it was built on)."""
 
     UNCONFIGURED = "UNCONFIGURED"
     INACTIVE = "INACTIVE"
     ACTIVE = "ACTIVE"
-    FINALIZED = "FINALIZED"
 
 
 class LifecycleError(RuntimeError):
@@ -353,10 +352,12 @@ class DriveAdapter(ABC):
     def configure(self) -> None:
         """UNCONFIGURED or INACTIVE → INACTIVE: bring the drive to a known state.
 
-        Forgets any earlier status report and cycle data, then runs the protocol's set-up.
+        Forgets the last cycle's sample and e-stop, then runs the protocol's set-up (a
+        status report already received stays the latest: configuring the adapter does not
+        change the drive's state).
 
         Raises:
-            LifecycleError: if the adapter is ACTIVE or FINALIZED.
+            LifecycleError: if the adapter is ACTIVE (deactivate() first).
         """
         if self.lifecycle not in (Lifecycle.UNCONFIGURED, Lifecycle.INACTIVE):
             raise LifecycleError(f"{type(self).__name__}.configure() while"
@@ -398,8 +399,7 @@ class DriveAdapter(ABC):
             sent = self.disable()
             if sent:
                 break
-        if self.lifecycle is not Lifecycle.FINALIZED:
-            self.lifecycle = Lifecycle.INACTIVE
+        self.lifecycle = Lifecycle.INACTIVE
         return sent
 
     def _require_active(self, what: str) -> None:
