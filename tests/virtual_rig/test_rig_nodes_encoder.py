@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import can
 import pytest
 
 from drivers.calibration import AngleCalibration, CartCalibration
@@ -123,3 +124,22 @@ def test_each_answer_echoes_the_sync_cycle_and_advances_its_own_counter() -> Non
     assert [f.cycle for f in frames if f] == [k % 256 for k in range(40)]
     assert [f.counter for f in frames if f] == [k % 16 for k in range(40)]
     assert session.probe.sync_mismatch == session.probe.missing == 0
+
+
+@pytest.mark.parametrize("forged", [
+    {"is_extended_id": True, "data": b"\x05"},      # a foreign 29-bit frame with SYNC's id
+    {"is_remote_frame": True, "dlc": 1, "data": b""},  # a remote request for SYNC
+    {"is_error_frame": True, "data": b"\x05"},
+    {"is_fd": True, "data": b"\x05"},
+    {"data": b"\x05\x00"},                          # the wrong length
+])
+def test_the_encoder_answers_no_frame_but_a_classic_base_sync(forged: dict[str, object]) -> None:
+    profile = load_profile("rig")
+    node = EncoderNode(profile.sensors, lambda: (0.0, 0.0))
+    sent: list[can.Message] = []
+    node._send = lambda m, at=None: sent.append(m)  # type: ignore[assignment]
+    node.on_frame(can.Message(arbitration_id=0x080, **forged), 0.0)  # type: ignore[arg-type]
+    assert sent == [] and node.samples == 0
+    assert node.health.rejected == 1  # refused, and counted (its type or its length)
+    node.on_frame(can.Message(arbitration_id=0x080, is_extended_id=False, data=b"\x05"), 0.0)
+    assert len(sent) == 1 and node.samples == 1  # the genuine SYNC is answered

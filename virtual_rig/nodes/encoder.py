@@ -36,16 +36,10 @@ from drivers.calibration import (
     DriveCalibration,
     RigCalibration,
 )
-from drivers.codec import encode_encoder
+from drivers.codec import SyncFrame, encode_encoder
 from drivers.e2e import AliveCounter
 from drivers.frames import FrameReceiver, make_message
-from drivers.protocol import (
-    CART_COUNTS_MAX,
-    CART_COUNTS_MIN,
-    ENCODER_ID,
-    SYNC_DLC,
-    EncoderStatus,
-)
+from drivers.protocol import CART_COUNTS_MAX, CART_COUNTS_MIN, ENCODER_ID, EncoderStatus
 from virtual_rig.nodes.base import Node, NodeLink
 from virtual_rig.profiles.schema import RigProfile, SensorParams
 
@@ -130,7 +124,6 @@ class EncoderNode(Node):
         self.status = 0
         self._rx = FrameReceiver(["SYNC"])
         self.health = self._rx.health
-        self._sync_health = self.health.stream("SYNC")
         self._angle_counts = self.angle_cal.to_counts
         self._cart_counts = self.cart_cal.to_counts
         self._counter = AliveCounter()
@@ -168,17 +161,12 @@ class EncoderNode(Node):
 
     def on_frame(self, msg: can.Message, t: float) -> None:
         """Sample on a valid SYNC and send ENCODER carrying its cycle."""
-        data = msg.data
-        if len(data) != SYNC_DLC:
-            self._rx.receive(msg)  # refused; the receiver counts why
+        frame = self._rx.receive(msg)  # judged like every frame (type, id, length)
+        if not isinstance(frame, SyncFrame):
             return
-        # SYNC has no CRC or counter and the rig hands a node classic base frames only,
-        # so its length is all the receiver would judge: the good frame is counted here,
-        # without the receiver's generic path and its decoded record (1 µs a period).
-        self._sync_health.good += 1
         theta, x = self._sample()
         status, angle, cart = self.counts(theta, x)
-        payload, _ = encode_encoder(self._counter.next(), status, data[0], angle, cart)
+        payload, _ = encode_encoder(self._counter.next(), status, frame.cycle, angle, cart)
         reply = make_message(ENCODER_ID, payload)
         self.samples += 1
         send = self._send
