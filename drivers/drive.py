@@ -176,6 +176,12 @@ _FAULT_STATES = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
 _NO_FAULTS = DriveFault(0)
 
 
+def _faulted(state: DriveState, faults: DriveFault) -> bool:
+    """A fault state, or any latched fault bit (compared with constants: no DriveFault
+    built per call)."""
+    return state in _FAULT_STATES or faults != _NO_FAULTS
+
+
 class DriveStatus(NamedTuple):
     """The drive as last reported.
 
@@ -205,7 +211,7 @@ class DriveStatus(NamedTuple):
     def faulted(self) -> bool:
         """True if the drive is in a fault state or reports any latched fault."""
         # read every control cycle: compared with constants, not a DriveFault(0) built
-        return self.state in _FAULT_STATES or self.faults != _NO_FAULTS
+        return _faulted(self.state, self.faults)
 
 
 #: How often :meth:`DriveAdapter.deactivate` tries to send the safe command.
@@ -267,7 +273,7 @@ class DriveAdapter(ABC):
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.sample: Sample | None = None
         self.sample_valid = False
-        self.sync_cycle = 0
+        self.sync_cycle = -1  # no SYNC yet: no frame answers it
         self.estop_frame: int | None = None
         self.reported_enabled = False
         self.reported_fault = False
@@ -337,7 +343,7 @@ class DriveAdapter(ABC):
         """A protocol hook's valid status report: the latest, received now."""
         self._latest = (feedback, self._clock(), self._latest[2] + 1)
         self.reported_enabled = feedback.state == DriveState.OPERATION_ENABLED
-        self.reported_fault = feedback.state in _FAULT_STATES or feedback.faults != _NO_FAULTS
+        self.reported_fault = _faulted(feedback.state, feedback.faults)
 
     def _configure(self) -> None:
         """Bring the drive to a known state (default: nothing to do)."""

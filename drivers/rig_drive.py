@@ -96,7 +96,6 @@ class RigDriveAdapter(DriveAdapter):
         self._rx_status = FrameReceiver(["DRIVE_STATUS"], health=self.health,
                                         max_delta=max_delta)
         self._rx = FrameReceiver(HOST_RX, health=self.health)
-        self._cycle = -1  # the SYNC cycle the current sample must answer (none yet)
 
     def _put(self, msg: can.Message) -> bool:
         try:
@@ -107,7 +106,7 @@ class RigDriveAdapter(DriveAdapter):
         return True
 
     def _sync(self, k: int) -> bool:
-        self._cycle = self.sync_cycle = cyc = k & 0xFF
+        self.sync_cycle = cyc = k & 0xFF  # the cycle the sample must answer
         return self._put(self._tx.sync(cyc))
 
     def _estop(self, reason: int) -> bool:
@@ -138,7 +137,7 @@ class RigDriveAdapter(DriveAdapter):
         if frame is None:
             return False
         if type(frame) is EncoderFrame:
-            if frame.cycle == self._cycle:
+            if frame.cycle == self.sync_cycle:
                 self.sample = frame
                 self.sample_valid = not frame.status & INVALID_SAMPLE
             # else: an answer to an older SYNC is late (what follows a cycle's answer is

@@ -337,6 +337,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
     and a supervisor that return constants, and, ``with_log``, a recorder that drops what
     it gets (so the records are still built). What remains is the loop: its phases, the
     conversion to SI and the supervisor's rate estimates, the limiter, the timings."""
+    from drivers.codec import EncoderFrame
     from drivers.drive import DriveAdapter, DriveCommand
     from hil.clock import LockstepClock
     from hil.config import load_config
@@ -347,7 +348,6 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
     cal = load_config("sim").calibration
     assert cal is not None
     frame = can.Message(arbitration_id=0x7FF, data=b"\x00")
-    sample = (0, 0, 0, 0, 0)  # angle and cart counts, status, counter, cycle
 
     class Bus:
         pending: can.Message | None = None
@@ -361,15 +361,8 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
 
     bus = Bus()
 
-    class Sample(tuple):  # type: ignore[type-arg]
-        __slots__ = ()
-        angle_counts = property(lambda s: s[0])
-        cart_counts = property(lambda s: s[1])
-        status = property(lambda s: s[2])
-        counter = property(lambda s: s[3])
-        cycle = property(lambda s: s[4])
-
-    answer = Sample(sample)
+    # a decoded ENCODER frame (what the rig protocol's sample is), all zero
+    answer = EncoderFrame(crc=0, counter=0, status=0, cycle=0, angle_counts=0, cart_counts=0)
 
     class Drive(DriveAdapter):
         def _sync(self, k: int) -> bool:
