@@ -131,6 +131,20 @@ class EstopReason(IntEnum):
     BUTTON = 10
     WATCHDOG = 11
     CURRENT_LIMIT = 12
+    #: a CURRENT_CMD or ESTOP_HOST frame the host did not send (it never hears its own)
+    FOREIGN_SENDER = 13
+    #: the drive's measured current does not follow the commanded one
+    ACTUATOR_TRACKING = 14
+    #: encoder samples that move faster than the plant can
+    IMPLAUSIBLE_SENSOR = 15
+    #: the measured motion disagrees with what the applied force must cause
+    MODEL_MISMATCH = 16
+    #: the cart could no longer brake to rest inside its soft limit
+    STOPPING_DISTANCE = 17
+    #: the drive saw one alive counter with two payloads: a second sender
+    SECOND_SENDER = 18
+    #: a command's authentication tag did not verify
+    AUTHENTICATION = 19
 
 
 class MessageSpec(NamedTuple):
