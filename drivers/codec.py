@@ -67,7 +67,9 @@ class EncoderFrame(NamedTuple):
 
 
 class CurrentCmdFrame(NamedTuple):
-    """CURRENT_CMD (0x210): the host's command; ``current_mA`` in mA, -32768..32767."""
+    """CURRENT_CMD (0x210): the host's command; ``current_mA`` in mA, -32768..32767.
+
+    ``switch_on`` (bit 15) is last so that the fields before it keep their places."""
 
     crc: int
     counter: int
@@ -75,6 +77,7 @@ class CurrentCmdFrame(NamedTuple):
     quick_stop: bool
     fault_reset: bool
     current_mA: int
+    switch_on: bool
 
 
 class DriveStatusFrame(NamedTuple):
@@ -246,16 +249,20 @@ def decode_encoder(data: bytes | bytearray) -> EncoderFrame | None:
 
 
 def encode_current_cmd(
-    counter: int, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int
+    counter: int, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int,
+    *, switch_on: bool = False,
 ) -> tuple[bytes, bool]:
     """Encode CURRENT_CMD with its E2E CRC.
 
     Args:
         counter: alive counter, wrapped modulo 16.
-        enable: request operation enabled.
+        enable: enable operation (acted on with ``switch_on`` only, in SWITCHED_ON or
+            OPERATION_ENABLED; see the DBC's state machine).
         quick_stop: request a quick stop.
         fault_reset: fault reset request (the drive acts on its rising edge).
         current_mA: commanded current in mA, clamped to -32768..32767.
+        switch_on: switch on (0: shutdown); a drive follows CURRENT only with both
+            ``switch_on`` and ``enable`` set.
 
     Returns:
         ``(4-byte payload, clamped)``.
@@ -268,6 +275,8 @@ def encode_current_cmd(
     b1 = (counter & 0x0F) | (0x10 if enable else 0) | (0x20 if quick_stop else 0)
     if fault_reset:
         b1 |= 0x40
+    if switch_on:
+        b1 |= 0x80
     return _protect(CURRENT_CMD_SEED, _CURRENT_CMD_PACK(b1, current_mA)), clamped
 
 
@@ -277,7 +286,8 @@ def decode_current_cmd(data: bytes | bytearray) -> CurrentCmdFrame | None:
         return None
     crc, b1, current = _CURRENT_CMD_UNPACK(data)
     return _new(CurrentCmdFrame, (
-        crc, b1 & 0x0F, bool(b1 & 0x10), bool(b1 & 0x20), bool(b1 & 0x40), current
+        crc, b1 & 0x0F, bool(b1 & 0x10), bool(b1 & 0x20), bool(b1 & 0x40), current,
+        bool(b1 & 0x80)
     ))
 
 

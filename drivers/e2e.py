@@ -23,6 +23,15 @@ any step and a repeat as well (``max_delta = 15``, ``accept_repeat``): a stop is
 ignored because an earlier stop was lost, or because a restarted sender's counter
 happens to equal the last one heard. Sixteen frames lost in a row look like a repeat:
 only a timeout on the receiving side can see that, which is the supervisor's job.
+
+A receiver can also look for a **second sender** (``detect_second_sender``; the drive
+does, for CURRENT_CMD and ESTOP_HOST): one transmitter never sends two different
+payloads under one alive counter, so a frame that repeats the last accepted counter
+with *different* bytes means two nodes transmit the identifier, e.g. a foreign node
+that follows the host's counter (its frame n+1 arrives first, then the host's own
+n+1). It is counted as ``second_sender`` (and refused, except on event streams, whose
+every stop is acted on); the same counter with the same bytes stays a duplicate
+(``repeated_counter``). The receiver keeps a copy of the last accepted payload for it.
 """
 
 from __future__ import annotations
@@ -140,6 +149,7 @@ _STREAM_FIELDS = (
     "counter_jumps",
     "lost_frames",
     "invalid_value",
+    "second_sender",
 )
 _LINK_FIELDS = ("unknown_id", "bad_frame_type", "ignored", "tx_failed")
 
@@ -160,6 +170,9 @@ class StreamHealth:
         lost_frames: sum of the gaps, i.e. how many frames never arrived (a gap that
             an old frame seemed to open is taken back when the stream goes on without it).
         invalid_value: CRC and counter good but a field holds a value the DBC forbids.
+        second_sender: alive counter equal to the last accepted one with a different
+            payload: two transmitters on one identifier (counted only by receivers that
+            look for it; refused except on event streams).
     """
 
     __slots__ = _STREAM_FIELDS
@@ -174,6 +187,7 @@ class StreamHealth:
         self.counter_jumps = 0
         self.lost_frames = 0
         self.invalid_value = 0
+        self.second_sender = 0
 
     def as_dict(self) -> dict[str, int]:
         """Return the counts by name."""
@@ -267,11 +281,11 @@ class E2EReceiverState:
     It counts into a :class:`StreamHealth` and never raises.
     """
 
-    __slots__ = ("_cand_lost", "_candidate", "_last", "accept_repeat", "health", "max_delta",
-                 "seed")
+    __slots__ = ("_cand_lost", "_candidate", "_last", "_last_payload", "accept_repeat",
+                 "detect_second_sender", "health", "max_delta", "seed")
 
     def __init__(self, data_id: int, health: StreamHealth, max_delta: int = 1,
-                 accept_repeat: bool = False) -> None:
+                 accept_repeat: bool = False, detect_second_sender: bool = False) -> None:
         """Prepare the check.
 
         Args:
@@ -281,6 +295,9 @@ class E2EReceiverState:
                 accepted but counted as jumps with their lost frames.
             accept_repeat: accept a frame whose counter repeats the last one (counted as
                 ``repeated_counter``): for event frames whose every copy must be acted on.
+            detect_second_sender: compare a repeated counter's payload with the last
+                accepted one; different bytes count as ``second_sender`` (see the module
+                docstring). Costs a copy of every accepted payload.
 
         Raises:
             ValueError: if ``max_delta`` is outside 1..15 or ``data_id`` outside 0..65535.
@@ -291,7 +308,9 @@ class E2EReceiverState:
         self.health = health
         self.max_delta = max_delta
         self.accept_repeat = accept_repeat
+        self.detect_second_sender = detect_second_sender
         self._last = -1
+        self._last_payload = b""  # the last accepted payload (detect_second_sender only)
         self._candidate = -1  # the counter of the last frame rejected for a jump
         self._cand_lost = 0  # the frames its jump counted as lost
 
@@ -301,6 +320,7 @@ class E2EReceiverState:
         Call after a deliberate pause (e.g. a node restart) so it is not counted as loss.
         """
         self._last = -1
+        self._last_payload = b""
         self._candidate = -1
 
     def check(self, data: bytes | bytearray) -> bool:
@@ -321,6 +341,8 @@ class E2EReceiverState:
         last = self._last
         if last < 0:
             self._last = counter
+            if self.detect_second_sender:
+                self._last_payload = bytes(data)
             return True
         mod = ALIVE_COUNTER_MODULO
         max_delta = self.max_delta
@@ -334,6 +356,8 @@ class E2EReceiverState:
                 health.lost_frames -= self._cand_lost
                 self._candidate = -1
             self._last = counter
+            if self.detect_second_sender:
+                self._last_payload = bytes(data)
             return True
         if cand >= 0 and 1 <= (counter - cand) % mod <= max_delta:
             # It follows on from the frame that jumped: the jump was real (frames were
@@ -344,10 +368,16 @@ class E2EReceiverState:
                 health.lost_frames += step - 1
             self._last = counter
             self._candidate = -1
+            if self.detect_second_sender:
+                self._last_payload = bytes(data)
             return True
         if delta == 0:
             # Keep _last: the replayed frame says nothing new about the sequence.
-            health.repeated_counter += 1
+            if self.detect_second_sender and data != self._last_payload:
+                # one counter, two payloads: no single transmitter does that
+                health.second_sender += 1
+            else:
+                health.repeated_counter += 1
             if self.accept_repeat:
                 return True
             health.rejected += 1

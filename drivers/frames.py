@@ -7,7 +7,8 @@ checks, in this order, and counts the first failure in its :class:`LinkHealth`:
 2. identifier (in the DBC, and one this receiver listens to),
 3. payload length (the DBC's DLC),
 4. E2E CRC, then the alive counter (not for SYNC; on the ESTOP_* event frames a gap is
-   counted but does not refuse the stop),
+   counted but does not refuse the stop; where asked, a repeated counter with another
+   payload is counted as a second sender),
 5. field values the DBC forbids (DRIVE_STATUS.STATE above 7).
 
 A refused frame gives None; nothing on this path raises, whatever the bytes.
@@ -183,6 +184,7 @@ class FrameReceiver:
         health: LinkHealth | None = None,
         max_delta: int = 1,
         event_max_delta: int = ALIVE_COUNTER_MODULO - 1,
+        second_sender: Iterable[str] = (),
     ) -> None:
         """Listen to some or all messages.
 
@@ -196,9 +198,13 @@ class FrameReceiver:
                 accepts any step (gaps are still counted), and event messages accept a
                 repeated counter too: a stop must not be ignored because an earlier one
                 was lost or its sender restarted.
+            second_sender: messages (among ``names``, E2E-protected) whose repeated
+                alive counter is compared by payload: different bytes are a second
+                sender, counted as ``second_sender`` (see :mod:`drivers.e2e`).
 
         Raises:
-            ValueError: if a name is not a message of the DBC, or ``max_delta`` or
+            ValueError: if a name is not a message of the DBC (or, for
+                ``second_sender``, not one listened to with E2E), or ``max_delta`` or
                 ``event_max_delta`` is outside 1..15.
         """
         chosen = [m.name for m in MESSAGES] if names is None else list(names)
@@ -207,6 +213,13 @@ class FrameReceiver:
             raise ValueError(
                 f"unknown message name(s) {unknown}; expected some of {sorted(MESSAGES_BY_NAME)}"
             )
+        watched = set(second_sender)
+        bad = sorted(n for n in watched
+                     if n not in chosen or MESSAGES_BY_NAME[n].data_id is None)
+        if bad:
+            raise ValueError(
+                f"second_sender {bad}: must be E2E-protected messages this receiver listens to"
+                f" (some of {sorted(n for n in chosen if MESSAGES_BY_NAME[n].data_id)})")
         self.health = health if health is not None else LinkHealth(chosen)
         self._streams: dict[int, _Stream] = {}
         for name in chosen:
@@ -218,7 +231,8 @@ class FrameReceiver:
                 if spec.data_id is None
                 else E2EReceiverState(spec.data_id, stream_health,
                                       event_max_delta if event else max_delta,
-                                      accept_repeat=event)
+                                      accept_repeat=event,
+                                      detect_second_sender=name in watched)
             )
             self._streams[spec.frame_id] = _Stream(
                 name,
@@ -325,7 +339,8 @@ class FrameTransmitter:
         return make_message(ENCODER_ID, payload), clamped
 
     def current_cmd(
-        self, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int
+        self, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int,
+        *, switch_on: bool = False,
     ) -> tuple[can.Message, bool]:
         """CURRENT_CMD; see :func:`drivers.codec.encode_current_cmd`.
 
@@ -333,7 +348,8 @@ class FrameTransmitter:
             ``(message, clamped)``.
         """
         payload, clamped = encode_current_cmd(
-            self._counters[CURRENT_CMD_ID].next(), enable, quick_stop, fault_reset, current_mA
+            self._counters[CURRENT_CMD_ID].next(), enable, quick_stop, fault_reset, current_mA,
+            switch_on=switch_on,
         )
         return make_message(CURRENT_CMD_ID, payload), clamped
 

@@ -86,6 +86,7 @@ def ours_encode(name: str, s: dict[str, int]) -> tuple[bytes, bool]:
             bool(s["QUICK_STOP"]),
             bool(s["FAULT_RESET"]),
             s["CURRENT"],
+            switch_on=bool(s["SWITCH_ON"]),
         )
     if name == "DRIVE_STATUS":
         faults = _bits(s, DriveFault, "FAULT_")
@@ -123,6 +124,7 @@ def signals_of(frame: Frame) -> dict[str, int]:
             "ENABLE": int(frame.enable),
             "QUICK_STOP": int(frame.quick_stop),
             "FAULT_RESET": int(frame.fault_reset),
+            "SWITCH_ON": int(frame.switch_on),
             "CURRENT": frame.current_mA,
         }
     if isinstance(frame, DriveStatusFrame):

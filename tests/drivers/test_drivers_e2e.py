@@ -20,6 +20,7 @@ from drivers.e2e import (
 )
 from drivers.frames import FrameReceiver, FrameTransmitter, make_message
 from drivers.protocol import (
+    CURRENT_CMD_ID,
     DRIVE_STATUS_DATA_ID,
     DRIVE_STATUS_ID,
     ENCODER_DATA_ID,
@@ -442,3 +443,68 @@ def test_event_streams_can_be_made_strict() -> None:
     assert rx.receive(frames[0]) is not None
     assert rx.receive(frames[2]) is None
     assert rx.health.stream("ESTOP_HOST").counter_jumps == 1
+
+
+# -- a second sender: one alive counter, two payloads ------------------------------------
+
+
+def _command(counter: int, current_mA: int) -> can.Message:
+    """A valid CURRENT_CMD with this counter (CRC computed), enabled, as anyone can build."""
+    from drivers.codec import encode_current_cmd
+
+    payload, _ = encode_current_cmd(counter, True, False, False, current_mA, switch_on=True)
+    return make_message(CURRENT_CMD_ID, payload)
+
+
+def test_the_counter_following_sender_collides_with_the_hosts_next_frame() -> None:
+    # The host sends counters 0, 1, 2, ...; a foreign node sends the counter after each
+    # host frame it hears (+150 mA). Its frame is intact and in sequence, so it is
+    # accepted; the host's own next frame then repeats that counter with other bytes.
+    watching = FrameReceiver(["CURRENT_CMD"], second_sender=["CURRENT_CMD"])
+    plain = FrameReceiver(["CURRENT_CMD"])
+    for rx in (watching, plain):
+        assert rx.receive(_command(0, 100)) is not None  # the host's 0
+        assert rx.receive(_command(1, 250)) is not None  # the foreign 1, accepted
+        assert rx.receive(_command(1, 100)) is None  # the host's 1: refused
+    seen = watching.health.stream("CURRENT_CMD")
+    assert (seen.second_sender, seen.repeated_counter, seen.rejected) == (1, 0, 1)
+    # a receiver that does not look (the host's) judges as it always did
+    unseen = plain.health.stream("CURRENT_CMD")
+    assert (unseen.second_sender, unseen.repeated_counter, unseen.rejected) == (0, 1, 1)
+
+
+def test_a_duplicate_is_no_second_sender() -> None:
+    rx = FrameReceiver(["CURRENT_CMD"], second_sender=["CURRENT_CMD"])
+    frame = _command(4, 300)
+    assert rx.receive(frame) is not None
+    assert rx.receive(make_message(CURRENT_CMD_ID, bytes(frame.data))) is None  # same bytes
+    health = rx.health.stream("CURRENT_CMD")
+    assert (health.repeated_counter, health.second_sender, health.rejected) == (1, 0, 1)
+    # after a jump is resolved the comparison is with the frame accepted last
+    assert rx.receive(_command(7, 300)) is None  # a jump: rejected, a candidate
+    assert rx.receive(_command(8, 300)) is not None  # it was real: accepted
+    assert rx.receive(_command(8, 301)) is None
+    assert health.second_sender == 1
+    rx.reset("CURRENT_CMD")  # a deliberate restart forgets the payload too
+    assert rx.receive(_command(8, 999)) is not None
+    assert health.second_sender == 1
+
+
+def test_an_estop_with_a_second_sender_is_still_a_stop_and_counted() -> None:
+    rx = FrameReceiver(["ESTOP_HOST"], second_sender=["ESTOP_HOST"])
+    tx, foreign = FrameTransmitter(), FrameTransmitter()
+    assert rx.receive(tx.estop(ESTOP_HOST_ID, 3)[0]) is not None
+    assert rx.receive(tx.estop(ESTOP_HOST_ID, 3)[0]) is not None  # counter 1
+    # another node's ESTOP_HOST with counter 1 and another reason: acted on, and counted
+    foreign.estop(ESTOP_HOST_ID, 3)
+    assert rx.receive(foreign.estop(ESTOP_HOST_ID, 9)[0]) is not None
+    health = rx.health.stream("ESTOP_HOST")
+    assert (health.second_sender, health.good, health.rejected) == (1, 3, 0)
+
+
+@pytest.mark.parametrize(("names", "watched"), [(["SYNC", "ENCODER"], ["SYNC"]),
+                                               (["ENCODER"], ["CURRENT_CMD"])])
+def test_second_sender_needs_a_protected_message_it_listens_to(
+        names: list[str], watched: list[str]) -> None:
+    with pytest.raises(ValueError, match=f"second_sender \\['{watched[0]}'\\]"):
+        FrameReceiver(names, second_sender=watched)
