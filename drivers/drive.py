@@ -11,8 +11,18 @@ three-phase cycle's hardware side:
   to its protocol: the drive's status, this cycle's sensor :class:`Sample` (the answer to
   the SYNC), an e-stop frame of another node; it counts what is bad and ignores the rest;
 * ``write(request, current_A)`` executes the supervisor's decision: it owns the enable
-  and disable edges, the fault-reset pulse, the e-stop frame and the quantisation of the
-  current (what was really sent is in the :class:`CommandResult`).
+  sequence and the disable edge, the quick stop, the fault-reset pulse, the e-stop frame
+  and the quantisation of the current (what was really sent is in the
+  :class:`CommandResult`).
+
+The enable sequence is CiA 402's, as the drive's state machine wants it (the rig's DBC,
+CURRENT_CMD): shutdown (SWITCH_ON_DISABLED → READY_TO_SWITCH_ON), switch on (→
+SWITCHED_ON), enable operation (→ OPERATION_ENABLED), one step per command. While the
+decision asks for the drive enabled, :meth:`DriveAdapter.write` sends, each cycle, the
+step that the drive's last report calls for, so a lost frame is simply sent again (the
+drive reports each change at once, at most once per period) and a step repeated on a
+report that lags is harmless. A disable ends in SWITCH_ON_DISABLED: enabling again runs
+the whole sequence again.
 
 So the bridge's loop knows no frame identifier, no layout and no status bit of any
 protocol. Shaped like python-can's ``BusABC``: the public methods live in
@@ -69,20 +79,24 @@ class DriveCommand(NamedTuple):
     """One command as the protocol hook receives it.
 
     Attributes:
-        enable: request operation enabled.
+        enable: enable operation (with ``switch_on``: the drive follows the current).
         quick_stop: request a quick stop (takes precedence over ``enable``).
         fault_reset: fault reset request, True for exactly one command.
         current_mA: target current in mA, already limited (0 unless enabled).
+        switch_on: switch on (CiA 402's controlword bit 0); False with ``enable`` False is
+            the shutdown command.
     """
 
     enable: bool
     quick_stop: bool
     fault_reset: bool
     current_mA: int
+    switch_on: bool = False
 
 
-#: The safety command: zero current, disabled, no quick stop, no reset.
-SAFE_COMMAND = DriveCommand(enable=False, quick_stop=False, fault_reset=False, current_mA=0)
+#: The safety command: zero current, disabled (shutdown), no quick stop, no reset.
+SAFE_COMMAND = DriveCommand(enable=False, quick_stop=False, fault_reset=False, current_mA=0,
+                            switch_on=False)
 
 
 class DriveFeedback(NamedTuple):
@@ -143,11 +157,21 @@ class CommandResult(NamedTuple):
 
 
 _new = tuple.__new__
-_ENABLE_COMMAND = DriveCommand(enable=True, quick_stop=False, fault_reset=False, current_mA=0)
+_SWITCH_ON_COMMAND = DriveCommand(enable=False, quick_stop=False, fault_reset=False,
+                                  current_mA=0, switch_on=True)
+_ENABLE_COMMAND = DriveCommand(enable=True, quick_stop=False, fault_reset=False, current_mA=0,
+                               switch_on=True)
 _QUICK_STOP_COMMAND = DriveCommand(enable=False, quick_stop=True, fault_reset=False,
-                                   current_mA=0)
+                                   current_mA=0, switch_on=False)
 _FAULT_RESET_COMMAND = DriveCommand(enable=False, quick_stop=False, fault_reset=True,
-                                    current_mA=0)
+                                    current_mA=0, switch_on=False)
+#: The step of the enable sequence each reported state calls for (any other state:
+#: shutdown, SAFE_COMMAND, which readies a SWITCH_ON_DISABLED drive).
+_ENABLE_STEP: dict[DriveState, DriveCommand] = {
+    DriveState.READY_TO_SWITCH_ON: _SWITCH_ON_COMMAND,
+    DriveState.SWITCHED_ON: _ENABLE_COMMAND,
+    DriveState.OPERATION_ENABLED: _ENABLE_COMMAND,
+}
 #: what ``write`` returns for the cycles whose command carries no current
 _ZERO_SENT = CommandResult(sent=True, clamped=False, current_mA=0)
 _ZERO_UNSENT = CommandResult(sent=False, clamped=False, current_mA=0)
@@ -159,6 +183,11 @@ class DriveRequest(Protocol):
     @property
     def enable(self) -> bool:
         """The drive is to be enabled (operation enabled)."""
+        ...
+
+    @property
+    def quick_stop(self) -> bool:
+        """The drive is to brake the cart to rest on its own (quick stop, SS1) this cycle."""
         ...
 
     @property
@@ -238,6 +267,8 @@ class DriveAdapter(ABC):
         sync_cycle: the cycle number the last SYNC carried, as the protocol wraps it (the
             hook sets it).
         reported_enabled: the last status report says operation enabled (fresh or not).
+        reported_braking: the last status report says quick stop active: the drive is
+            braking the cart to rest on its own (fresh or not).
         reported_fault: the last status report says fault (a fault state or fault bits).
     """
 
@@ -276,6 +307,7 @@ class DriveAdapter(ABC):
         self.sync_cycle = -1  # no SYNC yet: no frame answers it
         self.estop_frame: int | None = None
         self.reported_enabled = False
+        self.reported_braking = False
         self.reported_fault = False
         self._clock = clock
         self._limit_mA, _ = amps_to_mA(current_limit_A)
@@ -343,6 +375,7 @@ class DriveAdapter(ABC):
         """A protocol hook's valid status report: the latest, received now."""
         self._latest = (feedback, self._clock(), self._latest[2] + 1)
         self.reported_enabled = feedback.state == DriveState.OPERATION_ENABLED
+        self.reported_braking = feedback.state == DriveState.QUICK_STOP_ACTIVE
         self.reported_fault = _faulted(feedback.state, feedback.faults)
 
     def _configure(self) -> None:
@@ -433,12 +466,14 @@ class DriveAdapter(ABC):
     def write(self, request: DriveRequest, current_A: float) -> CommandResult:
         """Execute one cycle's decision: the one command frame of the cycle.
 
-        In this order: an e-stop (the e-stop frame, then the disabled command); a fault
-        reset pulse; an enable or disable edge (the command that changes the drive's
-        mode, at zero current); otherwise the current, limited and quantised.
+        In this order: an e-stop (the e-stop frame, then the disabled command); a quick
+        stop (every cycle it is asked for); a fault reset pulse; while the drive is to be
+        enabled and does not report operation enabled yet, the step of the enable
+        sequence its last report calls for (at zero current); a disable edge; otherwise
+        the current, limited and quantised.
 
         Args:
-            request: the decision (``enable``, ``fault_reset``, ``estop``).
+            request: the decision (``enable``, ``quick_stop``, ``fault_reset``, ``estop``).
             current_A: the current to command when nothing else is to be done, A.
 
         Returns:
@@ -453,11 +488,16 @@ class DriveAdapter(ABC):
         if estop is not None:
             self._estop(int(estop))
             return _ZERO_SENT if self.disable() else _ZERO_UNSENT
+        if request.quick_stop:
+            return _ZERO_SENT if self.quick_stop() else _ZERO_UNSENT
         if request.fault_reset:
             return _ZERO_SENT if self.fault_reset() else _ZERO_UNSENT
-        if request.enable != self._enable:
-            sent = self.enable() if request.enable else self.disable()
-            return _ZERO_SENT if sent else _ZERO_UNSENT
+        if request.enable:
+            if self._enable and self.reported_enabled:  # running: the usual cycle
+                return self.command_current(current_A)
+            return _ZERO_SENT if self.enable() else _ZERO_UNSENT
+        if self._enable or self._quick_stop:
+            return _ZERO_SENT if self.disable() else _ZERO_UNSENT
         return self.command_current(current_A)
 
     # -- commands -------------------------------------------------------------------
@@ -472,17 +512,22 @@ class DriveAdapter(ABC):
         return self._enable
 
     def enable(self) -> bool:
-        """Request operation enabled, with zero current until :meth:`command_current`.
+        """Send the step of the enable sequence that the drive's last report calls for,
+        at zero current: shutdown (a SWITCH_ON_DISABLED drive, or any state but the
+        two below), switch on (READY_TO_SWITCH_ON), enable operation (SWITCHED_ON, or
+        OPERATION_ENABLED already).
 
-        The drive follows only from READY_TO_SWITCH_ON (reached after disabled commands);
-        check :meth:`status` for the result.
+        Call it every cycle until the drive reports operation enabled (``write`` does);
+        from a disabled drive it takes three commands, each acted on once the drive has
+        reported the step before. Check :meth:`status` for the result.
 
         Returns:
             True if the command frame was handed to the bus.
         """
-        self._enable = True
+        step = _ENABLE_STEP.get(self._latest[0].state, SAFE_COMMAND)
+        self._enable = step.enable
         self._quick_stop = False
-        return self._send(_ENABLE_COMMAND)
+        return self._send(step)
 
     def disable(self) -> bool:
         """Send the safe command: zero current, disabled. Possible in every state.
@@ -495,8 +540,10 @@ class DriveAdapter(ABC):
         return self._send(SAFE_COMMAND)
 
     def quick_stop(self) -> bool:
-        """Request a quick stop (zero current); it persists until :meth:`disable` or
-        :meth:`enable`.
+        """Request a quick stop: an enabled drive brakes the cart to rest on its own (SS1)
+        and ignores the current meanwhile; the frames carry 0 mA until :meth:`disable`
+        or :meth:`enable`. Send it every period while the drive brakes (it feeds the
+        drive's watchdog).
 
         Returns:
             True if the command frame was handed to the bus.
@@ -548,9 +595,12 @@ class DriveAdapter(ABC):
                 current_mA, clamped = -limit, True
         if not self._enable or self._quick_stop:
             current_mA = 0
-        # built in field order (enable, quick_stop, fault_reset, current_mA) and (sent,
-        # clamped, current_mA): the NamedTuples' own __new__ costs ~1 µs each, every cycle
-        sent = self._send(_new(DriveCommand, (self._enable, self._quick_stop, False, current_mA)))
+        # built in field order (enable, quick_stop, fault_reset, current_mA, switch_on)
+        # and (sent, clamped, current_mA): the NamedTuples' own __new__ costs ~1 µs each,
+        # every cycle; enable operation is sent with switch on, anything else without
+        enable = self._enable
+        sent = self._send(_new(DriveCommand, (enable, self._quick_stop, False, current_mA,
+                                              enable)))
         return _new(CommandResult, (sent, clamped, current_mA))
 
     @property

@@ -121,6 +121,7 @@ class RigDriveAdapter(DriveAdapter):
             command.quick_stop,
             command.fault_reset,
             command.current_mA,
+            switch_on=command.switch_on,
         )
         return self._put(make_message(CURRENT_CMD_ID, payload))
 

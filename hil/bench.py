@@ -217,7 +217,7 @@ def bare_exchange(cycles: int, interface: str = "virtual") -> float:
             msg = host.recv(0)
             assert msg is not None
             hrx.receive(msg)
-            host.send(htx.current_cmd(True, False, False, 100)[0])
+            host.send(htx.current_cmd(True, False, False, 100, switch_on=True)[0])
             msg = node.recv(0)
             assert msg is not None
             nrx.receive(msg)
@@ -403,7 +403,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
         trip_detail = ""
         decision = Decision(state=State.RUNNING, enable=True, use_controller=True,
                             current_limit=2.0, estop=None, fault_reset=False,
-                            reset_controller=False)
+                            reset_controller=False, quick_stop=False)
 
         def step(self, o: Any) -> Decision:
             return self.decision

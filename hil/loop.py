@@ -330,7 +330,7 @@ class Bridge:
         n_cycles = round(duration / self.period) if duration > 0 else None
         c = _Cycle(Decision(state=self.sup.state, enable=False, use_controller=False,
                             current_limit=0.0, estop=None, fault_reset=False,
-                            reset_controller=False))
+                            reset_controller=False, quick_stop=False))
         tm = CycleTimings()
         cycles = overruns = missed = timeouts = 0
         overran = False

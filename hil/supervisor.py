@@ -189,6 +189,8 @@ class Decision(NamedTuple):
         estop: send ESTOP_HOST with this reason this cycle, or None.
         fault_reset: pulse the drive's fault reset this cycle.
         reset_controller: reset the controller from this cycle's measurement first.
+        quick_stop: command the drive's quick stop this cycle (the drive brakes the cart
+            to rest on its own).
     """
 
     state: State
@@ -198,6 +200,7 @@ class Decision(NamedTuple):
     estop: EstopReason | None
     fault_reset: bool
     reset_controller: bool
+    quick_stop: bool
 
 
 class Event(NamedTuple):
@@ -488,7 +491,8 @@ class Supervisor:
             return last
         d = self._last_decision = Decision(
             state=s, enable=s in ACTIVE, use_controller=use, current_limit=limit,
-            estop=estop, fault_reset=fault_reset, reset_controller=reset_controller)
+            estop=estop, fault_reset=fault_reset, reset_controller=reset_controller,
+            quick_stop=False)
         return d
 
     def _enter(self, state: State, t: float, why: str, level: int = INFO) -> None:

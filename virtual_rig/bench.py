@@ -120,15 +120,15 @@ class _SinkBus(can.BusABC):
 
 
 def _host_frames(n: int) -> tuple[list[can.Message], list[can.Message]]:
-    """SYNC and CURRENT_CMD frames for n cycles: one disabled command, then enabled ones
-    with a slow ±0.05 A cosine (the pendulum hangs, the cart moves a few cm)."""
+    """SYNC and CURRENT_CMD frames for n cycles: shutdown, switch on, then enable
+    operation with a slow ±0.05 A cosine (the pendulum hangs, the cart moves a few cm)."""
     tx = FrameTransmitter()
     syncs = [tx.sync(k) for k in range(n)]
     cmds = []
     for k in range(n):
-        enable = k >= 2
+        enable = k >= 3
         current = round(50 * math.cos(0.01 * k)) if enable else 0
-        cmds.append(tx.current_cmd(enable, False, False, current)[0])
+        cmds.append(tx.current_cmd(enable, False, False, current, switch_on=k >= 2)[0])
     return syncs, cmds
 
 

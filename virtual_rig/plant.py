@@ -313,6 +313,10 @@ class CartPolePlant:
         """The encoder's view: true (θ, x_c) now, rad and m."""
         return self._th, self._x
 
+    def cart_position(self) -> float:
+        """True x_c now, m (what the drive's motor encoder reads, before its quantisation)."""
+        return self._x
+
     def touches_stop(self) -> bool:
         """:attr:`in_contact` as a method."""
         return self._contact or abs(self._x) > self._x_max

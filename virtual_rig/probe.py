@@ -112,9 +112,16 @@ class HostProbe:
         enable: bool = False,
         quick_stop: bool = False,
         fault_reset: bool = False,
+        switch_on: bool | None = None,
     ) -> None:
-        """Send one CURRENT_CMD (the host's counter and CRC)."""
-        msg, _ = self._tx.current_cmd(enable, quick_stop, fault_reset, current_mA)
+        """Send one CURRENT_CMD (the host's counter and CRC).
+
+        ``switch_on`` None means "as ``enable``": ``enable=True`` is then CiA 402's enable
+        operation (SWITCH_ON=1, ENABLE=1), the default the shutdown command;
+        ``switch_on=True`` alone is the switch-on step.
+        """
+        msg, _ = self._tx.current_cmd(enable, quick_stop, fault_reset, current_mA,
+                                      switch_on=enable if switch_on is None else switch_on)
         self._send(msg)
 
     def estop(self, reason: int = EstopReason.OPERATOR) -> None:
@@ -234,9 +241,10 @@ class LockstepSession:
         quick_stop: bool = False,
         fault_reset: bool = False,
         command: bool = True,
+        switch_on: bool | None = None,
     ) -> EncoderFrame | None:
         """One control cycle: SYNC, the rig answers, CURRENT_CMD (unless ``command`` is
-        False), the rig takes it.
+        False; flags as :meth:`HostProbe.command`), the rig takes it.
 
         Returns:
             The ENCODER answering this cycle's SYNC, or None if none came.
@@ -246,10 +254,18 @@ class LockstepSession:
         rig.service()
         probe.drain()
         if command:
-            probe.command(current_mA, enable=enable, quick_stop=quick_stop, fault_reset=fault_reset)
+            probe.command(current_mA, enable=enable, quick_stop=quick_stop,
+                          fault_reset=fault_reset, switch_on=switch_on)
             rig.service()
             probe.drain()
         return probe.encoder_for(k)
+
+    def enable(self) -> None:
+        """The CiA 402 enable sequence, one cycle a step: shutdown, switch on, enable
+        operation (a SWITCH_ON_DISABLED drive is OPERATION_ENABLED after it)."""
+        self.cycle()
+        self.cycle(switch_on=True)
+        self.cycle(enable=True)
 
     def run(self, cycles: int, current_mA: int = 0, *, enable: bool = False) -> None:
         """``cycles`` cycles with the same command."""

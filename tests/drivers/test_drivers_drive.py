@@ -17,6 +17,7 @@ from drivers.drive import (
     SAFE_COMMAND,
     DriveAdapter,
     DriveCommand,
+    DriveFeedback,
     Lifecycle,
     LifecycleError,
 )
@@ -91,45 +92,65 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
     setup.shutdown()
 
 
-def bits(frame: CurrentCmdFrame) -> tuple[bool, bool, bool, int]:
-    return (frame.enable, frame.quick_stop, frame.fault_reset, frame.current_mA)
+# (SWITCH_ON, ENABLE, QUICK_STOP, FAULT_RESET, CURRENT) of a frame, and the commands
+SHUTDOWN = (False, False, False, False, 0)
+SWITCH_ON = (True, False, False, False, 0)
+ENABLE_OPERATION = (True, True, False, False, 0)
+QUICK_STOP = (False, False, True, False, 0)
 
 
-def test_enable_command_quick_stop_disable_sequence(rig: Rig) -> None:
+def bits(frame: CurrentCmdFrame) -> tuple[bool, bool, bool, bool, int]:
+    return (frame.switch_on, frame.enable, frame.quick_stop, frame.fault_reset,
+            frame.current_mA)
+
+
+def test_enable_follows_the_cia402_sequence_by_the_reported_state(rig: Rig) -> None:
     drive = rig.drive
     assert drive.disable()
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
-    assert drive.enable()
-    assert bits(rig.command_seen_by_drive()) == (True, False, False, 0)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
+    # no report yet, or SWITCH_ON_DISABLED: the step is shutdown
+    assert drive.enable() and not drive.enabled
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
+    rig.report(DriveState.SWITCH_ON_DISABLED)
+    drive.enable()
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
+    rig.report(DriveState.READY_TO_SWITCH_ON)
+    drive.enable()
+    assert bits(rig.command_seen_by_drive()) == SWITCH_ON
+    drive.enable()  # no new report (the frame was lost, say): the same step again
+    assert bits(rig.command_seen_by_drive()) == SWITCH_ON
+    rig.report(DriveState.SWITCHED_ON)
+    assert drive.enable() and drive.enabled
+    assert bits(rig.command_seen_by_drive()) == ENABLE_OPERATION
     result = drive.command_current(1.5)
     assert result.sent and not result.clamped and result.current_mA == 1500
-    assert bits(rig.command_seen_by_drive()) == (True, False, False, 1500)
+    assert bits(rig.command_seen_by_drive()) == (True, True, False, False, 1500)
     assert drive.command_current(-0.25).current_mA == -250
-    assert bits(rig.command_seen_by_drive()) == (True, False, False, -250)
+    assert bits(rig.command_seen_by_drive()) == (True, True, False, False, -250)
     assert drive.quick_stop()
-    assert bits(rig.command_seen_by_drive()) == (False, True, False, 0)
+    assert bits(rig.command_seen_by_drive()) == QUICK_STOP
     # Quick stop persists: later commands keep it and carry no current.
     assert drive.command_current(2.0).current_mA == 0
-    assert bits(rig.command_seen_by_drive()) == (False, True, False, 0)
+    assert bits(rig.command_seen_by_drive()) == QUICK_STOP
     assert drive.disable()
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
     assert drive.last_command == SAFE_COMMAND
     # Every frame was accepted by the drive side: consecutive alive counters, good CRCs.
     health = rig.rig_rx.health.stream("CURRENT_CMD")
-    assert (health.good, health.rejected) == (7, 0)
+    assert (health.good, health.rejected) == (11, 0)
 
 
 def test_fault_reset_is_a_single_edge(rig: Rig) -> None:
     assert rig.drive.fault_reset()
-    assert bits(rig.command_seen_by_drive()) == (False, False, True, 0)
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, True, 0)
     rig.drive.command_current(0.0)
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
 
 
 def test_no_current_while_disabled(rig: Rig) -> None:
     result = rig.drive.command_current(3.0)
     assert result.sent and not result.clamped and result.current_mA == 0
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
 
 
 @pytest.mark.parametrize(
@@ -148,6 +169,7 @@ def test_current_is_limited_and_flagged_never_raised(
 ) -> None:
     setup = Rig(request, current_limit_A=5.0)
     try:
+        setup.report(DriveState.SWITCHED_ON)
         setup.drive.enable()
         setup.command_seen_by_drive()
         result = setup.drive.command_current(amps)
@@ -273,9 +295,10 @@ class _Request(NamedTuple):
     enable: bool = False
     fault_reset: bool = False
     estop: int | None = None
+    quick_stop: bool = False
 
 
-def test_write_executes_the_decision_and_owns_the_enable_edges(rig: Rig) -> None:
+def test_write_executes_the_decision_and_owns_the_enable_sequence(rig: Rig) -> None:
     drive = rig.drive
     with pytest.raises(LifecycleError, match="activate"):
         drive.write(_Request(enable=True), 1.0)
@@ -283,22 +306,38 @@ def test_write_executes_the_decision_and_owns_the_enable_edges(rig: Rig) -> None
     assert drive.lifecycle is Lifecycle.INACTIVE
     drive.activate()
     assert drive.lifecycle is Lifecycle.ACTIVE
-    # disabled: 0 A whatever is asked; the enable edge is one command at 0 A
+    # disabled: 0 A whatever is asked (the shutdown command readies the drive)
     assert drive.write(_Request(), 1.0).current_mA == 0
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
-    res = drive.write(_Request(enable=True), 1.0)
-    assert res.sent and res.current_mA == 0 and drive.enabled
-    assert bits(rig.command_seen_by_drive()) == (True, False, False, 0)
-    # enabled: the current, quantised to the wire's mA (the result says what was sent)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
+    rig.report(DriveState.READY_TO_SWITCH_ON)
+    # enable: the step the last report calls for, at 0 A, every cycle until it is enabled
+    for reported, step in ((DriveState.READY_TO_SWITCH_ON, SWITCH_ON),
+                           (DriveState.SWITCHED_ON, ENABLE_OPERATION),
+                           (DriveState.OPERATION_ENABLED, None)):
+        if reported is not DriveState.READY_TO_SWITCH_ON:
+            rig.report(reported)
+        res = drive.write(_Request(enable=True), 1.0)
+        if step is None:
+            break
+        assert res.sent and res.current_mA == 0
+        assert bits(rig.command_seen_by_drive()) == step
+    # enabled, and reported so: the current, quantised to the wire's mA (the result
+    # says what was sent)
+    assert res.current_mA == 1000 and drive.enabled
+    assert bits(rig.command_seen_by_drive()) == (True, True, False, False, 1000)
     res = drive.write(_Request(enable=True), 0.12345)
     assert res.current_mA == 123 and res.current_A == 0.123
-    assert bits(rig.command_seen_by_drive()) == (True, False, False, 123)
+    assert bits(rig.command_seen_by_drive()) == (True, True, False, False, 123)
+    # a quick stop, every cycle it is asked for, at 0 A
+    for _ in range(2):
+        assert drive.write(_Request(quick_stop=True), 1.0).current_mA == 0
+        assert bits(rig.command_seen_by_drive()) == QUICK_STOP
     # the disable edge
     assert drive.write(_Request(enable=False), 1.0).current_mA == 0 and not drive.enabled
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
     # a fault reset pulse
     drive.write(_Request(fault_reset=True), 1.0)
-    assert bits(rig.command_seen_by_drive()) == (False, False, True, 0)
+    assert bits(rig.command_seen_by_drive()) == (False, False, False, True, 0)
     # an e-stop: ESTOP_HOST with the reason, then the disabled command
     drive.write(_Request(enable=True), 0.0)
     rig.command_seen_by_drive()
@@ -306,7 +345,7 @@ def test_write_executes_the_decision_and_owns_the_enable_edges(rig: Rig) -> None
     stop = rig.rig_bus.recv(timeout=1.0)
     assert stop is not None and stop.arbitration_id == ESTOP_HOST_ID
     assert stop.data[2] == EstopReason.CART_LIMIT
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
     assert not drive.enabled
 
 
@@ -319,7 +358,7 @@ def test_deactivate_sends_the_safe_command_after_an_optional_estop(rig: Rig) -> 
     assert drive.deactivate(estop=int(EstopReason.OPERATOR))
     stop = rig.rig_bus.recv(timeout=1.0)
     assert stop is not None and stop.arbitration_id == ESTOP_HOST_ID
-    assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+    assert bits(rig.command_seen_by_drive()) == SHUTDOWN
     assert drive.lifecycle is Lifecycle.INACTIVE and not drive.enabled
     with pytest.raises(LifecycleError):
         drive.sync(1)
@@ -405,6 +444,9 @@ def test_the_contract_is_small_enough_for_a_second_protocol() -> None:
             return False
 
     drive = Recording()
+    drive.enable()  # no report: the first step, shutdown
+    drive.command_current(3.0)  # not enabled: 0 A
+    drive._report_status(DriveFeedback(DriveState.SWITCHED_ON, DriveFault(0), 0))
     drive.enable()
     drive.command_current(3.0)
     drive.quick_stop()
@@ -413,11 +455,13 @@ def test_the_contract_is_small_enough_for_a_second_protocol() -> None:
     drive.sync(7)
     drive.write(_Request(enable=True, estop=2), 0.5)
     assert drive.sent == [
-        DriveCommand(True, False, False, 0),
-        DriveCommand(True, False, False, 1000),
-        DriveCommand(False, True, False, 0),
+        SAFE_COMMAND,
+        SAFE_COMMAND,
+        DriveCommand(True, False, False, 0, True),
+        DriveCommand(True, False, False, 1000, True),
+        DriveCommand(False, True, False, 0, False),
         "sync 7",
         "estop 2",
-        DriveCommand(False, False, False, 0),
+        SAFE_COMMAND,
     ]
     assert sorted(DriveAdapter.__abstractmethods__) == ["_estop", "_parse", "_sync", "_write"]

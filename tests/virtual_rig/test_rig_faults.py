@@ -170,6 +170,7 @@ def test_a_forced_drive_fault_is_reported_and_latched() -> None:
     entry = {"fault": "drive_fault", "cause": "INTERNAL", "start_cycle": 30, "duration": 20}
     with _session([entry]) as s:
         s.cycle()
+        s.cycle(switch_on=True)
         for _ in range(40):
             s.cycle(100, enable=True)
         status = s.probe.status
@@ -199,7 +200,8 @@ def test_bus_silence_stops_every_answer_for_its_window() -> None:
 def test_a_deaf_rig_trips_its_own_watchdog() -> None:
     with _session([{"fault": "silence", "start_cycle": 50, "duration": 30, "rx": True}]) as s:
         s.cycle()
-        for _ in range(100):
+        s.cycle(switch_on=True)
+        for _ in range(99):
             s.cycle(100, enable=True)
         assert s.rig.drive.faults == DriveFault.WATCHDOG
         assert s.rig.cycle == 100  # time went on: SYNC is the clock even when unheard
@@ -220,6 +222,7 @@ def test_delayed_commands_reach_the_drive_late_but_valid() -> None:
     entry = {"fault": "delay", "message": "CURRENT_CMD", "periods": 3}
     with _session([entry]) as s:
         s.cycle()
+        s.cycle(switch_on=True)
         s.cycle(enable=True)
         assert _drive_state(s) == DriveState.SWITCH_ON_DISABLED
         s.run(3)
@@ -379,6 +382,7 @@ def test_the_bundled_campaign_loads_and_runs() -> None:
     assert {e.fault for e in schedule.entries} == set(FAULT_KINDS)
     with LockstepSession("rig", faults=schedule, initial=(0.5, 0.0, 0.0, 0.0)) as s:
         s.cycle()
+        s.cycle(switch_on=True)
         for _ in range(3700):
             s.cycle(0, enable=True)
         assert s.rig.stage is not None

@@ -12,6 +12,7 @@ START = (0.09, 0.0, 0.02, 0.0)
 
 def _drive(s: LockstepSession, held_cycles: int, pushes: list[int]) -> list[tuple[float, ...]]:
     s.run(3)  # disabled commands: SWITCH_ON_DISABLED -> READY_TO_SWITCH_ON
+    s.cycle(switch_on=True)  # -> SWITCHED_ON; the next command enables operation
     for _ in range(held_cycles):
         s.cycle(0, enable=True)
     out = []

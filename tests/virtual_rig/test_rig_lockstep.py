@@ -20,9 +20,11 @@ from virtual_rig.rig import VirtualRig
 T = 1e-3
 
 
-def _commands(k: int) -> tuple[int, bool]:
-    enable = k >= 2
-    return (round(900 * math.sin(0.013 * k) + 300 * math.cos(0.05 * k)) if enable else 0), enable
+def _commands(k: int) -> tuple[int, bool, bool]:
+    """(mA, enable, switch_on): shutdown, switch on at cycle 2, enabled from cycle 3."""
+    enable = k >= 3
+    return ((round(900 * math.sin(0.013 * k) + 300 * math.cos(0.05 * k)) if enable else 0),
+            enable, k >= 2)
 
 
 def _run(seed: int, cycles: int = 400) -> tuple[list[tuple[float, ...]], list[tuple[int, bytes]]]:
@@ -44,8 +46,8 @@ def _run(seed: int, cycles: int = 400) -> tuple[list[tuple[float, ...]], list[tu
         s.probe.received = []
         truth = s.rig.record_truth()
         for k in range(cycles):
-            current, enable = _commands(k)
-            s.cycle(current, enable=enable)
+            current, enable, switch_on = _commands(k)
+            s.cycle(current, enable=enable, switch_on=switch_on)
         frames = [(msg.arbitration_id, bytes(msg.data)) for _, msg in s.probe.received]
         return [tuple(state) for state in truth.states], frames
 
@@ -85,22 +87,24 @@ def test_a_command_acts_from_t_k_plus_the_command_delay(profile_name: str) -> No
     reference.reset(theta=0.1)
     current_mA = 1500 if profile_name == "rig" else 800
     with LockstepSession(profile, initial=(0.1, 0.0, 0.0, 0.0)) as s:
-        s.cycle()  # cycle 0: disabled
+        s.cycle()  # cycle 0: shutdown
         reference.step(T, 0.0)
-        s.cycle(enable=True)  # cycle 1: enabled, 0 A
+        s.cycle(switch_on=True)  # cycle 1: switched on
         reference.step(T, 0.0)
-        s.cycle(current_mA, enable=True)  # cycle 2: the command arrives after SYNC(2)
-        s.cycle(command=False)  # SYNC(3) integrates period 2
+        s.cycle(enable=True)  # cycle 2: enabled, 0 A
+        reference.step(T, 0.0)
+        s.cycle(current_mA, enable=True)  # cycle 3: the command arrives after SYNC(3)
+        s.cycle(command=False)  # SYNC(4) integrates period 3
         i = current_mA / 1000
         if delay:
-            reference.step(delay, 0.0)  # the old command holds until t_2 + delay
+            reference.step(delay, 0.0)  # the old command holds until t_3 + delay
             reference.step(T - delay, i)
         else:
             reference.step(T, i)
         got, want = s.rig.truth(), reference.state()
     for name in ("theta", "omega", "x", "v", "current"):
         assert getattr(got, name) == pytest.approx(getattr(want, name), rel=1e-12, abs=1e-15)
-    assert got.t == pytest.approx(3 * T)
+    assert got.t == pytest.approx(4 * T)
 
 
 def test_the_sample_is_the_state_at_the_sync_instant() -> None:
@@ -148,11 +152,11 @@ def test_service_after_sync_only_gives_the_same_run() -> None:
         with LockstepSession("rig", initial=(0.2, 0.0, 0.0, 0.0)) as s:
             truth = s.rig.record_truth()
             for k in range(200):
-                current, enable = _commands(k)
+                current, enable, switch_on = _commands(k)
                 s.probe.sync()
                 s.rig.service()
                 s.probe.drain()
-                s.probe.command(current, enable=enable)
+                s.probe.command(current, enable=enable, switch_on=switch_on)
                 if each_send:
                     s.rig.service()
             s.probe.sync()

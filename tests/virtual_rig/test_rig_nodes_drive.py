@@ -32,26 +32,46 @@ def _state(session: LockstepSession) -> DriveState:
 
 
 def _enable(session: LockstepSession) -> None:
-    session.cycle()  # disabled: SWITCH_ON_DISABLED -> READY_TO_SWITCH_ON
-    session.cycle(enable=True)
+    session.enable()  # shutdown, switch on, enable operation
     assert _state(session) == S.OPERATION_ENABLED
+
+
+# the commands by their (SWITCH_ON, ENABLE) bits (HostProbe: switch_on follows enable)
+SHUTDOWN: dict[str, bool] = {}
+SWITCH_ON = {"switch_on": True}
+ENABLE = {"enable": True}
 
 
 def test_state_machine_follows_the_dbc(session: LockstepSession) -> None:
     steps: list[tuple[dict[str, bool], DriveState]] = [
-        ({"enable": True}, S.SWITCH_ON_DISABLED),  # never enable without a disabled command
-        ({}, S.READY_TO_SWITCH_ON),
+        (ENABLE, S.SWITCH_ON_DISABLED),  # never enable without the whole sequence
+        (SWITCH_ON, S.SWITCH_ON_DISABLED),
+        (SHUTDOWN, S.READY_TO_SWITCH_ON),
+        (ENABLE, S.READY_TO_SWITCH_ON),  # enable operation is not a step from READY
         ({"quick_stop": True}, S.SWITCH_ON_DISABLED),  # CiA 402 transition 7
-        ({}, S.READY_TO_SWITCH_ON),
-        ({"enable": True}, S.OPERATION_ENABLED),  # through SWITCHED_ON in one command
+        (SHUTDOWN, S.READY_TO_SWITCH_ON),
+        (SWITCH_ON, S.SWITCHED_ON),  # reported now
+        (SWITCH_ON, S.SWITCHED_ON),  # a re-sent step changes nothing
+        ({"quick_stop": True, "switch_on": True}, S.SWITCH_ON_DISABLED),  # transition 10
+        (SHUTDOWN, S.READY_TO_SWITCH_ON),
+        (SWITCH_ON, S.SWITCHED_ON),
+        (SHUTDOWN, S.SWITCH_ON_DISABLED),  # a disable from SWITCHED_ON
+        (SHUTDOWN, S.READY_TO_SWITCH_ON),
+        (SWITCH_ON, S.SWITCHED_ON),
+        (ENABLE, S.OPERATION_ENABLED),
         ({"enable": True, "quick_stop": True}, S.QUICK_STOP_ACTIVE),  # quick stop wins
-        ({"enable": True, "quick_stop": True}, S.QUICK_STOP_ACTIVE),
-        ({"enable": True}, S.SWITCH_ON_DISABLED),  # QUICK_STOP=0 ends the quick stop
-        ({"enable": True}, S.SWITCH_ON_DISABLED),
-        ({}, S.READY_TO_SWITCH_ON),
-        ({"enable": True}, S.OPERATION_ENABLED),
-        ({}, S.READY_TO_SWITCH_ON),  # ENABLE=0 from an enabled state
-        ({"fault_reset": True}, S.READY_TO_SWITCH_ON),  # a reset outside FAULT does nothing
+        # the cart is at rest: the drive ends its quick stop at the next period by itself
+        ({"enable": True, "quick_stop": True}, S.SWITCH_ON_DISABLED),
+        (ENABLE, S.SWITCH_ON_DISABLED),
+        (SHUTDOWN, S.READY_TO_SWITCH_ON),
+        (SWITCH_ON, S.SWITCHED_ON),
+        (ENABLE, S.OPERATION_ENABLED),
+        (SHUTDOWN, S.SWITCH_ON_DISABLED),  # a disable ends switch-on disabled, not ready
+        (SHUTDOWN, S.READY_TO_SWITCH_ON),
+        (SWITCH_ON, S.SWITCHED_ON),
+        (ENABLE, S.OPERATION_ENABLED),
+        ({"switch_on": True, "enable": False}, S.SWITCH_ON_DISABLED),  # ENABLE=0 too
+        ({"fault_reset": True, "enable": True}, S.SWITCH_ON_DISABLED),  # no reset outside FAULT
     ]
     session.cycle(command=False)
     assert _state(session) == S.SWITCH_ON_DISABLED
@@ -65,14 +85,18 @@ def test_current_reaches_the_plant_only_in_operation_enabled(session: LockstepSe
     actuator = session.rig.plant.actuator
     session.cycle(500)  # disabled: the current is ignored
     session.cycle(500)
+    session.cycle(500, switch_on=True)  # switched on: still ignored
     assert session.rig.drive.demand == 0.0 and actuator.command == 0.0
     session.cycle(500, enable=True)  # enabled with 0.5 A; it acts from t_k + delay
     session.cycle(500, enable=True)
     assert session.rig.drive.demand == 0.5 and actuator.command == 0.5
     assert 0.0 < session.rig.truth().current <= 0.5
+    session.cycle(500, enable=True, quick_stop=True)  # dropped at once, then braking
+    assert session.rig.drive.demand == 0.0
     session.cycle(500, enable=True, quick_stop=True)
-    session.cycle(command=False)
-    assert _state(session) == S.QUICK_STOP_ACTIVE and actuator.command == 0.0
+    assert _state(session) == S.QUICK_STOP_ACTIVE
+    # the drive's own braking current against the motion, not the 0.5 A asked for
+    assert session.rig.truth().v > 0 and actuator.command < 0.0
 
 
 def test_commands_beyond_the_peak_are_saturated_within_the_margin(
@@ -326,8 +350,10 @@ def test_drive_status_runs_at_100_hz_plus_one_per_change(session: LockstepSessio
     assert stream.good == 10  # cycles 0, 10, ..., 90
     session.cycle()  # -> READY_TO_SWITCH_ON: one more at once
     assert stream.good == 12  # plus the periodic one at cycle 100
-    session.cycle(enable=True)
+    session.cycle(switch_on=True)  # -> SWITCHED_ON
     assert stream.good == 13
+    session.cycle(enable=True)  # -> OPERATION_ENABLED
+    assert stream.good == 14
     assert stream.rejected == 0 and stream.lost_frames == 0
 
 
@@ -341,14 +367,14 @@ def test_two_changes_in_one_period_send_one_status_now_and_one_next_period(
     session.probe.sync()
     session.rig.service()
     session.probe.command()  # -> READY_TO_SWITCH_ON
-    session.probe.command(enable=True)  # -> OPERATION_ENABLED, same period
+    session.probe.command(switch_on=True)  # -> SWITCHED_ON, same period
     session.rig.service()
     session.probe.drain()
     assert stream.good == before + 1
     assert session.probe.status is not None and session.probe.status.state == S.READY_TO_SWITCH_ON
-    session.cycle(enable=True)
+    session.cycle(switch_on=True)
     assert stream.good == before + 2
-    assert session.probe.status.state == S.OPERATION_ENABLED
+    assert session.probe.status.state == S.SWITCHED_ON
 
 
 def test_drive_status_reports_the_measured_current(session: LockstepSession) -> None:

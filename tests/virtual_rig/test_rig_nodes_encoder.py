@@ -36,8 +36,9 @@ def test_rig_profile_counts_to_si_equal_truth_within_one_count() -> None:
         truth = session.rig.record_truth()
         checked = 0
         for k in range(600):
-            enable = k >= 2
-            frame = session.cycle(round(300 * math.sin(0.02 * k)) if enable else 0, enable=enable)
+            enable = k >= 3  # shutdown, switch on at cycle 2, enable operation from 3
+            frame = session.cycle(round(300 * math.sin(0.02 * k)) if enable else 0,
+                                  enable=enable, switch_on=k >= 2)
             assert frame is not None, f"no ENCODER answered SYNC {k}"
             state = truth.states[-1]
             assert truth.cycles[-1] == k

@@ -70,7 +70,8 @@ def test_a_dead_host_trips_the_watchdog_without_any_frame(
     pair: tuple[VirtualRig, HostProbe],
 ) -> None:
     rig, probe = pair
-    probe.command()
+    probe.command()  # shutdown, switch on, enable operation
+    probe.command(switch_on=True)
     probe.command(200, enable=True)
     assert _until(lambda: probe.status is not None
                   and probe.status.state == DriveState.OPERATION_ENABLED, probe)  # fmt: skip
@@ -86,7 +87,8 @@ def test_the_button_pressed_from_another_thread_stops_the_drive(
     pair: tuple[VirtualRig, HostProbe],
 ) -> None:
     rig, probe = pair
-    probe.command()
+    probe.command()  # shutdown, switch on, enable operation
+    probe.command(switch_on=True)
     probe.command(100, enable=True)
     assert _until(lambda: rig.drive.state == DriveState.OPERATION_ENABLED, probe)
     rig.button.press(reason=EstopReason.OPERATOR)
@@ -111,7 +113,8 @@ def test_the_thread_owns_the_rig_while_it_runs(pair: tuple[VirtualRig, HostProbe
 
 def test_commands_act_on_arrival_in_real_time(pair: tuple[VirtualRig, HostProbe]) -> None:
     rig, probe = pair
-    probe.command()
+    probe.command()  # shutdown, switch on, enable operation
+    probe.command(switch_on=True)
     probe.command(1000, enable=True)
     assert _until(lambda: rig.plant.actuator.command == 1.0, probe)
     assert _until(lambda: rig.truth().current > 0.5, probe)

@@ -88,11 +88,11 @@ def host() -> Iterator[HostProbe]:
 
 
 def _cycle(probe: HostProbe, current_mA: int = 0, *, enable: bool = False,
-           command: bool = True) -> None:  # fmt: skip
+           command: bool = True, switch_on: bool | None = None) -> None:  # fmt: skip
     probe.sync()
     assert probe.wait_encoder(WAIT) is not None, f"no answer to SYNC {probe.cycle}"
     if command:
-        probe.command(current_mA, enable=enable)
+        probe.command(current_mA, enable=enable, switch_on=switch_on)
 
 
 def _drain(probe: HostProbe, seconds: float = 0.2) -> None:
@@ -114,8 +114,9 @@ def test_lockstep_rig_process_answers_every_sync_with_calibrated_counts(
     samples = []
     try:
         for k in range(300):
-            enable = k >= 2
-            _cycle(host, round(400 * math.sin(0.03 * k)) if enable else 0, enable=enable)
+            enable = k >= 3  # shutdown, switch on at cycle 2, enable operation from 3
+            _cycle(host, round(400 * math.sin(0.03 * k)) if enable else 0, enable=enable,
+                   switch_on=k >= 2)
             enc = host.encoder_for(host.cycle)
             assert enc is not None
             samples.append((enc.angle_counts, enc.cart_counts))
@@ -143,6 +144,7 @@ def test_the_watchdog_trips_over_vcan0(host: HostProbe) -> None:
     rig = RigProcess("--profile", "rig", "--clock", "lockstep")
     try:
         _cycle(host)
+        _cycle(host, switch_on=True)
         for _ in range(10):
             _cycle(host, 100, enable=True)
         last_valid = host.cycle
@@ -209,7 +211,8 @@ def test_candump_captures_the_rig_and_cantools_decodes_it(
         rig = RigProcess("--profile", "rig", "--clock", "lockstep", "--theta0", "0.2")
         try:
             _cycle(host)
-            for _ in range(39):
+            _cycle(host, switch_on=True)
+            for _ in range(38):
                 _cycle(host, 300, enable=True)
             _drain(host)
         finally:

@@ -34,25 +34,26 @@ def _noisy(name: str, angle: float, position: float) -> RigProfile:
         base.sensors, angle_noise_std_counts=angle, position_noise_std_counts=position))
 
 
-def _rig_commands(k: int) -> tuple[int, bool, bool]:
-    """(mA, enable, fault_reset): a slow swing, a push into the +x stop from 1.2 s
-    (END_STOP trip), resets while disabled, then the swing again."""
+def _rig_commands(k: int) -> tuple[int, bool, bool, bool]:
+    """(mA, enable, fault_reset, switch_on): a slow swing, a push into the +x stop from
+    1.2 s (END_STOP trip), resets while disabled, then the swing again (switched on at
+    1600, enabled from 1601; the first time at 2 and 3)."""
     if 1200 <= k < 1500:
-        return 2000, True, False
+        return 2000, True, False, True
     if 1500 <= k < 1600:
-        return 0, False, k in (1510, 1590)
-    return round(300 * math.cos(0.01 * k)), k >= 2, False
+        return 0, False, k in (1510, 1590), False
+    return round(300 * math.cos(0.01 * k)), k >= 3 and k != 1600, False, k >= 2
 
 
-def _paper_commands(k: int) -> tuple[int, bool, bool]:
-    return (round(3000 * math.sin(0.003 * k)) if k > 100 else 0), k >= 2, False
+def _paper_commands(k: int) -> tuple[int, bool, bool, bool]:
+    return (round(3000 * math.sin(0.003 * k)) if k > 100 else 0), k >= 3, False, k >= 2
 
 
-def _campaign_commands(k: int) -> tuple[int, bool, bool]:
-    return round(50 * math.cos(0.01 * k)), k >= 2, k % 250 == 0
+def _campaign_commands(k: int) -> tuple[int, bool, bool, bool]:
+    return round(50 * math.cos(0.01 * k)), k >= 3, k % 250 == 0, k >= 2
 
 
-Commands = Callable[[int], tuple[int, bool, bool]]
+Commands = Callable[[int], tuple[int, bool, bool, bool]]
 
 CASES: dict[str, tuple[Callable[[], LockstepSession], Commands]] = {
     # the paper's plant as `hil sim` runs it: scenario 1, held until driven, noisy sensors
@@ -69,9 +70,9 @@ CASES: dict[str, tuple[Callable[[], LockstepSession], Commands]] = {
 }
 
 DIGESTS = {
-    "paper": "4f8e3c8338a820956ff09048e9875967a08dfb8a1056d5955b7a2776441d8986",
-    "rig": "5a5a95d2b2eeabcd4d3712f149f2386ac21c072e1bfbd22241507621d23df25c",
-    "rig_campaign": "b3709e942fb6b5c5feaf5485221dcda5ac0f55094f63beb0bec095773df16db5",
+    "paper": "e255e0acb341cf251fc94618139ceff29630e2d6e6eef2bb72eba8689dc8c785",
+    "rig": "2eec6db60673983942249120d716e2a00325c69b0afd65bd48e75e978e3689bf",
+    "rig_campaign": "6feb10f1a445d3036d1c5cdca1502248eba4788959ad328a4074bad144851b3a",
 }
 
 
@@ -87,8 +88,8 @@ def _digest(case: str) -> str:
 
         s.rig.subscribe(truth)
         for k in range(CYCLES):
-            current, enable, reset = commands(k)
-            s.cycle(current, enable=enable, fault_reset=reset)
+            current, enable, reset, switch_on = commands(k)
+            s.cycle(current, enable=enable, fault_reset=reset, switch_on=switch_on)
         for cycle, msg in s.probe.received:
             sha.update(f"F {cycle} {msg.arbitration_id:03x} {bytes(msg.data).hex()}\n".encode())
     return sha.hexdigest()

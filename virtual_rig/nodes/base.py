@@ -75,6 +75,12 @@ class PlantPort(Protocol):
         """True if the cart is at (or hit during the last advance) an end stop."""
         ...
 
+    def motor_position(self) -> float:
+        """The drive's own motor encoder: the cart position now, m, quantised to whole
+        counts of that encoder (``[nodes] motor_counts_per_m``), as a real drive reads
+        its motor; the drive estimates the speed from it (never the plant's true one)."""
+        ...
+
 
 class Node:
     """One participant of the rig on the bus.

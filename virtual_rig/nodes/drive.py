@@ -1,28 +1,52 @@
-"""The drive node: CiA 402 subset state machine, command watchdog, faults, DRIVE_STATUS.
+"""The drive node: CiA 402 subset state machine, quick stop (SS1), command watchdog,
+second-sender detection, faults, DRIVE_STATUS.
 
 State machine, exactly as ``pendulum_rig.dbc`` (CURRENT_CMD comment) says; every
-transition is taken on a *valid* CURRENT_CMD (CRC, DLC and alive counter good):
+transition is taken on a *valid* CURRENT_CMD (CRC, DLC and alive counter good), at most
+one per command (SO: SWITCH_ON, EN: ENABLE, QS: QUICK_STOP):
 
 ====================  ===========================================  ====================
-state                 command                                      next state
+state                 command (SO, EN, QS)                         next state
 ====================  ===========================================  ====================
-SWITCH_ON_DISABLED    ENABLE=0, QUICK_STOP=0                       READY_TO_SWITCH_ON
-SWITCH_ON_DISABLED    ENABLE=1 (ignored: never enable unseen)      SWITCH_ON_DISABLED
-READY_TO_SWITCH_ON    QUICK_STOP=1 (CiA 402 transition 7)          SWITCH_ON_DISABLED
-READY_TO_SWITCH_ON    ENABLE=1                                     OPERATION_ENABLED
-OPERATION_ENABLED     QUICK_STOP=1 (precedence over ENABLE)        QUICK_STOP_ACTIVE
-OPERATION_ENABLED     ENABLE=0                                     READY_TO_SWITCH_ON
-QUICK_STOP_ACTIVE     QUICK_STOP=0                                 SWITCH_ON_DISABLED
+SWITCH_ON_DISABLED    shutdown (0, 0, 0)                           READY_TO_SWITCH_ON
+SWITCH_ON_DISABLED    anything else (ENABLE=1 too: ignored)        SWITCH_ON_DISABLED
+READY_TO_SWITCH_ON    QS=1 (CiA 402 transition 7)                  SWITCH_ON_DISABLED
+READY_TO_SWITCH_ON    switch on (1, 0, 0)                          SWITCHED_ON
+READY_TO_SWITCH_ON    anything else (ENABLE=1 too: ignored)        READY_TO_SWITCH_ON
+SWITCHED_ON           QS=1 (transition 10), or SO=0 (a disable)    SWITCH_ON_DISABLED
+SWITCHED_ON           enable operation (1, 1, 0)                   OPERATION_ENABLED
+SWITCHED_ON           switch on again (1, 0, 0: a re-sent step)    SWITCHED_ON
+OPERATION_ENABLED     QS=1 (precedence over everything)            QUICK_STOP_ACTIVE
+OPERATION_ENABLED     SO=0 or EN=0 (a disable)                     SWITCH_ON_DISABLED
+OPERATION_ENABLED     (1, 1, 0): follow CURRENT                    OPERATION_ENABLED
+QUICK_STOP_ACTIVE     QS=1: keep braking, CURRENT ignored          QUICK_STOP_ACTIVE
+QUICK_STOP_ACTIVE     QS=0: braking cut short, zero current        SWITCH_ON_DISABLED
+QUICK_STOP_ACTIVE     (by itself: at rest, or quick_stop_timeout)  SWITCH_ON_DISABLED
 FAULT                 FAULT_RESET rising edge, no cause remains    SWITCH_ON_DISABLED
 ====================  ===========================================  ====================
 
-READY_TO_SWITCH_ON → OPERATION_ENABLED passes SWITCHED_ON within the one command, so
-SWITCHED_ON is never reported. One command makes at most one transition (a reset does
-not also ready the drive). The plant gets the commanded current only in
-OPERATION_ENABLED (and the actuator saturates it at its own limit); in every other state
-the drive demands zero.
+So enabling always takes the whole shutdown → switch on → enable operation sequence,
+each step acted on only from the state before it: a stream of ENABLE=1 frames (a
+replayed segment of a run, say) never enables a SWITCH_ON_DISABLED or READY_TO_SWITCH_ON
+drive, and every disable ends in SWITCH_ON_DISABLED, so enabling again needs the whole
+sequence again. The plant gets the commanded current only in OPERATION_ENABLED (and the
+actuator saturates it at its own limit); in QUICK_STOP_ACTIVE the drive makes its own
+braking current; in every other state it demands zero.
 
-Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero current):
+**Quick stop (SS1; CiA 402 quick-stop option code 2, "slow down on the quick-stop ramp,
+then switch on disabled").** On QUICK_STOP=1 in OPERATION_ENABLED the commanded current
+is dropped at once (0 A), and from the next period on the drive brakes the cart from its
+*own* measurements: its motor encoder (:meth:`PlantPort.motor_position`, the cart
+position quantised to ``motor_counts_per_m``) read at every period boundary, and the
+speed differenced from it over the last period. The braking current asks for
+``-quick_stop_gain · v`` within ``±quick_stop_current`` (≤ the actuator's peak), and
+moves towards it by at most ``quick_stop_ramp`` (A/s) per period. When the speed is at
+or below ``quick_stop_rest_speed``, or after ``quick_stop_timeout``, the current goes to
+0 and the drive to SWITCH_ON_DISABLED by itself. Faults while braking (watchdog, end
+stop, e-stop, second sender, ...) are STO as ever: current off at once, FAULT.
+
+Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero current,
+STO):
 
 * WATCHDOG: armed by the first valid CURRENT_CMD; while the drive can make force
   (OPERATION_ENABLED or QUICK_STOP_ACTIVE) it trips when ``watchdog_periods`` control
@@ -37,7 +61,13 @@ Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero 
   current beyond the same level (checked at every period boundary / poll; the current
   loop clamps at i_peak, so in practice only fault injection makes this happen). Commands
   up to the trip level are saturated at i_peak by the actuator.
-* E2E: ``e2e_error_limit`` CURRENT_CMD frames rejected within ``e2e_window`` s.
+* E2E ("CURRENT_CMD integrity"): ``e2e_error_limit`` CURRENT_CMD frames rejected within
+  ``e2e_window`` s; or a **second sender**: a CURRENT_CMD or ESTOP_HOST that repeats the
+  last accepted alive counter with a different payload (one transmitter never does that;
+  two nodes on one identifier do, e.g. a foreign node that sends the counter after the
+  host's, whose frame the host's own next one then collides with). The same counter with
+  the same bytes is a duplicate: rejected and counted, no fault. A second sender's
+  cause stays present for ``e2e_window`` after the last collision.
 * END_STOP: the cart hit an end stop while OPERATION_ENABLED or QUICK_STOP_ACTIVE
   (a cart resting on a stop while disabled, e.g. after homing, is not a fault).
 * INTERNAL, UNDERVOLTAGE, OVERTEMPERATURE (and any other bit): only when forced by
@@ -47,7 +77,7 @@ Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero 
 A FAULT_RESET rising edge clears the latched bits whose cause is gone; the drive leaves
 FAULT only when none remains. On a WATCHDOG, OVERCURRENT, E2E, END_STOP or forced trip
 the drive sends one ESTOP_DRIVE (REASON: WATCHDOG, CURRENT_LIMIT, E2E_ERRORS or
-DRIVE_FAULT), as the DBC allows, so a supervisor hears about it at once.
+SECOND_SENDER, DRIVE_FAULT), as the DBC allows, so a supervisor hears about it at once.
 
 DRIVE_STATUS goes out every ``status_period`` (rig time multiples of it) and, on a state
 or fault change, once more - at most once per control period (a second change within
@@ -67,6 +97,7 @@ from drivers.frames import FrameReceiver, FrameTransmitter
 from drivers.protocol import (
     CURRENT_CMD_ID,
     ESTOP_DRIVE_ID,
+    ESTOP_HOST_ID,
     DriveFault,
     DriveState,
     EstopReason,
@@ -78,6 +109,7 @@ from virtual_rig.profiles.schema import NodeParams
 # through the enum's metaclass, ~0.25 µs each, and the command path compares several.
 _DISABLED = DriveState.SWITCH_ON_DISABLED
 _READY = DriveState.READY_TO_SWITCH_ON
+_SWITCHED_ON = DriveState.SWITCHED_ON
 _ENABLED = DriveState.OPERATION_ENABLED
 _FAULT = DriveState.FAULT
 _QUICK_STOP = DriveState.QUICK_STOP_ACTIVE
@@ -93,6 +125,7 @@ _ESTOP_REASON = {
     _OVERCURRENT: int(EstopReason.CURRENT_LIMIT),
     _E2E: int(EstopReason.E2E_ERRORS),
 }
+_SECOND_SENDER = int(EstopReason.SECOND_SENDER)
 
 
 class DriveNode(Node):
@@ -110,6 +143,10 @@ class DriveNode(Node):
         trip_level: overcurrent trip level, A.
         watchdog_timeout: s.
         commands: valid CURRENT_CMD frames received.
+        speed: the drive's own cart speed estimate, m/s (from its motor encoder).
+        quick_stops: how each quick stop ended, in order: ``"rest"`` (speed at or
+            below the rest speed), ``"timeout"``, ``"cut"`` (QUICK_STOP=0) or
+            ``"fault"``.
     """
 
     name = "drive"
@@ -129,12 +166,18 @@ class DriveNode(Node):
         self._plant = plant
         self._measured = plant.measured_current
         self._in_contact = plant.in_contact
+        self._motor_position = plant.motor_position
         self._period = period
         self.trip_level = i_peak + params.overcurrent_margin
         self.watchdog_timeout = params.watchdog_periods * period
         self.estop_on_fault = estop_on_fault
-        self._rx = FrameReceiver(list(self.listens))
+        # one alive counter with two payloads on these is a second sender (drivers.e2e)
+        self._rx = FrameReceiver(list(self.listens), second_sender=("CURRENT_CMD", "ESTOP_HOST"))
         self.health = self._rx.health
+        self._cmd_health = self.health.stream("CURRENT_CMD")
+        self._estop_host_health = self.health.stream("ESTOP_HOST")
+        self._collisions = 0  # second-sender collisions already acted on
+        self._last_collision = -math.inf
         self._tx = FrameTransmitter()
         self.state = _DISABLED
         self._faults = 0  # latched DriveFault bits
@@ -149,6 +192,14 @@ class DriveNode(Node):
         self._event_sent = -math.inf  # rig time of the last change-triggered status
         self._event_pending = False
         self.commands = 0
+        # the motor encoder, read at every poll: the last position (m), its time, speed
+        self._pos = 0.0
+        self._pos_t = -math.inf
+        self.speed = 0.0
+        self._speed_ok = False  # two readings taken: the speed means something
+        self._brake_start = -math.inf  # the quick stop began (rig time)
+        self._brake_t = -math.inf  # the last braking step
+        self.quick_stops: list[str] = []
 
     # -- public controls (fault injection, tests) -----------------------------------------
 
@@ -174,7 +225,8 @@ class DriveNode(Node):
 
     @property
     def demand(self) -> float:
-        """The current the drive demands from its power stage, A (0 unless enabled)."""
+        """The current the drive demands from its power stage, A (0 unless enabled or
+        braking)."""
         return self._demand
 
     # -- frames ----------------------------------------------------------------------------
@@ -184,12 +236,20 @@ class DriveNode(Node):
         frame = self._rx.receive(msg)
         if frame is None:
             if msg.arbitration_id == CURRENT_CMD_ID:
+                if self._heard_collisions() != self._collisions:
+                    self._second_sender(t)
                 self._rejected(t)
             return
         if isinstance(frame, CurrentCmdFrame):
             self._command(frame, t)
         elif isinstance(frame, EstopFrame):
             self._estop(t)
+            if msg.arbitration_id == ESTOP_HOST_ID \
+                    and self._heard_collisions() != self._collisions:
+                self._second_sender(t)  # a stop is acted on, and the collision too
+
+    def _heard_collisions(self) -> int:
+        return self._cmd_health.second_sender + self._estop_host_health.second_sender
 
     def _command(self, cmd: CurrentCmdFrame, t: float) -> None:
         self.commands += 1
@@ -202,23 +262,31 @@ class DriveNode(Node):
             if rising:
                 self._reset(t)
             return
-        enable, quick = cmd.enable, cmd.quick_stop
+        enable, quick, switch_on = cmd.enable, cmd.quick_stop, cmd.switch_on
         new = state
         if state == _ENABLED:  # the running drive's case first
             if quick:
                 new = _QUICK_STOP
-            elif not enable:
-                new = _READY
+            elif not (enable and switch_on):
+                new = _DISABLED
+        elif state == _QUICK_STOP:
+            if quick:  # braking goes on; its current is the drive's own (poll)
+                return
+            new = _DISABLED
+            self.quick_stops.append("cut")
         elif state == _DISABLED:
-            if not enable and not quick:
+            if not (enable or quick or switch_on):
                 new = _READY
         elif state == _READY:
             if quick:
                 new = _DISABLED
+            elif switch_on and not enable:
+                new = _SWITCHED_ON
+        elif state == _SWITCHED_ON:
+            if quick or not switch_on:
+                new = _DISABLED
             elif enable:
                 new = _ENABLED
-        elif state == _QUICK_STOP and not quick:
-            new = _DISABLED
         if new == _ENABLED:
             current = cmd.current_mA * 0.001
             if abs(current) > self.trip_level:
@@ -226,7 +294,11 @@ class DriveNode(Node):
                 return
             self._set_demand(current, from_frame=True)
         else:
+            # a quick stop drops the commanded current at once; braking starts at the
+            # next period boundary, from the drive's own speed
             self._set_demand(0.0, from_frame=True)
+            if new == _QUICK_STOP:
+                self._brake_start = self._brake_t = t
         if new != state:
             self.state = new
             self._changed(t)
@@ -235,6 +307,13 @@ class DriveNode(Node):
         self._last_estop = t
         if not self._faults & _ESTOP or self.state != _FAULT:
             self._trip(_ESTOP, t, from_frame=True)
+
+    def _second_sender(self, t: float) -> None:
+        """A frame repeated the last accepted counter with other bytes: two senders."""
+        self._collisions = self._heard_collisions()
+        self._last_collision = t
+        if not self._faults & _E2E:
+            self._trip(_E2E, t, from_frame=True, reason=_SECOND_SENDER)
 
     def _rejected(self, t: float) -> None:
         limit = self.params.e2e_error_limit
@@ -250,16 +329,20 @@ class DriveNode(Node):
 
     # -- faults ----------------------------------------------------------------------------
 
-    def _trip(self, fault: int, t: float, *, from_frame: bool = False) -> None:
+    def _trip(self, fault: int, t: float, *, from_frame: bool = False,
+              reason: int | None = None) -> None:
         new_bit = not self._faults & fault
         self._faults |= fault
         self._set_demand(0.0, from_frame=from_frame)
+        if self.state == _QUICK_STOP:
+            self.quick_stops.append("fault")
         changed = new_bit or self.state != _FAULT
         self.state = _FAULT
         if changed:
             self._changed(t)
             if new_bit and self.estop_on_fault and fault != _ESTOP:
-                reason = _ESTOP_REASON.get(fault, int(EstopReason.DRIVE_FAULT))
+                if reason is None:
+                    reason = _ESTOP_REASON.get(fault, int(EstopReason.DRIVE_FAULT))
                 msg, _ = self._tx.estop(ESTOP_DRIVE_ID, reason)
                 self.link.send(msg)
 
@@ -274,11 +357,14 @@ class DriveNode(Node):
         if abs(self._plant.measured_current()) > self.trip_level:
             present |= _OVERCURRENT
         limit = self.params.e2e_error_limit
+        window = self.params.e2e_window
         if limit:
-            window_start = t - self.params.e2e_window
+            window_start = t - window
             recent = sum(1 for r in self._rejects if r >= window_start - TIME_EPS)
             if recent >= limit:
                 present |= _E2E
+        if t - self._last_collision < window - TIME_EPS:
+            present |= _E2E  # a second sender was heard within the window
         if self._faults & _END_STOP and self._plant.in_contact():
             present |= _END_STOP
         return DriveFault(present)
@@ -297,10 +383,48 @@ class DriveNode(Node):
             self._demand = current
             self._plant.apply_current(current, from_frame=from_frame)
 
+    # -- the quick stop --------------------------------------------------------------------
+
+    def _read_motor(self, t: float) -> None:
+        """Read the motor encoder; the speed over the time since the last reading."""
+        dt = t - self._pos_t
+        if dt > TIME_EPS:
+            pos = self._motor_position()
+            if dt < math.inf:
+                self.speed = (pos - self._pos) / dt
+                self._speed_ok = True
+            self._pos, self._pos_t = pos, t
+
+    def _brake(self, t: float) -> None:
+        """One braking step of the quick stop, from the drive's own speed estimate."""
+        p = self.params
+        v = self.speed
+        if self._speed_ok and abs(v) <= p.quick_stop_rest_speed:
+            self._quick_stop_done(t, "rest")
+            return
+        if t - self._brake_start >= p.quick_stop_timeout - TIME_EPS:
+            self._quick_stop_done(t, "timeout")
+            return
+        limit = p.quick_stop_current
+        target = -p.quick_stop_gain * v if self._speed_ok else 0.0
+        target = min(max(target, -limit), limit)
+        step = p.quick_stop_ramp * (t - self._brake_t)
+        demand = self._demand
+        self._brake_t = t
+        self._set_demand(demand + min(max(target - demand, -step), step), from_frame=False)
+
+    def _quick_stop_done(self, t: float, how: str) -> None:
+        self.quick_stops.append(how)
+        self._set_demand(0.0, from_frame=False)
+        self.state = _DISABLED
+        self._changed(t)
+
     # -- time ------------------------------------------------------------------------------
 
     def poll(self, t: float) -> None:
-        """Watchdog, measured overcurrent, end stop, and the DRIVE_STATUS schedule."""
+        """Motor encoder and braking, watchdog, measured overcurrent, end stop, and the
+        DRIVE_STATUS schedule."""
+        self._read_motor(t)
         if (
             self._armed
             and self.state in _POWERED
@@ -312,6 +436,8 @@ class DriveNode(Node):
             self._trip(_OVERCURRENT, t)
         if self.state in _POWERED and self._in_contact():
             self._trip(_END_STOP, t)
+        if self.state == _QUICK_STOP and t > self._brake_t + TIME_EPS:
+            self._brake(t)
         status_period = self.params.status_period
         if t >= self._status_k * status_period - TIME_EPS:
             self._send_status()
@@ -323,10 +449,13 @@ class DriveNode(Node):
             self._send_status()
 
     def next_due(self) -> float:
-        """The next periodic status, pending event status or watchdog expiry."""
+        """The next periodic status, pending event status, braking step or watchdog
+        expiry."""
         due = self._status_k * self.params.status_period
         if self._event_pending:
             due = min(due, self._event_sent + self._period)
+        if self.state == _QUICK_STOP:
+            due = min(due, self._brake_t + self._period)
         if self._armed and self.state in _POWERED and not self._faults & _WATCHDOG:
             due = min(due, self._last_valid + self.watchdog_timeout)
         return due

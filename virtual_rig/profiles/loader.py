@@ -100,6 +100,11 @@ def _parse(raw: bytes, source: str) -> RigProfile:
     return profile_from_mapping(data, source)
 
 
+def _within(lo: float, hi: float) -> Callable[[float], bool]:
+    """The check ``lo <= v <= hi``."""
+    return lambda v: lo <= v <= hi
+
+
 class _Validator:
     """Pulls typed, range-checked fields out of a TOML document, one section at a time."""
 
@@ -191,16 +196,23 @@ class _Validator:
                 )
         head = self._section(data, "profile")
         self._no_extra(head, "profile", ("name", "description"))
+        name = self._str(head, "profile", "name")
+        description = self._str(head, "profile", "description")
+        mechanics = self.mechanics(self._section(data, "mechanics"))
+        friction = self.friction(self._section(data, "friction"))
+        actuator = self.actuator(self._section(data, "actuator"))
+        track = self.track(self._section(data, "track"))
+        sensors = self.sensors(self._section(data, "sensors"))
+        integrator = self.integrator(self._section(data, "integrator"))
+        nodes = self.nodes(self._section(data, "nodes") if "nodes" in data else {})
+        if nodes.quick_stop_current > actuator.i_peak:
+            raise self._fail("nodes", "quick_stop_current", nodes.quick_stop_current,
+                             f"must not exceed [actuator] i_peak = {actuator.i_peak} (A): the"
+                             " drive cannot brake with more than its peak current")
         return RigProfile(
-            name=self._str(head, "profile", "name"),
-            description=self._str(head, "profile", "description"),
-            mechanics=self.mechanics(self._section(data, "mechanics")),
-            friction=self.friction(self._section(data, "friction")),
-            actuator=self.actuator(self._section(data, "actuator")),
-            track=self.track(self._section(data, "track")),
-            sensors=self.sensors(self._section(data, "sensors")),
-            integrator=self.integrator(self._section(data, "integrator")),
-            nodes=self.nodes(self._section(data, "nodes") if "nodes" in data else {}),
+            name=name, description=description, mechanics=mechanics, friction=friction,
+            actuator=actuator, track=track, sensors=sensors, integrator=integrator,
+            nodes=nodes,
             source=self.source,
         )
 
@@ -392,6 +404,18 @@ class _Validator:
                 )
         if "overcurrent_margin" in sec:
             values["overcurrent_margin"] = self._nonneg(sec, n, "overcurrent_margin", "A")
+        ranges = {  # the quick stop (SS1) and the drive's motor encoder
+            "motor_counts_per_m": (1e2, 1e9, "counts/m"),
+            "quick_stop_current": (1e-3, 1e3, "A"),
+            "quick_stop_ramp": (1.0, 1e6, "A/s"),
+            "quick_stop_gain": (1e-3, 1e4, "A per m/s"),
+            "quick_stop_rest_speed": (1e-4, 1.0, "m/s"),
+            "quick_stop_timeout": (1e-3, 10.0, "s"),
+        }
+        for key, (lo, hi, unit) in ranges.items():
+            if key in sec:
+                values[key] = self._float(sec, n, key, _within(lo, hi),
+                                          f"must be between {lo:g} and {hi:g} ({unit})")
         hold = values.get("estop_hold", defaults.estop_hold)
         repeat = values.get("button_repeat", defaults.button_repeat)
         if not hold > repeat:

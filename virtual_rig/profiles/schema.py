@@ -233,6 +233,20 @@ class NodeParams:
         e2e_window: s, see ``e2e_error_limit``.
         button_repeat: s. The e-stop button node repeats ESTOP_BUTTON at this period
             while pressed.
+        motor_counts_per_m: the drive's own motor encoder, counts per metre of cart
+            travel: the drive brakes (quick stop, SS1) from this quantised position and
+            the speed it differences from it, never from the host's sensors.
+        quick_stop_current: A, the largest braking current of a quick stop (at most the
+            actuator's i_peak).
+        quick_stop_ramp: A/s, the largest slope of the braking current (it starts from
+            0 A when the quick stop begins).
+        quick_stop_gain: A per m/s: the braking current asks for ``-gain · v`` (v the
+            drive's own speed estimate), within ``±quick_stop_current``, so that it
+            fades out as the cart comes to rest instead of reversing it.
+        quick_stop_rest_speed: m/s: at or below this speed the cart is at rest, the
+            current goes to 0 and the drive to SWITCH_ON_DISABLED.
+        quick_stop_timeout: s: a quick stop that has not reached rest by then ends
+            anyway (zero current, SWITCH_ON_DISABLED).
     """
 
     command_delay: float = 0.0
@@ -243,6 +257,12 @@ class NodeParams:
     e2e_error_limit: int = 10
     e2e_window: float = 0.1
     button_repeat: float = 0.01
+    motor_counts_per_m: float = 1e6
+    quick_stop_current: float = 1.2
+    quick_stop_ramp: float = 500.0
+    quick_stop_gain: float = 5.0
+    quick_stop_rest_speed: float = 0.01
+    quick_stop_timeout: float = 0.5
 
     def __post_init__(self) -> None:
         _require(
@@ -253,6 +273,9 @@ class NodeParams:
             _require(0.0 < getattr(self, name) < math.inf, f"NodeParams.{name} must be > 0")
         _require(self.overcurrent_margin >= 0.0, "NodeParams.overcurrent_margin must be >= 0")
         _require(self.e2e_error_limit >= 0, "NodeParams.e2e_error_limit must be >= 0")
+        for name in ("motor_counts_per_m", "quick_stop_current", "quick_stop_ramp",
+                     "quick_stop_gain", "quick_stop_rest_speed", "quick_stop_timeout"):
+            _require(0.0 < getattr(self, name) < math.inf, f"NodeParams.{name} must be > 0")
         _require(
             self.estop_hold > self.button_repeat,
             f"NodeParams.estop_hold ({self.estop_hold} s) must be longer than button_repeat"
@@ -283,3 +306,10 @@ class RigProfile:
     integrator: IntegratorParams
     nodes: NodeParams = field(default_factory=NodeParams)
     source: str = field(default="<code>")
+
+    def __post_init__(self) -> None:
+        _require(
+            self.nodes.quick_stop_current <= self.actuator.i_peak,
+            f"NodeParams.quick_stop_current = {self.nodes.quick_stop_current} A must not"
+            f" exceed the actuator's i_peak = {self.actuator.i_peak} A",
+        )
