@@ -316,7 +316,8 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     obs = [observation(t=k * 1e-3, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
                        theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
                        drive_seen=True, drive_enabled=k > 50, drive_fault=False,
-                       estop_frame=None, output_finite=True) for k in range(2000)]
+                       estop_frame=None, output_finite=True, drive_braking=False)
+           for k in range(2000)]
     for o in obs[:200]:
         sup.step(o)
 

@@ -320,6 +320,12 @@ def _type_name(tp: Any) -> str:
 def _coerce(section: str, key: str, value: Any, tp: Any) -> Any:
     """Check a TOML value against a dataclass field type (bool, int, float, str, tuple)."""
     origin = typing.get_origin(tp)
+    if origin is dict:  # a sub-table of names to strings ([supervisor.reactions])
+        _, value_tp = typing.get_args(tp)
+        if not isinstance(value, Mapping):
+            raise ValueError(f"[{section}] {key} = {value!r}: must be a table"
+                             f" ([{section}.{key}])")
+        return {str(k): _coerce(section, f"{key}.{k}", v, value_tp) for k, v in value.items()}
     if origin is tuple:
         (item,) = {a for a in typing.get_args(tp) if a is not Ellipsis}
         if not isinstance(value, list):

@@ -485,7 +485,7 @@ class Bridge:
             link_errors=self._health.rejected,  # all refused frames (unknown ids too)
             overrun=overran, drive_seen=drive.fresh(), drive_enabled=drive.reported_enabled,
             drive_fault=drive.reported_fault, estop_frame=drive.estop_frame,
-            output_finite=c.finite))
+            output_finite=c.finite, drive_braking=drive.reported_braking))
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)
@@ -629,15 +629,19 @@ class Bridge:
         estop: int | None = None
         try:
             if error is not None and sup.state is not State.ESTOP:
-                sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}", t)
+                sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}", t,
+                             sto=True)  # no cycles left to brake in
                 estop = int(Trip.OPERATOR.value)
+            elif sup.braking:  # an SS1 stop still braking: the loop ends now, so STO
+                cut = sup.end_braking(t, "the loop ended")
+                estop = None if cut is None else int(cut)
             elif sup.state not in (State.ESTOP, State.STOPPED):
                 sup.request_stop()
                 sup.step(observation(
                     t=t, encoder_ok=False, encoder_status=0, theta=0.0, x=0.0, theta_dot=0.0,
                     x_dot=0.0, link_errors=0, overrun=False, drive_seen=False,
                     drive_enabled=False, drive_fault=False, estop_frame=None,
-                    output_finite=True))
+                    output_finite=True, drive_braking=False))
         except Exception:  # the drive must still be disabled below
             pass
         sent = False

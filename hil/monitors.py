@@ -69,6 +69,8 @@ class Observation(NamedTuple):
         drive_fault: the drive reports a fault (state FAULT or fault bits).
         estop_frame: an ESTOP frame from another node arrived (its reason) or None.
         output_finite: the controller's output this cycle is finite (True if none ran).
+        drive_braking: the drive reports it is braking the cart to rest on its own
+            (quick stop active, SS1).
     """
 
     t: float
@@ -85,6 +87,7 @@ class Observation(NamedTuple):
     drive_fault: bool
     estop_frame: int | None
     output_finite: bool
+    drive_braking: bool = False
 
 
 _new_tuple = tuple.__new__
@@ -93,14 +96,16 @@ _new_tuple = tuple.__new__
 def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float, x: float,
                 theta_dot: float, x_dot: float, link_errors: int, overrun: bool,
                 drive_seen: bool, drive_enabled: bool, drive_fault: bool,
-                estop_frame: int | None, output_finite: bool) -> Observation:
+                estop_frame: int | None, output_finite: bool,
+                drive_braking: bool) -> Observation:
     """An :class:`Observation` from keywords, for the loop's hot path: calling the class
     itself costs 3-6 times more (a NamedTuple's generated ``__new__``), and a positional
     call would leave the five adjacent bools unnamed. Equal to ``Observation(...)`` of the
     same keywords (tested)."""
     return _new_tuple(Observation, (t, encoder_ok, encoder_status, theta, x, theta_dot,
                                     x_dot, link_errors, overrun, drive_seen, drive_enabled,
-                                    drive_fault, estop_frame, output_finite))
+                                    drive_fault, estop_frame, output_finite,
+                                    drive_braking))
 
 
 class Finding(NamedTuple):

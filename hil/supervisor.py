@@ -19,7 +19,13 @@ executes the :class:`Decision` it returns. It never touches the bus or a clock.
 * RUNNING: the controller has the full current limit.
 * STOPPED: a controlled stop (end of run, operator stop): zero current, drive disabled.
 * ESTOP: zero current, drive disabled, ESTOP_HOST sent every cycle; latched until the
-  operator resets, and a reset goes back to CHECKING, never straight to motion.
+  operator resets, and a reset goes back to CHECKING, never straight to motion. How a
+  trip gets there is its **reaction** (:mod:`hil.reactions`, ``[supervisor.reactions]``):
+  STO sends ESTOP_HOST at once; SS1, for a trip while the drive may be enabled, first
+  has a *braking phase*: the decision asks for a quick stop every cycle (the drive brakes
+  the cart to rest on its own) until the drive reports it is neither enabled nor braking
+  any more, or reports a fault, or its status goes stale, or an ESTOP frame arrives, or
+  ``ss1_timeout`` passed; then ESTOP_HOST as for STO. Both steps are events.
 
 Trips come from a list of **monitors** (:mod:`hil.monitors`): each is called every cycle,
 observation in, a finding or None out; while the drive may be enabled (ARMING, RUNNING)
@@ -48,7 +54,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from enum import Enum
 from typing import NamedTuple
 
@@ -66,6 +72,7 @@ from hil.monitors import (
     Trip,
     observation,
 )
+from hil.reactions import Reaction, check_reactions, reaction_table
 
 __all__ = ["ACTIVE", "Decision", "Event", "Finding", "Monitor", "Observation", "State",
            "Supervisor", "SupervisorConfig", "Trip", "default_monitors", "observation"]
@@ -114,6 +121,11 @@ class SupervisorConfig:
         ramp_start_fraction: the ramp's start, as a fraction of ``current_limit``.
         current_limit: full current limit, A.
         auto_arm: go from CHECKING to WAIT_CAPTURE without an operator request.
+        ss1_timeout: the longest braking phase of an SS1 stop: then ESTOP_HOST (STO) even
+            if the drive still reports it is braking (longer than the drive's own
+            quick-stop timeout, so that the drive normally ends it).
+        reactions: trip name → ``"STO"`` or ``"SS1"``, over the defaults of
+            :mod:`hil.reactions` (``[supervisor.reactions]`` in a profile).
     """
 
     period: float = 1e-3
@@ -139,9 +151,18 @@ class SupervisorConfig:
     ramp_start_fraction: float = 0.2
     current_limit: float = 2.4
     auto_arm: bool = False
+    ss1_timeout: float = 1.0
+    reactions: dict[str, str] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         for f in fields(self):
+            if f.name == "reactions":
+                if not (isinstance(self.reactions, dict)
+                        and all(isinstance(k, str) for k in self.reactions)):
+                    raise ValueError(f"supervisor.reactions = {self.reactions!r}: must be a"
+                                     " table of trip names to \"STO\" or \"SS1\"")
+                check_reactions(self.reactions)
+                continue
             v = getattr(self, f.name)
             if f.name in _POSITIVE and not (isinstance(v, int | float) and v > 0):
                 raise ValueError(f"supervisor.{f.name} = {v!r}: must be a finite number > 0")
@@ -175,7 +196,8 @@ class SupervisorConfig:
 
 
 _POSITIVE = frozenset({"period", "theta_balance", "capture_window", "cart_soft_limit",
-                       "cart_speed_limit", "current_limit", "fault_reset_interval"})
+                       "cart_speed_limit", "current_limit", "fault_reset_interval",
+                       "ss1_timeout"})
 
 
 class Decision(NamedTuple):
@@ -189,8 +211,8 @@ class Decision(NamedTuple):
         estop: send ESTOP_HOST with this reason this cycle, or None.
         fault_reset: pulse the drive's fault reset this cycle.
         reset_controller: reset the controller from this cycle's measurement first.
-        quick_stop: command the drive's quick stop this cycle (the drive brakes the cart
-            to rest on its own).
+        quick_stop: command the drive's quick stop this cycle (the braking phase of an
+            SS1 stop: ESTOP, ``estop`` None until the braking is over).
     """
 
     state: State
@@ -235,6 +257,11 @@ class Supervisor:
         config: limits and timings.
         monitors: the trips, judged in order every cycle (default:
             :func:`default_monitors` of ``config``).
+
+    Attributes:
+        reactions: every trip's reaction (:mod:`hil.reactions`), from the config.
+        braking: in ESTOP, the braking phase of an SS1 stop is on (the decision asks
+            for the quick stop; ESTOP_HOST comes when it ends).
     """
 
     def __init__(self, config: SupervisorConfig,
@@ -242,6 +269,9 @@ class Supervisor:
         self.config = config
         self.monitors: tuple[Monitor, ...] = tuple(
             default_monitors(config) if monitors is None else monitors)
+        self.reactions: dict[Trip, Reaction] = reaction_table(config.reactions)
+        self.braking = False
+        self._brake_since = 0.0
         self.state = State.DISCONNECTED
         self.trip: Trip | None = None
         self.trip_detail = ""
@@ -287,10 +317,23 @@ class Supervisor:
         """
         self._reset_requested = True
 
-    def trip_now(self, trip: Trip, detail: str, t: float) -> Decision:
-        """Latch ESTOP immediately (exceptions, signals). Returns the ESTOP decision."""
-        self._enter_estop(trip, detail, t)
+    def trip_now(self, trip: Trip, detail: str, t: float, *, sto: bool = False) -> Decision:
+        """Latch ESTOP immediately (exceptions, signals), with the trip's reaction, or STO
+        if ``sto`` (the loop ends now: no cycles are left to brake in). Returns the
+        ESTOP decision."""
+        self._enter_estop(trip, detail, t, sto=sto)
         return self._decide(t, reset_controller=False, fault_reset=False)
+
+    def end_braking(self, t: float, why: str) -> EstopReason | None:
+        """Cut the braking phase of an SS1 stop short (the loop ends now): STO.
+
+        Returns:
+            The ESTOP reason to send now, or None if no braking phase was on.
+        """
+        if not self.braking:
+            return None
+        self._end_braking(t, why, WARNING)
+        return self._estop_reason
 
     # -- the per-cycle step -----------------------------------------------------------
     def step(self, o: Observation) -> Decision:
@@ -314,6 +357,8 @@ class Supervisor:
                               f" {reason.name}", t, reason)
             return self._decide(t, False, False)
         if state is State.ESTOP or state is State.STOPPED:
+            if self.braking:
+                return self._step_braking(o, reset)
             return self._step_latched(t, reset)
         if self._stop_requested:
             self._stop_requested = False
@@ -347,6 +392,38 @@ class Supervisor:
         self._reset_t = self._reset_pulse_t = t
         self._enter(State.CHECKING, t, "operator reset")
         return self._decide(t, False, True)
+
+    def _step_braking(self, o: Observation, reset: bool) -> Decision:
+        """ESTOP's SS1 braking phase: ask for the quick stop until the drive has ended
+        it (or can no longer be trusted to), then ESTOP_HOST."""
+        t = o.t
+        if reset:
+            self._event(t, WARNING, "operator reset ignored: the drive is still braking"
+                        " (SS1); reset once the stop is latched")
+        why, level = self._braking_over(o)
+        if why:
+            self._end_braking(t, why, level)
+        return self._decide(t, False, False)
+
+    def _braking_over(self, o: Observation) -> tuple[str, int]:
+        """Why the braking phase ends this cycle ('' if it goes on), and how loudly."""
+        if o.estop_frame is not None:
+            return f"an ESTOP frame (reason {o.estop_frame}) arrived while braking", ERROR
+        if o.drive_fault:
+            return "the drive reports a fault while braking", ERROR
+        if not o.drive_seen:
+            return "the drive's status went stale while braking", ERROR
+        if not (o.drive_enabled or o.drive_braking):
+            return "the drive reports it has ended its quick stop", INFO
+        if o.t - self._brake_since >= self.config.ss1_timeout - 1e-9:
+            return (f"the drive still brakes after ss1_timeout = {self.config.ss1_timeout}"
+                    " s", ERROR)
+        return "", INFO
+
+    def _end_braking(self, t: float, why: str, level: int) -> None:
+        self.braking = False
+        self._event(t, level, f"SS1 braking over after {t - self._brake_since:.3f} s: {why};"
+                    " STO: ESTOP_HOST")
 
     def _step_active(self, o: Observation, finding: Finding | None) -> Decision:
         """ARMING and RUNNING: trip on a finding; in ARMING wait for the drive to report
@@ -452,6 +529,8 @@ class Supervisor:
             return "the drive fault to be cleared (operator reset)"
         if o.drive_enabled:
             return "the drive to be disabled"
+        if o.drive_braking:
+            return "the drive to end its quick stop"
         if self._new_link_errors:
             return "a clean link (frames were refused)"
         if abs(o.x) > cfg.cart_soft_limit:
@@ -481,18 +560,20 @@ class Supervisor:
         s = self.state
         use = s is State.RUNNING or (s is State.ARMING and self._ramp_start is not None)
         limit = self._limit(t) if use else 0.0
-        estop = self._estop_reason if s is State.ESTOP else None
+        braking = self.braking
+        estop = self._estop_reason if s is State.ESTOP and not braking else None
         last = self._last_decision
         # most cycles decide what the last one did: the same (immutable) decision again
         if last is not None and last.state is s and last.current_limit == limit \
                 and last.use_controller is use and last.estop is estop \
                 and last.fault_reset is fault_reset \
-                and last.reset_controller is reset_controller:
+                and last.reset_controller is reset_controller \
+                and last.quick_stop is braking:
             return last
         d = self._last_decision = Decision(
             state=s, enable=s in ACTIVE, use_controller=use, current_limit=limit,
             estop=estop, fault_reset=fault_reset, reset_controller=reset_controller,
-            quick_stop=False)
+            quick_stop=braking)
         return d
 
     def _enter(self, state: State, t: float, why: str, level: int = INFO) -> None:
@@ -505,12 +586,18 @@ class Supervisor:
         self._event(t, level, f"{state.value}: {why}")
 
     def _enter_estop(self, trip: Trip, detail: str, t: float,
-                     reason: EstopReason | None = None) -> None:
+                     reason: EstopReason | None = None, *, sto: bool = False) -> None:
         self.trip = trip
         self.checks_ok = False  # a pre-flight that ends in an e-stop has not passed
         self._estop_reason = trip.value if reason is None else reason
         self.trip_detail = detail
-        self._enter(State.ESTOP, t, f"trip {trip.name}: {detail}", ERROR)
+        # SS1 only while the drive may be enabled: otherwise there is nothing to brake
+        self.braking = (not sto and self.state in ACTIVE
+                        and self.reactions[trip] is Reaction.SS1)
+        self._brake_since = t
+        how = ("SS1: quick stop, the drive brakes the cart to rest" if self.braking
+               else "STO")
+        self._enter(State.ESTOP, t, f"trip {trip.name}: {detail}; {how}", ERROR)
 
     def _event(self, t: float, level: int, message: str) -> None:
         self.events.append(Event(t, level, self.state, message))

@@ -22,6 +22,7 @@ from drivers.protocol import (
 )
 from hil import app
 from hil.config import load_config
+from hil.reactions import Reaction
 from hil.supervisor import State, Trip
 
 _channels = itertools.count()
@@ -111,18 +112,31 @@ def run(s: app.Session, seconds: float, at: dict[float, Any] | None = None) -> R
 
 
 def assert_tripped_safely(s: app.Session, rec: Recorder, trip: Trip) -> int:
-    """The trip sent ESTOP and a zero-current disabled command in the cycle that
-    detected it, latched, and the drive ended disabled. Returns that cycle."""
+    """The trip acted in the cycle that detected it, with its reaction: STO sent ESTOP
+    and a zero-current disabled command in that cycle; SS1 a zero-current quick stop,
+    every cycle until the drive reported its quick stop over, then ESTOP as STO does.
+    Latched, and the drive ended disabled. Returns the trip's cycle."""
     assert s.bridge.sup.trip is trip, (s.bridge.sup.trip, s.bridge.sup.trip_detail)
     k = rec.first_cycle_in("ESTOP")
     estop_cycles = [c for c, _ in rec.estops()]
-    assert estop_cycles and estop_cycles[0] == k
+    assert estop_cycles
+    k_sto = estop_cycles[0]
     cmds = dict(rec.commands())
+    log = [(rec.cycle_of(t), r[1]) for t, r in rec.by_topic["/supervisor/log"]]
+    if s.bridge.sup.reactions[trip] is Reaction.STO:
+        assert k_sto == k
+    else:  # SS1: the braking phase first, with the drive's own brake
+        assert k_sto > k
+        assert all(cmds[c].quick_stop and not cmds[c].enable and cmds[c].current_mA == 0
+                   for c in range(k, k_sto))
+        assert any(c == k_sto and "SS1 braking over" in m for c, m in log), log
+        assert any(st == DriveState.QUICK_STOP_ACTIVE for c, st in rec.drive_reports()
+                   if k < c <= k_sto) or k_sto == k + 1
     assert not cmds[k].enable and cmds[k].current_mA == 0
     # latched: every later command is disabled and zero, ESTOP_HOST repeats
-    later = [c for kk, c in rec.commands() if kk >= k]
-    assert all(not c.enable and c.current_mA == 0 for c in later)
-    assert len([c for c in estop_cycles if c >= k]) >= min(5, len(later) - 1)
+    later = [c for kk, c in rec.commands() if kk >= k_sto]
+    assert all(not c.enable and c.current_mA == 0 for kk, c in rec.commands() if kk >= k)
+    assert len([c for c in estop_cycles if c >= k_sto]) >= min(5, len(later) - 1)
     # the drive ends disabled: every DRIVE_STATUS the host heard from 2 periods after the
     # trip on (the drive takes the command one period later) says so; reports come every
     # 10 ms, so a run that goes on for 20 periods has some
@@ -134,8 +148,7 @@ def assert_tripped_safely(s: app.Session, rec: Recorder, trip: Trip) -> int:
     assert any(st == DriveState.OPERATION_ENABLED for c, st in reports if c < k)
     assert rec.first_cycle_in("ARMING") < k
     # the event is in the log, at its cycle, with the trip's name
-    assert any(rec.cycle_of(t) == k and f"trip {trip.name}" in r[1]
-               for t, r in rec.by_topic["/supervisor/log"]), rec.by_topic["/supervisor/log"]
+    assert any(c == k and f"trip {trip.name}" in m for c, m in log), log
     return k
 
 

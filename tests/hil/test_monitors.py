@@ -28,7 +28,7 @@ from hil.supervisor import State, Supervisor, SupervisorConfig
 BASE: dict[str, Any] = dict(t=1.0, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
                             theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
                             drive_seen=True, drive_enabled=True, drive_fault=False,
-                            estop_frame=None, output_finite=True)
+                            estop_frame=None, output_finite=True, drive_braking=False)
 
 
 def obs(**changes: Any) -> Observation:

@@ -9,6 +9,7 @@ import pytest
 
 from drivers.protocol import EstopReason
 from hil.limits import CommandLimiter
+from hil.reactions import Reaction
 from hil.supervisor import Observation, State, Supervisor, SupervisorConfig, Trip
 
 DT = 1e-3
@@ -91,6 +92,7 @@ def test_no_motion_before_arming() -> None:
         ({"encoder_status": 1}, "encoder error bit"),
         ({"drive_seen": False}, "no drive status"),
         ({"x": 0.35}, "cart outside its soft limit"),
+        ({"drive_braking": True}, "drive still braking (quick stop)"),
     ],
 )
 def test_refuses_to_arm(kw: dict, why: str) -> None:
@@ -138,7 +140,9 @@ def test_every_trip_stops_in_the_cycle_that_detects_it(kw: dict, trip: Trip) -> 
     assert d.state is State.ESTOP  # type: ignore[attr-defined]
     assert r.sup.trip is trip
     assert not d.enable and not d.use_controller and d.current_limit == 0  # type: ignore[attr-defined]
-    assert d.estop is not None  # type: ignore[attr-defined]
+    # STO: ESTOP_HOST now; SS1: the drive's quick stop now, ESTOP_HOST once it is over
+    sto = r.sup.reactions[trip] is Reaction.STO
+    assert (d.estop is not None) is sto and d.quick_stop is not sto  # type: ignore[attr-defined]
     _latched_until_reset(r)
 
 
@@ -159,7 +163,9 @@ def test_e2e_error_rate_trips() -> None:
         assert r.cycle(link_errors=n).state is State.RUNNING  # type: ignore[attr-defined]
     d = r.cycle(link_errors=n + 1)
     assert d.state is State.ESTOP and r.sup.trip is Trip.E2E_ERRORS  # type: ignore[attr-defined]
-    assert d.estop is EstopReason.E2E_ERRORS  # type: ignore[attr-defined]
+    assert d.quick_stop and d.estop is None  # type: ignore[attr-defined]  # SS1 by default
+    d = r.cycle(link_errors=n + 1)  # the drive reports it is disabled: braking is over
+    assert d.estop is EstopReason.E2E_ERRORS and not d.quick_stop  # type: ignore[attr-defined]
 
 
 def test_overruns_do_not_trip_during_the_startup_grace() -> None:
@@ -199,7 +205,9 @@ def test_overrun_streak_trips() -> None:
         assert r.cycle(overrun=True).state is State.RUNNING  # type: ignore[attr-defined]
     d = r.cycle(overrun=True)
     assert d.state is State.ESTOP and r.sup.trip is Trip.OVERRUN  # type: ignore[attr-defined]
-    assert d.estop is EstopReason.OVERRUN  # type: ignore[attr-defined]
+    assert d.quick_stop and d.estop is None  # type: ignore[attr-defined]  # SS1 by default
+    d = r.cycle(overrun=True)
+    assert d.estop is EstopReason.OVERRUN and not d.quick_stop  # type: ignore[attr-defined]
 
 
 def test_windowed_overruns_trip() -> None:
@@ -239,6 +247,7 @@ def test_reset_goes_back_through_checking_and_capture() -> None:
     r = running()
     r.cycle(theta=0.5)
     assert r.sup.state is State.ESTOP
+    r.cycle()  # SS1: the drive reports its quick stop over, ESTOP_HOST goes out
     r.sup.request_reset()
     d = r.cycle()
     assert d.state is State.CHECKING and d.fault_reset  # type: ignore[attr-defined]
@@ -366,3 +375,99 @@ def test_limiter_saturates_and_slews_and_flags() -> None:
     assert lim.apply(0.0, 2.0) == (0.0, False)  # a stop is immediate, no slew
     with pytest.raises(ValueError, match="slew_rate"):
         CommandLimiter(0.0, DT)
+
+
+# -- SS1: the braking phase of ESTOP -----------------------------------------------------
+
+
+def _braking(r: Rig, cycles: int, **kw: object) -> list:
+    """Cycles with the drive reporting its quick stop (QUICK_STOP_ACTIVE)."""
+    return [r.cycle(drive_enabled=False, drive_braking=True, **kw) for _ in range(cycles)]
+
+
+def test_ss1_commands_the_quick_stop_until_the_drive_ends_it_then_stos() -> None:
+    r = running()
+    assert r.sup.reactions[Trip.THETA_LIMIT] is Reaction.SS1  # the default
+    d = r.cycle(theta=0.5)
+    assert d.state is State.ESTOP and d.quick_stop and d.estop is None  # type: ignore[attr-defined]
+    assert r.sup.braking
+    # the drive still reports enabled (its report lags), then braking: the host waits
+    d = r.cycle(drive_enabled=True)
+    assert d.quick_stop and d.estop is None  # type: ignore[attr-defined]
+    for d in _braking(r, 30):
+        assert d.state is State.ESTOP and d.quick_stop and d.estop is None
+        assert not d.enable and d.current_limit == 0 and not d.use_controller
+    # the drive reports SWITCH_ON_DISABLED: braking is over, STO as ever
+    d = r.cycle(drive_enabled=False, drive_braking=False)
+    assert d.estop is EstopReason.THETA_LIMIT and not d.quick_stop  # type: ignore[attr-defined]
+    assert not r.sup.braking
+    messages = [e.message for e in r.sup.events]
+    assert any(m.startswith("ESTOP: trip THETA_LIMIT") and "SS1" in m for m in messages)
+    assert any(m.startswith("SS1 braking over after 0.032 s: the drive reports it has ended"
+                            " its quick stop; STO") for m in messages), messages
+    _latched_until_reset(r)
+
+
+@pytest.mark.parametrize(("kw", "why"), [
+    ({"estop_frame": int(EstopReason.BUTTON)}, "an ESTOP frame"),
+    ({"drive_fault": True}, "reports a fault"),
+    ({"drive_seen": False}, "status went stale"),
+])
+def test_ss1_braking_ends_at_once_when_the_drive_cannot_be_trusted(kw: dict, why: str) -> None:
+    r = running()
+    r.cycle(x=0.35)  # CART_LIMIT: SS1
+    assert r.sup.braking and r.sup.trip is Trip.CART_LIMIT
+    _braking(r, 3)
+    d = r.cycle(drive_enabled=False, drive_braking=True, **kw)
+    assert d.estop is EstopReason.CART_LIMIT and not d.quick_stop  # type: ignore[attr-defined]
+    assert any(why in e.message and e.level == 4 for e in r.sup.events), r.sup.events
+
+
+def test_ss1_braking_ends_after_ss1_timeout() -> None:
+    r = Rig(SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, enable_timeout=0.02,
+                             ramp_time=0.1, auto_arm=True, ss1_timeout=0.05))
+    r.run_until(State.RUNNING)
+    r.cycle(x_dot=2.0)  # CART_SPEED: SS1
+    decisions = _braking(r, 60)
+    first = next(i for i, d in enumerate(decisions) if d.estop is not None)
+    assert first == 49  # 50 ms after the trip
+    assert all(d.quick_stop for d in decisions[:first])
+    assert any("ss1_timeout = 0.05 s" in e.message for e in r.sup.events)
+
+
+def test_a_reset_while_braking_is_dropped() -> None:
+    r = running()
+    r.cycle(theta=0.5)
+    r.sup.request_reset()
+    d = _braking(r, 1)[0]
+    assert d.state is State.ESTOP and d.quick_stop  # type: ignore[attr-defined]
+    assert any("reset ignored: the drive is still braking" in e.message for e in r.sup.events)
+    d = r.cycle(drive_enabled=False)  # over: the stop is latched, the reset was not kept
+    assert d.state is State.ESTOP and d.estop is not None  # type: ignore[attr-defined]
+
+
+def test_the_reaction_table_sets_sto_or_ss1_per_trip() -> None:
+    cfg = SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, enable_timeout=0.02,
+                           ramp_time=0.1, auto_arm=True, reactions={"THETA_LIMIT": "STO"})
+    r = Rig(cfg)
+    r.run_until(State.RUNNING)
+    d = r.cycle(theta=0.5)
+    assert d.estop is EstopReason.THETA_LIMIT and not d.quick_stop  # type: ignore[attr-defined]
+    assert r.sup.reactions[Trip.CART_LIMIT] is Reaction.SS1  # the rows not given: defaults
+    assert any("trip THETA_LIMIT" in e.message and e.message.endswith("; STO")
+               for e in r.sup.events)
+
+
+def test_no_braking_unless_the_drive_may_be_enabled_or_the_loop_ends() -> None:
+    r = Rig()
+    r.run_until(State.WAIT_CAPTURE)
+    d = r.sup.trip_now(Trip.OPERATOR, "operator stop before arming", r.k * DT)
+    assert d.estop is EstopReason.OPERATOR and not d.quick_stop  # nothing to brake
+    r = running()
+    d = r.sup.trip_now(Trip.OPERATOR, "the loop ended", r.k * DT, sto=True)
+    assert d.estop is EstopReason.OPERATOR and not d.quick_stop
+    r = running()
+    r.cycle(theta=0.5)
+    assert r.sup.end_braking(r.k * DT, "the loop ended") is EstopReason.THETA_LIMIT
+    assert not r.sup.braking and r.sup.end_braking(r.k * DT, "again") is None
+    assert any("the loop ended; STO" in e.message for e in r.sup.events)
