@@ -39,6 +39,13 @@ def test_the_section_is_optional(tmp_path: Path) -> None:
         ("e2e_error_limit = 10", "e2e_error_limit = -1", "0 (check off)"),
         ("button_repeat = 0.01", "button_rate = 0.01", "unknown key"),
         ("estop_hold = 0.05", "estop_hold = 0.01", "must be longer than button_repeat"),
+        ("quick_stop_current = 1.2", "quick_stop_current = 3.0",
+         "[nodes] quick_stop_current = 3.0: must not exceed [actuator] i_peak = 2.4 (A)"),
+        ("quick_stop_ramp = 500.0", "quick_stop_ramp = 0", "[nodes] quick_stop_ramp = 0"),
+        ("quick_stop_gain = 5.0", "quick_stop_gain = -5.0", "must be between 0.001 and 10000"),
+        ("quick_stop_rest_speed = 0.01", "quick_stop_rest_speed = 2.0", "(m/s)"),
+        ("quick_stop_timeout = 0.5", "quick_stop_timeout = 0", "[nodes] quick_stop_timeout"),
+        ("motor_counts_per_m = 1e6", "motor_counts_per_m = true", "must be a number"),
     ],
 )
 def test_bad_node_values_are_named(tmp_path: Path, old: str, new: str, fragment: str) -> None:
@@ -57,6 +64,12 @@ def test_node_params_built_in_code_are_checked() -> None:
         NodeParams(watchdog_periods=0)
     with pytest.raises(ValueError, match=r"estop_hold .* must be longer than button_repeat"):
         NodeParams(estop_hold=0.01, button_repeat=0.02)
+    with pytest.raises(ValueError, match="quick_stop_ramp must be > 0"):
+        NodeParams(quick_stop_ramp=0.0)
+    rig = load_profile("rig")
+    with pytest.raises(ValueError, match=r"quick_stop_current = 2.5 A must not exceed the"
+                                         r" actuator's i_peak = 2.4 A"):
+        replace(rig, nodes=replace(rig.nodes, quick_stop_current=2.5))
 
 
 @pytest.mark.parametrize("delay", [5e-4, 3e-4])

@@ -40,9 +40,11 @@ is dropped at once (0 A), and from the next period on the drive brakes the cart 
 position quantised to ``motor_counts_per_m``) read at every period boundary, and the
 speed differenced from it over the last period. The braking current asks for
 ``-quick_stop_gain · v`` within ``±quick_stop_current`` (≤ the actuator's peak), and
-moves towards it by at most ``quick_stop_ramp`` (A/s) per period. When the speed is at
-or below ``quick_stop_rest_speed``, or after ``quick_stop_timeout``, the current goes to
-0 and the drive to SWITCH_ON_DISABLED by itself. Faults while braking (watchdog, end
+moves towards it by at most ``quick_stop_ramp`` (A/s) per period. When the mean speed
+over the last ``quick_stop_rest_time`` is at or below ``quick_stop_rest_speed`` (a mean,
+so that a coarse encoder's one-period speed, a whole number of counts, cannot look like
+rest), or after ``quick_stop_timeout``, the current goes to 0 and the drive to
+SWITCH_ON_DISABLED by itself. Faults while braking (watchdog, end
 stop, e-stop, second sender, ...) are STO as ever: current off at once, FAULT.
 
 Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero current,
@@ -197,6 +199,8 @@ class DriveNode(Node):
         self._pos_t = -math.inf
         self.speed = 0.0
         self._speed_ok = False  # two readings taken: the speed means something
+        # the readings of the last quick_stop_rest_time, oldest first: (t, position)
+        self._recent: deque[tuple[float, float]] = deque()
         self._brake_start = -math.inf  # the quick stop began (rig time)
         self._brake_t = -math.inf  # the last braking step
         self.quick_stops: list[str] = []
@@ -394,12 +398,27 @@ class DriveNode(Node):
                 self.speed = (pos - self._pos) / dt
                 self._speed_ok = True
             self._pos, self._pos_t = pos, t
+            recent = self._recent
+            recent.append((t, pos))
+            horizon = t - self.params.quick_stop_rest_time + TIME_EPS
+            while len(recent) > 2 and recent[1][0] <= horizon:
+                recent.popleft()
+
+    def _at_rest(self) -> bool:
+        """The mean speed over the last ``quick_stop_rest_time`` is the rest speed or less."""
+        recent = self._recent
+        p = self.params
+        t0, x0 = recent[0]
+        t1, x1 = recent[-1]
+        span = t1 - t0
+        return span >= p.quick_stop_rest_time - TIME_EPS \
+            and abs(x1 - x0) <= p.quick_stop_rest_speed * span
 
     def _brake(self, t: float) -> None:
         """One braking step of the quick stop, from the drive's own speed estimate."""
         p = self.params
         v = self.speed
-        if self._speed_ok and abs(v) <= p.quick_stop_rest_speed:
+        if self._at_rest():
             self._quick_stop_done(t, "rest")
             return
         if t - self._brake_start >= p.quick_stop_timeout - TIME_EPS:

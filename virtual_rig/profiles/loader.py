@@ -410,6 +410,7 @@ class _Validator:
             "quick_stop_ramp": (1.0, 1e6, "A/s"),
             "quick_stop_gain": (1e-3, 1e4, "A per m/s"),
             "quick_stop_rest_speed": (1e-4, 1.0, "m/s"),
+            "quick_stop_rest_time": (1e-3, 1.0, "s"),
             "quick_stop_timeout": (1e-3, 10.0, "s"),
         }
         for key, (lo, hi, unit) in ranges.items():

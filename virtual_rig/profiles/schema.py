@@ -243,8 +243,11 @@ class NodeParams:
         quick_stop_gain: A per m/s: the braking current asks for ``-gain · v`` (v the
             drive's own speed estimate), within ``±quick_stop_current``, so that it
             fades out as the cart comes to rest instead of reversing it.
-        quick_stop_rest_speed: m/s: at or below this speed the cart is at rest, the
-            current goes to 0 and the drive to SWITCH_ON_DISABLED.
+        quick_stop_rest_speed: m/s: when the cart's mean speed over the last
+            ``quick_stop_rest_time`` is at or below this, it is at rest: the current goes
+            to 0 and the drive to SWITCH_ON_DISABLED.
+        quick_stop_rest_time: s, the window of that mean speed (long enough that a few
+            motor-encoder counts resolve the rest speed).
         quick_stop_timeout: s: a quick stop that has not reached rest by then ends
             anyway (zero current, SWITCH_ON_DISABLED).
     """
@@ -262,6 +265,7 @@ class NodeParams:
     quick_stop_ramp: float = 500.0
     quick_stop_gain: float = 5.0
     quick_stop_rest_speed: float = 0.01
+    quick_stop_rest_time: float = 0.01
     quick_stop_timeout: float = 0.5
 
     def __post_init__(self) -> None:
@@ -274,7 +278,8 @@ class NodeParams:
         _require(self.overcurrent_margin >= 0.0, "NodeParams.overcurrent_margin must be >= 0")
         _require(self.e2e_error_limit >= 0, "NodeParams.e2e_error_limit must be >= 0")
         for name in ("motor_counts_per_m", "quick_stop_current", "quick_stop_ramp",
-                     "quick_stop_gain", "quick_stop_rest_speed", "quick_stop_timeout"):
+                     "quick_stop_gain", "quick_stop_rest_speed", "quick_stop_rest_time",
+                     "quick_stop_timeout"):
             _require(0.0 < getattr(self, name) < math.inf, f"NodeParams.{name} must be > 0")
         _require(
             self.estop_hold > self.button_repeat,
