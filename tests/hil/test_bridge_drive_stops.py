@@ -234,7 +234,9 @@ def test_the_enable_sequence_arms_within_the_enable_timeout_when_a_step_is_lost(
     arming = next(k for k, m in log if m.startswith("ARMING"))
     enabled = next(k for k, m in log if m.startswith("drive enabled"))
     assert (enabled - arming) * PERIOD <= s.cfg.supervisor.enable_timeout
-    assert enabled - arming <= 4  # three steps, one of them twice
+    # 2 cycles without a loss; the lost frame and the one after it (refused by the drive
+    # as a counter jump) cost 2 more
+    assert enabled - arming <= 4
     assert any(m.startswith("RUNNING") for _, m in log) and s.bridge.sup.trip is None
 
 
