@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from drivers.codec import decode_current_cmd
 from hil import app
 from hil.cli import main
 from hil.config import load_config
@@ -122,10 +123,13 @@ def test_a_replay_notices_a_different_controller(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_a_replay_compares_the_e_stops_too(tmp_path: Path) -> None:
+@pytest.mark.parametrize("reaction", ["STO", "SS1"])
+def test_a_replay_compares_the_e_stops_too(tmp_path: Path, reaction: str) -> None:
     """A run that tripped on the cart's soft limit, replayed with a wider limit: the
-    commands match until the recorded trip, where the recorded ESTOP_HOST has no twin."""
-    log = record(tmp_path, "sim", "lockstep", 2.0, supervisor={"cart_soft_limit": 0.3})
+    commands match until the recorded trip, where the recorded ESTOP_HOST (STO) or quick
+    stop (SS1) has no twin."""
+    log = record(tmp_path, "sim", "lockstep", 2.0, supervisor={
+        "cart_soft_limit": 0.3, "reactions": {"CART_LIMIT": reaction}})
     data = read_run(log)
     assert "ESTOP" in [m["state"] for _, m in data.channels["/supervisor/state"]]
     res = _replay_with(log, "supervisor", "cart_soft_limit", 3.0)
@@ -134,7 +138,13 @@ def test_a_replay_compares_the_e_stops_too(tmp_path: Path) -> None:
     trip = next(m["cycle"] for _, m in data.channels["/supervisor/state"]
                 if m["state"] == "ESTOP")
     assert k == trip  # the commands matched up to the recorded trip
-    assert "estop:" in recorded and "estop:" not in replayed, res.first_mismatch
+    if reaction == "STO":
+        assert "estop:" in recorded and "estop:" not in replayed, res.first_mismatch
+    else:  # the drive's quick stop, at 0 mA, where the replay kept balancing
+        cmd = decode_current_cmd(bytes.fromhex(recorded))
+        again = decode_current_cmd(bytes.fromhex(replayed))
+        assert cmd is not None and cmd.quick_stop and cmd.current_mA == 0, recorded
+        assert again is not None and not again.quick_stop and again.enable, replayed
 
 
 def test_a_log_without_what_a_replay_needs_is_a_clear_error(tmp_path: Path) -> None:

@@ -242,7 +242,12 @@ def test_estop_trip_and_frames_are_reported(runs: dict[str, Path], tmp_path: Pat
     assert frames["direction"] == "tx" and frames["reason"] == "CART_LIMIT"
     assert frames["count"] == len(host) and frames["bad_crc"] == 0
     assert frames["first_s"] == pytest.approx((host[0][0] - t0) * 1e-9)
-    assert trip["t_s"] == pytest.approx(frames["first_s"])  # sent in the tripping cycle
+    # CART_LIMIT is an SS1 trip: the first ESTOP_HOST goes when the drive has braked the
+    # cart to rest (an STO trip sends it in the tripping cycle)
+    over = [t for t, m in data.channels["/supervisor/log"]
+            if m["message"].startswith("SS1 braking over")]
+    assert len(over) == 1 and frames["first_s"] == pytest.approx((over[0] - t0) * 1e-9)
+    assert trip["t_s"] < frames["first_s"] < trip["t_s"] + 0.2
     assert "CART_LIMIT" in out and "ESTOP_HOST" in out
 
 

@@ -88,8 +88,10 @@ def test_a_quick_stop_that_never_reaches_rest_ends_at_its_timeout() -> None:
     # the paper's plant (no end stops) pushed harder than the brake can hold
     with LockstepSession("paper", initial=(math.pi, 0.0, 0.0, 0.0)) as s:
         _run_up(s, 0.5, mA=3000)
-        s.rig.plant.set_cart_force(30.0)  # N, against 12 N of braking (1.2 A · 10 N/A)
-        timeout = s.rig.profile.nodes.quick_stop_timeout
+        nodes = s.rig.profile.nodes
+        brake = nodes.quick_stop_current * s.rig.profile.actuator.K_f  # N, at most
+        s.rig.plant.set_cart_force(1.5 * brake)  # pushed harder than the brake can hold
+        timeout = nodes.quick_stop_timeout
         periods = 0
         while s.rig.drive.state != S.SWITCH_ON_DISABLED:
             s.cycle(enable=True, quick_stop=True)
