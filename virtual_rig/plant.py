@@ -223,6 +223,7 @@ class CartPolePlant:
         self._omega_stop = math.sqrt(tr.k_stop / m_eff)  # rad/s (0 without stops)
         self._damp_rate_per_m = tr.stop_damping * tr.k_stop / m_eff  # 1/s per m of p
         self._contact_angle = 2.0 * math.pi / profile.integrator.contact_steps_per_period
+        self._motor_cpm = profile.nodes.motor_counts_per_m
         self._cart_force: ExternalInput = 0.0
         self._pole_torque: ExternalInput = 0.0
         self._scenario: PaperScenario | None = None
@@ -313,9 +314,11 @@ class CartPolePlant:
         """The encoder's view: true (θ, x_c) now, rad and m."""
         return self._th, self._x
 
-    def cart_position(self) -> float:
-        """True x_c now, m (what the drive's motor encoder reads, before its quantisation)."""
-        return self._x
+    def motor_position(self) -> float:
+        """The drive's motor encoder: x_c now, m, rounded to whole counts of
+        ``[nodes] motor_counts_per_m`` (a linear motor's encoder moves with the cart)."""
+        cpm = self._motor_cpm
+        return round(self._x * cpm) / cpm
 
     def touches_stop(self) -> bool:
         """:attr:`in_contact` as a method."""

@@ -78,8 +78,8 @@ class _Link:
     so a node's call costs one call, not two or three.
     """
 
-    __slots__ = ("_cart_position", "_counts_per_m", "_rig", "apply_current", "in_contact",
-                 "measured_current", "post", "send")
+    __slots__ = ("_rig", "apply_current", "in_contact", "measured_current", "motor_position",
+                 "post", "send")
 
     def __init__(self, rig: VirtualRig) -> None:
         self._rig = rig
@@ -89,12 +89,7 @@ class _Link:
         self.in_contact = rig.plant.touches_stop
         # takes ``from_frame`` by keyword as PlantPort says, in one call
         self.apply_current = rig._apply_current
-        self._cart_position = rig.plant.cart_position
-        self._counts_per_m = rig.profile.nodes.motor_counts_per_m
-
-    def motor_position(self) -> float:
-        cpm = self._counts_per_m
-        return round(self._cart_position() * cpm) / cpm
+        self.motor_position = rig.plant.motor_position
 
     @property
     def now(self) -> float:

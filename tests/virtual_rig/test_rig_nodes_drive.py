@@ -40,6 +40,7 @@ def _enable(session: LockstepSession) -> None:
 SHUTDOWN: dict[str, bool] = {}
 SWITCH_ON = {"switch_on": True}
 ENABLE = {"enable": True}
+REST: dict[str, bool] = {"quick_stop": True}  # quick stop for two rest times (a marker)
 
 
 def test_state_machine_follows_the_dbc(session: LockstepSession) -> None:
@@ -60,8 +61,9 @@ def test_state_machine_follows_the_dbc(session: LockstepSession) -> None:
         (SWITCH_ON, S.SWITCHED_ON),
         (ENABLE, S.OPERATION_ENABLED),
         ({"enable": True, "quick_stop": True}, S.QUICK_STOP_ACTIVE),  # quick stop wins
-        # the cart is at rest: the drive ends its quick stop at the next period by itself
-        ({"enable": True, "quick_stop": True}, S.SWITCH_ON_DISABLED),
+        ({"enable": True, "quick_stop": True}, S.QUICK_STOP_ACTIVE),
+        # the cart is at rest: within two rest times the drive ends its quick stop itself
+        (REST, S.SWITCH_ON_DISABLED),
         (ENABLE, S.SWITCH_ON_DISABLED),
         (SHUTDOWN, S.READY_TO_SWITCH_ON),
         (SWITCH_ON, S.SWITCHED_ON),
@@ -75,8 +77,10 @@ def test_state_machine_follows_the_dbc(session: LockstepSession) -> None:
     ]
     session.cycle(command=False)
     assert _state(session) == S.SWITCH_ON_DISABLED
+    rest_periods = round(2 * session.rig.profile.nodes.quick_stop_rest_time / 1e-3)
     for flags, expected in steps:
-        session.cycle(**flags)
+        for _ in range(rest_periods if flags is REST else 1):
+            session.cycle(**({"enable": True, "quick_stop": True} if flags is REST else flags))
         assert _state(session) == expected, flags
     assert session.probe.health.rejected == 0
 

@@ -41,9 +41,10 @@ position quantised to ``motor_counts_per_m``) read at every period boundary, and
 speed differenced from it over the last period. The braking current asks for
 ``-quick_stop_gain · v`` within ``±quick_stop_current`` (≤ the actuator's peak), and
 moves towards it by at most ``quick_stop_ramp`` (A/s) per period. When the mean speed
-over the last ``quick_stop_rest_time`` is at or below ``quick_stop_rest_speed`` (a mean,
-so that a coarse encoder's one-period speed, a whole number of counts, cannot look like
-rest), or after ``quick_stop_timeout``, the current goes to 0 and the drive to
+over the last one to two ``quick_stop_rest_time`` is at or below
+``quick_stop_rest_speed`` (a mean, so that a coarse encoder's one-period speed, a whole
+number of counts, cannot look like rest; a cart at rest is confirmed after one to two
+rest times), or after ``quick_stop_timeout``, the current goes to 0 and the drive to
 SWITCH_ON_DISABLED by itself. Faults while braking (watchdog, end
 stop, e-stop, second sender, ...) are STO as ever: current off at once, FAULT.
 
@@ -194,13 +195,17 @@ class DriveNode(Node):
         self._event_sent = -math.inf  # rig time of the last change-triggered status
         self._event_pending = False
         self.commands = 0
-        # the motor encoder, read at every poll: the last position (m), its time, speed
+        # the motor encoder, read at every poll while the drive can make force: the last
+        # position (m), its time, the speed over the last period
+        self._rest_time = params.quick_stop_rest_time
         self._pos = 0.0
         self._pos_t = -math.inf
         self.speed = 0.0
         self._speed_ok = False  # two readings taken: the speed means something
-        # the readings of the last quick_stop_rest_time, oldest first: (t, position)
-        self._recent: deque[tuple[float, float]] = deque()
+        # a reading kept every rest time, and the one before it: the rest test's mean
+        # speed is taken from the older, between one and two rest times back
+        self._mark_t = self._old_t = -math.inf
+        self._mark_x = self._old_x = 0.0
         self._brake_start = -math.inf  # the quick stop began (rig time)
         self._brake_t = -math.inf  # the last braking step
         self.quick_stops: list[str] = []
@@ -292,6 +297,8 @@ class DriveNode(Node):
             elif enable:
                 new = _ENABLED
         if new == _ENABLED:
+            if state != _ENABLED:
+                self._forget_motor()
             current = cmd.current_mA * 0.001
             if abs(current) > self.trip_level:
                 self._trip(_OVERCURRENT, t, from_frame=True)
@@ -389,6 +396,11 @@ class DriveNode(Node):
 
     # -- the quick stop --------------------------------------------------------------------
 
+    def _forget_motor(self) -> None:
+        """A new enable: no reading of the motor encoder yet."""
+        self._pos_t = self._mark_t = self._old_t = -math.inf
+        self._speed_ok = False
+
     def _read_motor(self, t: float) -> None:
         """Read the motor encoder; the speed over the time since the last reading."""
         dt = t - self._pos_t
@@ -398,21 +410,16 @@ class DriveNode(Node):
                 self.speed = (pos - self._pos) / dt
                 self._speed_ok = True
             self._pos, self._pos_t = pos, t
-            recent = self._recent
-            recent.append((t, pos))
-            horizon = t - self.params.quick_stop_rest_time + TIME_EPS
-            while len(recent) > 2 and recent[1][0] <= horizon:
-                recent.popleft()
+            if t - self._mark_t >= self._rest_time - TIME_EPS:
+                self._old_t, self._old_x = self._mark_t, self._mark_x
+                self._mark_t, self._mark_x = t, pos
 
     def _at_rest(self) -> bool:
-        """The mean speed over the last ``quick_stop_rest_time`` is the rest speed or less."""
-        recent = self._recent
-        p = self.params
-        t0, x0 = recent[0]
-        t1, x1 = recent[-1]
-        span = t1 - t0
-        return span >= p.quick_stop_rest_time - TIME_EPS \
-            and abs(x1 - x0) <= p.quick_stop_rest_speed * span
+        """The mean speed over the last one to two ``quick_stop_rest_time`` is the rest
+        speed or less."""
+        span = self._pos_t - self._old_t
+        return span < math.inf \
+            and abs(self._pos - self._old_x) <= self.params.quick_stop_rest_speed * span
 
     def _brake(self, t: float) -> None:
         """One braking step of the quick stop, from the drive's own speed estimate."""
@@ -443,7 +450,8 @@ class DriveNode(Node):
     def poll(self, t: float) -> None:
         """Motor encoder and braking, watchdog, measured overcurrent, end stop, and the
         DRIVE_STATUS schedule."""
-        self._read_motor(t)
+        if self.state in _POWERED:
+            self._read_motor(t)
         if (
             self._armed
             and self.state in _POWERED
