@@ -277,3 +277,28 @@ def test_a_counter_following_sender_stops_the_run_within_one_period(tmp_path: Pa
     assert s.rig.drive.faults & DriveFault.E2E
     assert s.rig.drive.health.stream("CURRENT_CMD").second_sender == 1
     assert EstopReason.SECOND_SENDER.name in next(m for c, m in rec.log() if c == k)
+
+
+def test_a_run_that_ends_while_the_drive_brakes_ends_with_sto() -> None:
+    # the CART_SPEED case above trips at cycle 1582 and brakes for ~60 ms; end at 1.59 s
+    s = session()
+    assert s.rig is not None
+    push = _runaway(s, 30.0)
+    rec = run(s, 1.59, {1.5: lambda: push.update(on=True)})
+    other = can.Bus(interface="virtual", channel=s.cfg.bus.channel, ignore_config=True)
+    try:  # one more period of rig time: the drive's last demand takes effect
+        other.send(FrameTransmitter().sync(0))
+        s.rig.service()
+    finally:
+        other.shutdown()
+        s.close()
+    log = rec.log()
+    k = next(c for c, m in log if m.startswith("ESTOP: trip CART_SPEED"))
+    assert 1580 <= k < 1589 and "SS1" in next(m for c, m in log if c == k)
+    # the loop's end cut the braking short: ESTOP_HOST, then the disabled command
+    assert any("SS1 braking over" in m and "the loop ended; STO" in m for _, m in log), log
+    tx = [r[1] for _, r in rec.by_topic["/can/tx"]]
+    assert tx[-2:] == [0x010, CURRENT_CMD_ID]
+    assert s.rig.drive.state is DriveState.FAULT and s.rig.drive.faults & DriveFault.ESTOP
+    assert s.rig.drive.demand == 0.0 and s.rig.plant.actuator.command == 0.0
+    assert s.rig.drive.quick_stops == ["fault"]  # the e-stop frame cut it
