@@ -6,13 +6,16 @@ start-of-frame to end-of-frame, 3 bits of interframe space, and at most
 the CRC): 47 + 8n + floor((33 + 8n) / 4) bits in the worst case (Davis et al., 2007).
 
 The rig schedule at 1 kHz and 1 Mbit/s (``DEFAULT_SCHEDULE``): SYNC (DLC 1) 65 bits,
-ENCODER (DLC 8) 135 bits and CURRENT_CMD (DLC 4) 95 bits every period, DRIVE_STATUS
-(DLC 5) 105 bits every 10th period (100 Hz): 305.5 bits per period, a **bus load of
-30.55 %**, within the 40 % budget. (The 47 already holds the 3 interframe bits; adding
-them once more, as a stricter reading of the formula does, gives 31.48 %.) DRIVE_STATUS
-at 1 kHz would take the schedule to 40.0 % with no room left for e-stops or error
-retransmissions, which is why it runs at 100 Hz. E-stop frames (85 bits) are events and
-not part of the figure.
+ENCODER (DLC 8) 135 bits and CURRENT_CMD (DLC 8) 135 bits every period, DRIVE_STATUS
+(DLC 5) 105 bits every 10th period (100 Hz): 345.5 bits per period, a **bus load of
+34.55 %**, within the 40 % budget. (The 47 already holds the 3 interframe bits; adding
+them once more, as a stricter reading of the formula does, gives 35.48 %.) DRIVE_STATUS
+at 1 kHz would take the schedule to 44.0 %, beyond the budget, which is why it runs at
+100 Hz. CURRENT_CMD is 8 bytes with or without authentication (its AUTH_TAG is 0 when
+authentication is off): one layout for both, 40 bits a period more than the 4-byte
+command it replaced. E-stop frames (85 bits; ESTOP_HOST 125) are events and not part of
+the figure, nor is DRIVE_SESSION (115 bits), which the drive sends only with
+authentication on and only while it makes no force.
 ``tests/drivers/test_drivers_busload.py`` recomputes these numbers from the DBC.
 """
 

@@ -1,10 +1,12 @@
 """Hand-written hot-path codecs for every rig message (layouts of ``pendulum_rig.dbc``).
 
 Each ``encode_*`` takes raw wire integers, **clamps** anything outside the DBC range of
-its field and returns ``(payload, clamped)``; it never raises for a value. Alive counter
-and SYNC cycle are modular and are wrapped (``& 0x0F``, ``& 0xFF``) instead. Each
-``decode_*`` returns a small NamedTuple of raw integers, or None when the payload length
-is wrong; it never raises and does **not** judge CRC or counter: that is
+its field and returns ``(payload, clamped)``; it never raises for a value. CURRENT_CMD
+and ESTOP_HOST carry an authentication tag (``AUTH_TAG``, 4 bytes, zero unless given);
+:func:`protect` seals a payload whose tag :mod:`drivers.secoc` computed after encoding.
+Alive counter and SYNC cycle are modular and are wrapped (``& 0x0F``, ``& 0xFF``)
+instead. Each ``decode_*`` returns a small NamedTuple of raw integers, or None when the
+payload length is wrong; it never raises and does **not** judge CRC or counter: that is
 :class:`drivers.frames.FrameReceiver`'s job (the raw decode exists so that tools and the
 cantools agreement test can see the CRC and counter fields as sent).
 
@@ -21,12 +23,15 @@ from drivers.e2e import CRC8_TABLE, CRC8_XOR_OUT, data_id_seed
 from drivers.protocol import (
     ANGLE_COUNTS_MAX,
     ANGLE_COUNTS_MIN,
+    AUTH_TAG_BYTES,
     CART_COUNTS_MAX,
     CART_COUNTS_MIN,
     CURRENT_CMD_DATA_ID,
     CURRENT_CMD_DLC,
     CURRENT_MA_MAX,
     CURRENT_MA_MIN,
+    DRIVE_SESSION_DATA_ID,
+    DRIVE_SESSION_DLC,
     DRIVE_STATUS_DATA_ID,
     DRIVE_STATUS_DLC,
     ENCODER_DATA_ID,
@@ -37,6 +42,7 @@ from drivers.protocol import (
     ESTOP_DRIVE_DATA_ID,
     ESTOP_DRIVE_ID,
     ESTOP_HOST_DATA_ID,
+    ESTOP_HOST_DLC,
     ESTOP_HOST_ID,
     SYNC_DLC,
     DriveState,
@@ -67,7 +73,8 @@ class EncoderFrame(NamedTuple):
 
 
 class CurrentCmdFrame(NamedTuple):
-    """CURRENT_CMD (0x210): the host's command; ``current_mA`` in mA, -32768..32767."""
+    """CURRENT_CMD (0x210): the host's command; ``current_mA`` in mA, -32768..32767;
+    ``tag`` the AUTH_TAG signal (bytes 4..7 read little-endian; 0 without authentication)."""
 
     crc: int
     counter: int
@@ -75,6 +82,7 @@ class CurrentCmdFrame(NamedTuple):
     quick_stop: bool
     fault_reset: bool
     current_mA: int
+    tag: int
 
 
 class DriveStatusFrame(NamedTuple):
@@ -90,15 +98,29 @@ class DriveStatusFrame(NamedTuple):
 
 class EstopFrame(NamedTuple):
     """ESTOP_HOST/BUTTON/DRIVE (0x010..0x012): ``source`` (:class:`EstopSource`, 0..15 on
-    the wire) and ``reason`` (:class:`EstopReason`, 0..255)."""
+    the wire) and ``reason`` (:class:`EstopReason`, 0..255); ``tag`` ESTOP_HOST's AUTH_TAG
+    (bytes 3..6 read little-endian; 0 on the two frames that carry none)."""
 
     crc: int
     counter: int
     source: int
     reason: int
+    tag: int
 
 
-Frame = SyncFrame | EncoderFrame | CurrentCmdFrame | DriveStatusFrame | EstopFrame
+class DriveSessionFrame(NamedTuple):
+    """DRIVE_SESSION (0x291): the drive's authentication session ``nonce``, 0..2³²-1."""
+
+    crc: int
+    counter: int
+    nonce: int
+
+
+Frame = (SyncFrame | EncoderFrame | CurrentCmdFrame | DriveStatusFrame | EstopFrame
+         | DriveSessionFrame)
+
+#: The AUTH_TAG of a frame sent without authentication.
+NO_TAG = bytes(AUTH_TAG_BYTES)
 
 #: The decoders build their frames with ``tuple.__new__`` in field order: a NamedTuple's
 #: generated ``__new__`` costs ~1 µs a call on the CI machine, and every frame of both
@@ -111,12 +133,15 @@ _new = tuple.__new__
 _SYNC = struct.Struct("<B")
 _ENCODER_TAIL = struct.Struct("<BBhHb")
 _ENCODER_FULL = struct.Struct("<BBBhHb")
-_CURRENT_CMD_TAIL = struct.Struct("<Bh")
-_CURRENT_CMD_FULL = struct.Struct("<BBh")
+_CURRENT_CMD_TAIL = struct.Struct("<Bh")  # bytes 1..3: what the tag covers
+_CURRENT_CMD_FULL = struct.Struct("<BBhI")
 _DRIVE_STATUS_TAIL = struct.Struct("<BBh")
 _DRIVE_STATUS_FULL = struct.Struct("<BBBh")
-_ESTOP_TAIL = struct.Struct("<BB")
+_ESTOP_TAIL = struct.Struct("<BB")  # bytes 1..2 (ESTOP_HOST: what the tag covers)
 _ESTOP_FULL = struct.Struct("<BBB")
+_ESTOP_HOST_FULL = struct.Struct("<BBBI")
+_DRIVE_SESSION_TAIL = struct.Struct("<BI")
+_DRIVE_SESSION_FULL = struct.Struct("<BBI")
 
 _SYNC_PACK = _SYNC.pack
 _SYNC_UNPACK = _SYNC.unpack
@@ -128,6 +153,9 @@ _DRIVE_STATUS_PACK = _DRIVE_STATUS_TAIL.pack
 _DRIVE_STATUS_UNPACK = _DRIVE_STATUS_FULL.unpack
 _ESTOP_PACK = _ESTOP_TAIL.pack
 _ESTOP_UNPACK = _ESTOP_FULL.unpack
+_ESTOP_HOST_UNPACK = _ESTOP_HOST_FULL.unpack
+_DRIVE_SESSION_PACK = _DRIVE_SESSION_TAIL.pack
+_DRIVE_SESSION_UNPACK = _DRIVE_SESSION_FULL.unpack
 
 _ONE_BYTE: tuple[bytes, ...] = tuple(bytes((i,)) for i in range(256))
 _T = CRC8_TABLE
@@ -136,6 +164,7 @@ _XO = CRC8_XOR_OUT
 ENCODER_SEED = data_id_seed(ENCODER_DATA_ID)
 CURRENT_CMD_SEED = data_id_seed(CURRENT_CMD_DATA_ID)
 DRIVE_STATUS_SEED = data_id_seed(DRIVE_STATUS_DATA_ID)
+DRIVE_SESSION_SEED = data_id_seed(DRIVE_SESSION_DATA_ID)
 #: CRC seed of each e-stop identifier (each has its own data ID).
 ESTOP_SEEDS: dict[int, int] = {
     ESTOP_HOST_ID: data_id_seed(ESTOP_HOST_DATA_ID),
@@ -154,6 +183,13 @@ def _protect(seed: int, tail: bytes) -> bytes:
     for byte in tail:
         crc = _T[crc ^ byte]
     return _ONE_BYTE[crc ^ _XO] + tail
+
+
+def protect(seed: int, tail: bytes) -> bytes:
+    """A whole payload: the E2E CRC of ``tail`` (bytes 1..DLC-1, a tag included) under the
+    data ID ``seed`` (:func:`drivers.e2e.data_id_seed`, e.g. :data:`CURRENT_CMD_SEED`),
+    then ``tail``. What :mod:`drivers.secoc` seals a tagged frame with."""
+    return _protect(seed, tail)
 
 
 def saturating_round(value: float, lo: int, hi: int) -> tuple[int, bool]:
@@ -246,7 +282,8 @@ def decode_encoder(data: bytes | bytearray) -> EncoderFrame | None:
 
 
 def encode_current_cmd(
-    counter: int, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int
+    counter: int, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int,
+    tag: bytes = NO_TAG,
 ) -> tuple[bytes, bool]:
     """Encode CURRENT_CMD with its E2E CRC.
 
@@ -256,9 +293,10 @@ def encode_current_cmd(
         quick_stop: request a quick stop.
         fault_reset: fault reset request (the drive acts on its rising edge).
         current_mA: commanded current in mA, clamped to -32768..32767.
+        tag: the 4 AUTH_TAG bytes (default zero: no authentication).
 
     Returns:
-        ``(4-byte payload, clamped)``.
+        ``(8-byte payload, clamped)``.
     """
     clamped = False
     if current_mA < CURRENT_MA_MIN:
@@ -268,16 +306,16 @@ def encode_current_cmd(
     b1 = (counter & 0x0F) | (0x10 if enable else 0) | (0x20 if quick_stop else 0)
     if fault_reset:
         b1 |= 0x40
-    return _protect(CURRENT_CMD_SEED, _CURRENT_CMD_PACK(b1, current_mA)), clamped
+    return _protect(CURRENT_CMD_SEED, _CURRENT_CMD_PACK(b1, current_mA) + tag), clamped
 
 
 def decode_current_cmd(data: bytes | bytearray) -> CurrentCmdFrame | None:
-    """Decode CURRENT_CMD without judging it; None if the payload is not 4 bytes."""
+    """Decode CURRENT_CMD without judging it; None if the payload is not 8 bytes."""
     if len(data) != CURRENT_CMD_DLC:
         return None
-    crc, b1, current = _CURRENT_CMD_UNPACK(data)
+    crc, b1, current, tag = _CURRENT_CMD_UNPACK(data)
     return _new(CurrentCmdFrame, (
-        crc, b1 & 0x0F, bool(b1 & 0x10), bool(b1 & 0x20), bool(b1 & 0x40), current
+        crc, b1 & 0x0F, bool(b1 & 0x10), bool(b1 & 0x20), bool(b1 & 0x40), current, tag
     ))
 
 
@@ -318,7 +356,8 @@ def decode_drive_status(data: bytes | bytearray) -> DriveStatusFrame | None:
     return _new(DriveStatusFrame, (crc, b1 & 0x0F, b1 >> 4, faults, current))
 
 
-def encode_estop(frame_id: int, counter: int, source: int, reason: int) -> tuple[bytes, bool]:
+def encode_estop(frame_id: int, counter: int, source: int, reason: int,
+                 tag: bytes = NO_TAG) -> tuple[bytes, bool]:
     """Encode one of the ESTOP_* frames with the CRC of that identifier's data ID.
 
     Args:
@@ -326,13 +365,15 @@ def encode_estop(frame_id: int, counter: int, source: int, reason: int) -> tuple
         counter: alive counter of that identifier, wrapped modulo 16.
         source: :class:`EstopSource` value; outside 0..3 becomes UNKNOWN (clamped).
         reason: :class:`EstopReason` value; outside 0..255 becomes OTHER (clamped).
+        tag: ESTOP_HOST's 4 AUTH_TAG bytes (default zero: no authentication); the other
+            two e-stops carry none.
 
     Returns:
-        ``(3-byte payload, clamped)``.
+        ``(payload, clamped)``: 7 bytes for ESTOP_HOST, 3 for the others.
 
     Raises:
-        ValueError: if ``frame_id`` is not an e-stop identifier (a programming error,
-            not a value to clamp).
+        ValueError: if ``frame_id`` is not an e-stop identifier, or a tag is given for an
+            e-stop that carries none (programming errors, not values to clamp).
     """
     seed = ESTOP_SEEDS.get(frame_id)
     if seed is None:
@@ -345,12 +386,51 @@ def encode_estop(frame_id: int, counter: int, source: int, reason: int) -> tuple
         source, clamped = EstopSource.UNKNOWN, True
     if not 0 <= reason <= _REASON_MAX:
         reason, clamped = EstopReason.OTHER, True
-    return _protect(seed, _ESTOP_PACK((counter & 0x0F) | (source << 4), reason)), clamped
+    tail = _ESTOP_PACK((counter & 0x0F) | (source << 4), reason)
+    if frame_id == ESTOP_HOST_ID:
+        tail += tag
+    elif tag != NO_TAG:
+        raise ValueError(f"frame_id 0x{frame_id:03X} carries no authentication tag; only"
+                         f" ESTOP_HOST (0x{ESTOP_HOST_ID:03X}) does")
+    return _protect(seed, tail), clamped
 
 
 def decode_estop(data: bytes | bytearray) -> EstopFrame | None:
-    """Decode an ESTOP_* frame without judging it; None if the payload is not 3 bytes."""
+    """Decode ESTOP_BUTTON or ESTOP_DRIVE without judging it (``tag`` 0); None if the
+    payload is not 3 bytes."""
     if len(data) != ESTOP_DLC:
         return None
     crc, b1, reason = _ESTOP_UNPACK(data)
-    return _new(EstopFrame, (crc, b1 & 0x0F, b1 >> 4, reason))
+    return _new(EstopFrame, (crc, b1 & 0x0F, b1 >> 4, reason, 0))
+
+
+def decode_estop_host(data: bytes | bytearray) -> EstopFrame | None:
+    """Decode ESTOP_HOST without judging it; None if the payload is not 7 bytes."""
+    if len(data) != ESTOP_HOST_DLC:
+        return None
+    crc, b1, reason, tag = _ESTOP_HOST_UNPACK(data)
+    return _new(EstopFrame, (crc, b1 & 0x0F, b1 >> 4, reason, tag))
+
+
+def encode_drive_session(counter: int, nonce: int) -> tuple[bytes, bool]:
+    """Encode DRIVE_SESSION with its E2E CRC.
+
+    Args:
+        counter: alive counter, wrapped modulo 16.
+        nonce: the session nonce; wrapped modulo 2³² (flagged as clamped if it was not
+            in range).
+
+    Returns:
+        ``(6-byte payload, clamped)``.
+    """
+    clamped = not 0 <= nonce <= 0xFFFFFFFF
+    return _protect(DRIVE_SESSION_SEED,
+                    _DRIVE_SESSION_PACK(counter & 0x0F, nonce & 0xFFFFFFFF)), clamped
+
+
+def decode_drive_session(data: bytes | bytearray) -> DriveSessionFrame | None:
+    """Decode DRIVE_SESSION without judging it; None if the payload is not 6 bytes."""
+    if len(data) != DRIVE_SESSION_DLC:
+        return None
+    crc, b1, nonce = _DRIVE_SESSION_UNPACK(data)
+    return _new(DriveSessionFrame, (crc, b1 & 0x0F, nonce))

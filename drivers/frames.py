@@ -20,14 +20,18 @@ from collections.abc import Callable, Iterable
 import can
 
 from drivers.codec import (
+    NO_TAG,
     DriveStatusFrame,
     Frame,
     decode_current_cmd,
+    decode_drive_session,
     decode_drive_status,
     decode_encoder,
     decode_estop,
+    decode_estop_host,
     decode_sync,
     encode_current_cmd,
+    encode_drive_session,
     encode_drive_status,
     encode_encoder,
     encode_estop,
@@ -37,6 +41,7 @@ from drivers.e2e import AliveCounter, E2EReceiverState, LinkHealth, StreamHealth
 from drivers.protocol import (
     ALIVE_COUNTER_MODULO,
     CURRENT_CMD_ID,
+    DRIVE_SESSION_ID,
     DRIVE_STATUS_ID,
     ENCODER_ID,
     ESTOP_BUTTON_ID,
@@ -58,7 +63,8 @@ _DECODERS: dict[int, _Decoder] = {
     ENCODER_ID: decode_encoder,
     CURRENT_CMD_ID: decode_current_cmd,
     DRIVE_STATUS_ID: decode_drive_status,
-    ESTOP_HOST_ID: decode_estop,
+    DRIVE_SESSION_ID: decode_drive_session,
+    ESTOP_HOST_ID: decode_estop_host,
     ESTOP_BUTTON_ID: decode_estop,
     ESTOP_DRIVE_ID: decode_estop,
 }
@@ -325,7 +331,8 @@ class FrameTransmitter:
         return make_message(ENCODER_ID, payload), clamped
 
     def current_cmd(
-        self, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int
+        self, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int,
+        tag: bytes = NO_TAG,
     ) -> tuple[can.Message, bool]:
         """CURRENT_CMD; see :func:`drivers.codec.encode_current_cmd`.
 
@@ -333,7 +340,8 @@ class FrameTransmitter:
             ``(message, clamped)``.
         """
         payload, clamped = encode_current_cmd(
-            self._counters[CURRENT_CMD_ID].next(), enable, quick_stop, fault_reset, current_mA
+            self._counters[CURRENT_CMD_ID].next(), enable, quick_stop, fault_reset, current_mA,
+            tag,
         )
         return make_message(CURRENT_CMD_ID, payload), clamped
 
@@ -369,3 +377,12 @@ class FrameTransmitter:
             )
         payload, clamped = encode_estop(frame_id, self._counters[frame_id].next(), source, reason)
         return make_message(frame_id, payload), clamped
+
+    def drive_session(self, nonce: int) -> tuple[can.Message, bool]:
+        """DRIVE_SESSION announcing ``nonce``; see :func:`drivers.codec.encode_drive_session`.
+
+        Returns:
+            ``(message, clamped)``.
+        """
+        payload, clamped = encode_drive_session(self._counters[DRIVE_SESSION_ID].next(), nonce)
+        return make_message(DRIVE_SESSION_ID, payload), clamped

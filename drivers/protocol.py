@@ -29,13 +29,17 @@ SYNC_ID = 0x080
 ENCODER_ID = 0x190
 CURRENT_CMD_ID = 0x210
 DRIVE_STATUS_ID = 0x290
+DRIVE_SESSION_ID = 0x291
 
 # Payload lengths in bytes.
 SYNC_DLC = 1
 ENCODER_DLC = 8
-CURRENT_CMD_DLC = 4
+CURRENT_CMD_DLC = 8
 DRIVE_STATUS_DLC = 5
+DRIVE_SESSION_DLC = 6
+#: ESTOP_BUTTON and ESTOP_DRIVE; ESTOP_HOST carries an authentication tag besides
 ESTOP_DLC = 3
+ESTOP_HOST_DLC = 7
 
 # E2E data IDs (16 bit, never transmitted, folded into the CRC). The 0xA000 prefix is
 # this system's: a frame from another system that reuses one of our identifiers fails
@@ -43,6 +47,7 @@ ESTOP_DLC = 3
 ENCODER_DATA_ID = 0xA190
 CURRENT_CMD_DATA_ID = 0xA210
 DRIVE_STATUS_DATA_ID = 0xA290
+DRIVE_SESSION_DATA_ID = 0xA291
 ESTOP_HOST_DATA_ID = 0xA010
 ESTOP_BUTTON_DATA_ID = 0xA011
 ESTOP_DRIVE_DATA_ID = 0xA012
@@ -56,6 +61,11 @@ CART_COUNTS_MIN = -(1 << 23)
 CART_COUNTS_MAX = (1 << 23) - 1
 CURRENT_MA_MIN = -(1 << 15)
 CURRENT_MA_MAX = (1 << 15) - 1
+#: Authentication (optional, see the DBC's bus comment): the tag's length in bytes and
+#: where it starts in the frames that carry one (CURRENT_CMD, ESTOP_HOST).
+AUTH_TAG_BYTES = 4
+CURRENT_CMD_TAG_OFFSET = 4
+ESTOP_HOST_TAG_OFFSET = 3
 #: Largest encoder resolution the 16-bit ANGLE field can carry after the sensor node's
 #: modulo reduction.
 ANGLE_COUNTS_PER_REV_MAX = 1 << 16
@@ -163,7 +173,7 @@ class MessageSpec(NamedTuple):
 
 
 MESSAGES: tuple[MessageSpec, ...] = (
-    MessageSpec("ESTOP_HOST", ESTOP_HOST_ID, ESTOP_DLC, "HOST", ESTOP_HOST_DATA_ID, None),
+    MessageSpec("ESTOP_HOST", ESTOP_HOST_ID, ESTOP_HOST_DLC, "HOST", ESTOP_HOST_DATA_ID, None),
     MessageSpec(
         "ESTOP_BUTTON", ESTOP_BUTTON_ID, ESTOP_DLC, "ESTOP_BUTTON", ESTOP_BUTTON_DATA_ID, None
     ),
@@ -173,6 +183,9 @@ MESSAGES: tuple[MessageSpec, ...] = (
     MessageSpec("CURRENT_CMD", CURRENT_CMD_ID, CURRENT_CMD_DLC, "HOST", CURRENT_CMD_DATA_ID, 0.001),
     MessageSpec(
         "DRIVE_STATUS", DRIVE_STATUS_ID, DRIVE_STATUS_DLC, "DRIVE", DRIVE_STATUS_DATA_ID, 0.010
+    ),
+    MessageSpec(
+        "DRIVE_SESSION", DRIVE_SESSION_ID, DRIVE_SESSION_DLC, "DRIVE", DRIVE_SESSION_DATA_ID, None
     ),
 )
 

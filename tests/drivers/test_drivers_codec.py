@@ -13,17 +13,21 @@ from hypothesis import strategies as st
 
 from drivers.codec import (
     CurrentCmdFrame,
+    DriveSessionFrame,
     DriveStatusFrame,
     EncoderFrame,
     EstopFrame,
     Frame,
     SyncFrame,
     decode_current_cmd,
+    decode_drive_session,
     decode_drive_status,
     decode_encoder,
     decode_estop,
+    decode_estop_host,
     decode_sync,
     encode_current_cmd,
+    encode_drive_session,
     encode_drive_status,
     encode_encoder,
     encode_estop,
@@ -86,10 +90,16 @@ def ours_encode(name: str, s: dict[str, int]) -> tuple[bytes, bool]:
             bool(s["QUICK_STOP"]),
             bool(s["FAULT_RESET"]),
             s["CURRENT"],
+            s["AUTH_TAG"].to_bytes(4, "little"),
         )
     if name == "DRIVE_STATUS":
         faults = _bits(s, DriveFault, "FAULT_")
         return encode_drive_status(s["ALIVE_COUNTER"], s["STATE"], faults, s["CURRENT_MEASURED"])
+    if name == "DRIVE_SESSION":
+        return encode_drive_session(s["ALIVE_COUNTER"], s["SESSION_NONCE"])
+    if name == "ESTOP_HOST":
+        return encode_estop(ESTOP_HOST_ID, s["ALIVE_COUNTER"], s["SOURCE"], s["REASON"],
+                            s["AUTH_TAG"].to_bytes(4, "little"))
     return encode_estop(ESTOP_NAMES[name], s["ALIVE_COUNTER"], s["SOURCE"], s["REASON"])
 
 
@@ -99,12 +109,14 @@ def ours_decode(name: str, payload: bytes) -> Frame | None:
         "ENCODER": decode_encoder,
         "CURRENT_CMD": decode_current_cmd,
         "DRIVE_STATUS": decode_drive_status,
+        "DRIVE_SESSION": decode_drive_session,
+        "ESTOP_HOST": decode_estop_host,
     }
     return decoders.get(name, decode_estop)(payload)
 
 
-def signals_of(frame: Frame) -> dict[str, int]:
-    """The cantools view of one of our decoded frames."""
+def signals_of(frame: Frame, name: str) -> dict[str, int]:
+    """The cantools view of one of our decoded frames of message ``name``."""
     if isinstance(frame, SyncFrame):
         return {"CYCLE": frame.cycle}
     if isinstance(frame, EncoderFrame):
@@ -124,6 +136,7 @@ def signals_of(frame: Frame) -> dict[str, int]:
             "QUICK_STOP": int(frame.quick_stop),
             "FAULT_RESET": int(frame.fault_reset),
             "CURRENT": frame.current_mA,
+            "AUTH_TAG": frame.tag,
         }
     if isinstance(frame, DriveStatusFrame):
         return {
@@ -133,11 +146,15 @@ def signals_of(frame: Frame) -> dict[str, int]:
             **_unbits(frame.faults, DriveFault, "FAULT_"),
             "CURRENT_MEASURED": frame.current_mA,
         }
+    if isinstance(frame, DriveSessionFrame):
+        return {"CRC": frame.crc, "ALIVE_COUNTER": frame.counter, "SESSION_NONCE": frame.nonce}
+    tag = {"AUTH_TAG": frame.tag} if name == "ESTOP_HOST" else {}
     return {
         "CRC": frame.crc,
         "ALIVE_COUNTER": frame.counter,
         "SOURCE": frame.source,
         "REASON": frame.reason,
+        **tag,
     }
 
 
@@ -155,7 +172,8 @@ def reference_crc(message: Any, payload: bytes) -> int:
 
 
 def test_every_dbc_message_is_covered() -> None:
-    assert sorted(NAMES) == sorted(["SYNC", "ENCODER", "CURRENT_CMD", "DRIVE_STATUS", *ESTOP_NAMES])
+    assert sorted(NAMES) == sorted(["SYNC", "ENCODER", "CURRENT_CMD", "DRIVE_STATUS",
+                                    "DRIVE_SESSION", *ESTOP_NAMES])
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -181,7 +199,7 @@ def test_cantools_encode_then_ours_decode_agree(name: str, data: st.DataObject) 
     payload = DB.encode_message(name, values, scaling=False)
     frame = ours_decode(name, payload)
     assert frame is not None
-    assert signals_of(frame) == values
+    assert signals_of(frame, name) == values
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -197,7 +215,7 @@ def test_cantools_built_frames_with_dbc_crc_pass_our_receiver(
     payload = DB.encode_message(name, values, scaling=False)
     frame = FrameReceiver().receive(make_message(message.frame_id, payload))
     assert frame is not None
-    assert signals_of(frame) == values
+    assert signals_of(frame, name) == values
 
 
 @given(
@@ -258,7 +276,7 @@ def test_drive_status_clamps_and_flags(state: int, faults: int, current: int) ->
 
 @given(source=HUGE, reason=HUGE)
 def test_estop_clamps_and_flags(source: int, reason: int) -> None:
-    payload, clamped = encode_estop(ESTOP_HOST_ID, 0, source, reason)
+    payload, clamped = encode_estop(ESTOP_BUTTON_ID, 0, source, reason)
     frame = decode_estop(payload)
     assert frame is not None
     source_ok, reason_ok = 0 <= source <= 3, 0 <= reason <= 255
@@ -273,6 +291,19 @@ def test_counters_and_cycles_wrap_instead_of_clamping() -> None:
     assert not clamped
     assert frame is not None and (frame.counter, frame.cycle) == (1, 1)
     assert decode_sync(encode_sync(-1)) == SyncFrame(255)
+
+
+def test_only_estop_host_carries_a_tag() -> None:
+    host, _ = encode_estop(ESTOP_HOST_ID, 2, 1, 4, b"\x01\x02\x03\x04")
+    assert len(host) == 7 and host[3:] == b"\x01\x02\x03\x04"
+    frame = decode_estop_host(host)
+    assert frame is not None and frame.tag == 0x04030201 and frame.reason == 4
+    assert decode_estop_host(encode_estop(ESTOP_BUTTON_ID, 0, 2, 10)[0]) is None
+    with pytest.raises(ValueError, match="carries no authentication tag"):
+        encode_estop(ESTOP_DRIVE_ID, 0, 3, 9, b"\x01\x02\x03\x04")
+    cmd, _ = encode_current_cmd(1, True, False, False, 5, b"\xaa\xbb\xcc\xdd")
+    cmd_frame = decode_current_cmd(cmd)
+    assert cmd_frame is not None and cmd_frame.tag == 0xDDCCBBAA and cmd[4:] == b"\xaa\xbb\xcc\xdd"
 
 
 def test_encode_estop_refuses_a_non_estop_identifier() -> None:
@@ -315,15 +346,17 @@ def test_saturating_round_never_raises_and_stays_in_range(value: float) -> None:
         assert not clamped and abs(result - value) <= 0.5
 
 
-@pytest.mark.parametrize("length", [0, 1, 2, 3, 4, 5, 7, 8, 9])
+@pytest.mark.parametrize("length", [0, 1, 2, 3, 4, 5, 6, 7, 8, 9])
 def test_decoders_return_none_on_wrong_length(length: int) -> None:
     data = bytes(length)
     for decode, dlc in (
         (decode_sync, 1),
         (decode_encoder, 8),
-        (decode_current_cmd, 4),
+        (decode_current_cmd, 8),
         (decode_drive_status, 5),
         (decode_estop, 3),
+        (decode_estop_host, 7),
+        (decode_drive_session, 6),
     ):
         result = decode(data)
         assert (result is None) == (length != dlc)

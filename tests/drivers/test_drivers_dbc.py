@@ -112,15 +112,47 @@ def test_estops_share_one_layout_and_win_arbitration() -> None:
     def choices(sig: Any) -> tuple[tuple[int, str], ...]:
         return tuple((int(k), str(v)) for k, v in (sig.choices or {}).items())
 
+    # one layout; ESTOP_HOST has its authentication tag after it (the only one the host
+    # sends, and the only e-stop that can come from a host with a key)
     layouts = {
-        tuple((s.name, s.start, s.length, s.is_signed, choices(s)) for s in m.signals)
+        tuple((s.name, s.start, s.length, s.is_signed, choices(s)) for s in m.signals
+              if s.name != "AUTH_TAG")
         for m in ESTOPS
     }
     assert len(layouts) == 1
+    assert [m.name for m in ESTOPS if "AUTH_TAG" in [s.name for s in m.signals]] == [
+        "ESTOP_HOST"]
     assert {m.name for m in ESTOPS} == {"ESTOP_HOST", "ESTOP_BUTTON", "ESTOP_DRIVE"}
     others = [m.frame_id for m in DB.messages if m not in ESTOPS]
     assert max(m.frame_id for m in ESTOPS) < min(others)
     assert all(m.send_type == "Event" and m.cycle_time is None for m in ESTOPS)
+
+
+@pytest.mark.parametrize(("name", "offset"), [
+    ("CURRENT_CMD", protocol.CURRENT_CMD_TAG_OFFSET),
+    ("ESTOP_HOST", protocol.ESTOP_HOST_TAG_OFFSET),
+])
+def test_auth_tag_fills_the_last_four_bytes(name: str, offset: int) -> None:
+    """One layout with authentication on or off: the tag is the frame's last 4 bytes,
+    after every other signal (which it covers), and the CRC covers it too."""
+    message = DB.get_message_by_name(name)
+    tag = message.get_signal_by_name("AUTH_TAG")
+    assert (tag.start, tag.length, tag.byte_order, tag.is_signed) == (
+        8 * offset, 8 * protocol.AUTH_TAG_BYTES, "little_endian", False)
+    assert offset + protocol.AUTH_TAG_BYTES == message.length
+    assert max(s.start + s.length for s in message.signals if s.name != "AUTH_TAG") <= 8 * offset
+    crc_comment = message.get_signal_by_name("CRC").comment
+    assert f"bytes 1..{message.length - 1} (the tag included)" in crc_comment
+
+
+def test_drive_session_carries_the_nonce_and_says_what_fault_e2e_means() -> None:
+    session = DB.get_message_by_name("DRIVE_SESSION")
+    nonce = session.get_signal_by_name("SESSION_NONCE")
+    assert (nonce.start, nonce.length, nonce.is_signed) == (16, 32, False)
+    assert session.senders == ["DRIVE"] and session.send_type == "Event"
+    e2e = DB.get_message_by_name("DRIVE_STATUS").get_signal_by_name("FAULT_E2E").comment
+    assert "CURRENT_CMD integrity" in e2e and "AUTHENTICATION" in e2e
+    assert "AUTHENTICATION" in {r.name for r in EstopReason}
 
 
 def test_protocol_constants_mirror_the_dbc() -> None:

@@ -134,11 +134,11 @@ def test_every_controller_runs_on_the_bridge(name: str) -> None:
 @pytest.mark.parametrize("bitrate", [0, 500_000])
 def test_the_bus_load_is_the_dbc_schedule_at_the_bus_bitrate(bitrate: int) -> None:
     """Counted frame by frame (worst-case stuffing): SYNC, ENCODER and CURRENT_CMD every
-    period, DRIVE_STATUS every 10th; the DBC's 30.55 % at 1 Mbit/s (also when no bitrate
+    period, DRIVE_STATUS every 10th; the DBC's 34.55 % at 1 Mbit/s (also when no bitrate
     is set: the DBC's), twice that at 500 kbit/s."""
     s = app.build(config("sim", bus={"bitrate": bitrate}))
     st = s.bridge.run(duration=1.0)
     s.close()
     assert st.bus_bitrate == (bitrate or 1_000_000)
-    expected = 0.3055 * 1_000_000 / st.bus_bitrate
+    expected = 0.3455 * 1_000_000 / st.bus_bitrate
     assert st.bus_load == pytest.approx(expected, rel=0.01)

@@ -153,7 +153,7 @@ def test_a_babbling_node_floods_the_receivers() -> None:
     entries = [
         {"fault": "babble", "id": 0x005, "start_cycle": 10, "duration": 20, "burst": 3},
         {"fault": "babble", "message": "ENCODER", "start_cycle": 40, "duration": 5, "burst": 1},
-        {"fault": "babble", "message": "CURRENT_CMD", "start_cycle": 60, "duration": 5, "dlc": 4},
+        {"fault": "babble", "message": "CURRENT_CMD", "start_cycle": 60, "duration": 5, "dlc": 8},
     ]
     with _session(entries) as s:
         s.run(80)
@@ -320,7 +320,7 @@ def test_defaults_are_filled_in_and_sides_follow_the_sender() -> None:
     drop, dlc, babble, frozen = schedule.entries
     assert drop.params == {"probability": 1.0, "burst": 1} and drop.direction == "tx"
     assert drop.start_cycle == 0 and math.isinf(drop.duration)
-    assert dlc.params["dlc"] == 3 and dlc.direction == "rx"
+    assert dlc.params["dlc"] == 7 and dlc.direction == "rx"  # CURRENT_CMD's DLC 8, less one
     assert babble.params["id"] == 0x001 and babble.direction == ""
     assert frozen.message == "ENCODER" and frozen.start_s == 0.5
     assert frozen.active(0, 0.5) and frozen.active(0, 1.49) and not frozen.active(0, 1.5)
