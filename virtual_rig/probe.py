@@ -27,8 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
-from drivers.codec import DriveStatusFrame, EncoderFrame, EstopFrame, Frame
-from drivers.frames import FrameReceiver, FrameTransmitter
+from drivers.codec import DriveSessionFrame, DriveStatusFrame, EncoderFrame, EstopFrame, Frame
+from drivers.frames import FrameReceiver, FrameTransmitter, make_message
 from drivers.protocol import (
     ESTOP_DRIVE_ID,
     ESTOP_HOST_ID,
@@ -36,6 +36,7 @@ from drivers.protocol import (
     EncoderStatus,
     EstopReason,
 )
+from drivers.secoc import HostAuth
 
 if TYPE_CHECKING:
     from virtual_rig.profiles import RigProfile
@@ -50,6 +51,8 @@ class HostProbe:
         bus: the host's bus (not owned).
         frozen_after: equal answers in a row that count as a frozen sensor.
         keep: keep every received frame in :attr:`received`, with the cycle it came in.
+        auth: tag CURRENT_CMD and ESTOP_HOST for the session DRIVE_SESSION announces
+            (:class:`drivers.secoc.HostAuth`), or None (tags 0).
 
     Attributes:
         health: receive counts (the host's ``LinkHealth``).
@@ -60,14 +63,19 @@ class HostProbe:
             (see the module docstring).
         tx_failed: sends the bus refused.
         received: ``(cycle, frame)`` of every received frame, if ``keep``.
+        sent: every frame sent, if ``keep``.
     """
 
-    def __init__(self, bus: can.BusABC, *, frozen_after: int = 20, keep: bool = False) -> None:
+    def __init__(self, bus: can.BusABC, *, frozen_after: int = 20, keep: bool = False,
+                 auth: HostAuth | None = None) -> None:
         self.bus = bus
+        self.auth = auth
+        self.sent: list[can.Message] | None = [] if keep else None
         self.received: list[tuple[int, can.Message]] | None = [] if keep else None
         self.frozen_after = frozen_after
         self._tx = FrameTransmitter()
-        self._rx = FrameReceiver(["ENCODER", "DRIVE_STATUS", "ESTOP_DRIVE", "ESTOP_BUTTON"])
+        self._rx = FrameReceiver(["ENCODER", "DRIVE_STATUS", "ESTOP_DRIVE", "ESTOP_BUTTON",
+                                  "DRIVE_SESSION"])
         self.health = self._rx.health
         self.cycle = -1
         self.encoder: EncoderFrame | None = None
@@ -86,6 +94,8 @@ class HostProbe:
         self.tx_failed = 0
 
     def _send(self, msg: can.Message) -> bool:
+        if self.sent is not None:
+            self.sent.append(msg)
         try:
             self.bus.send(msg)
         except can.CanError:
@@ -115,11 +125,15 @@ class HostProbe:
     ) -> None:
         """Send one CURRENT_CMD (the host's counter and CRC)."""
         msg, _ = self._tx.current_cmd(enable, quick_stop, fault_reset, current_mA)
+        if self.auth is not None:
+            msg = make_message(msg.arbitration_id, self.auth.sign_current_cmd(bytes(msg.data)))
         self._send(msg)
 
     def estop(self, reason: int = EstopReason.OPERATOR) -> None:
         """Send one ESTOP_HOST."""
         msg, _ = self._tx.estop(ESTOP_HOST_ID, int(reason))
+        if self.auth is not None:
+            msg = make_message(ESTOP_HOST_ID, self.auth.sign_estop(bytes(msg.data)))
         self._send(msg)
 
     def encoder_for(self, cycle: int) -> EncoderFrame | None:
@@ -138,6 +152,9 @@ class HostProbe:
             self._on_encoder(frame)
         elif isinstance(frame, DriveStatusFrame):
             self.status = frame
+        elif isinstance(frame, DriveSessionFrame):
+            if self.auth is not None:
+                self.auth.learn(frame.nonce)
         elif isinstance(frame, EstopFrame):
             self.estops.append(frame)
             if msg.arbitration_id == ESTOP_DRIVE_ID:
@@ -199,8 +216,9 @@ class LockstepSession:
     Args:
         profile: rig profile (name, path or :class:`RigProfile`).
         channel: virtual bus channel name (default: a fresh unique one).
+        host_auth: the probe's authentication (see :class:`HostProbe`), or None.
         **rig_options: passed to :class:`~virtual_rig.rig.VirtualRig` (``faults``,
-            ``seed``, ``initial``, ``scenario``, ``period``, ...).
+            ``seed``, ``initial``, ``scenario``, ``period``, ``auth_key``, ...).
 
     Attributes:
         rig: the rig (it owns its bus).
@@ -211,7 +229,8 @@ class LockstepSession:
     _channels = itertools.count()
 
     def __init__(
-        self, profile: RigProfile | str = "rig", *, channel: str | None = None, **rig_options: Any
+        self, profile: RigProfile | str = "rig", *, channel: str | None = None,
+        host_auth: HostAuth | None = None, **rig_options: Any
     ) -> None:
         from virtual_rig.rig import VirtualRig
 
@@ -224,7 +243,8 @@ class LockstepSession:
             rig_bus.shutdown()
             self.host_bus.shutdown()
             raise
-        self.probe = HostProbe(self.host_bus)
+        self.channel = name
+        self.probe = HostProbe(self.host_bus, auth=host_auth)
 
     def cycle(
         self,

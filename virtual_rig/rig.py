@@ -44,6 +44,8 @@ import dataclasses
 import heapq
 import itertools
 import math
+import random
+import secrets
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -52,6 +54,7 @@ import can
 
 from drivers.e2e import LinkHealth
 from drivers.protocol import CONTROL_PERIOD_S, MESSAGES_BY_ID, MESSAGES_BY_NAME, SYNC_ID, DriveFault
+from drivers.secoc import read_key
 from virtual_rig.clocks import RigClock, make_rig_clock
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults.schedule import FaultEntry, FaultSchedule
@@ -61,6 +64,7 @@ from virtual_rig.nodes.base import TIME_EPS, Node
 from virtual_rig.nodes.drive import DriveNode
 from virtual_rig.nodes.encoder import EncoderNode
 from virtual_rig.nodes.estop import EstopButtonNode
+from virtual_rig.nodes.session import DriveSession
 from virtual_rig.plant import CartPolePlant
 from virtual_rig.profiles import RigProfile, load_profile
 from virtual_rig.state import RigState
@@ -162,6 +166,10 @@ class VirtualRig:
         max_wait: longest blocking ``recv`` in :meth:`run_once` when no timer is due,
             s; bounds how late a posted action (e.g. a button press from another
             thread) runs.
+        auth_key: the drive authenticates commands with this key (32 bytes); None: as
+            the profile's ``[auth]`` says (its key file is read here). The session nonces
+            come from ``secrets`` in real time and, in lockstep, from a generator seeded
+            with ``seed``, so that lockstep runs repeat bit for bit.
 
     Attributes:
         plant: the physics.
@@ -175,6 +183,7 @@ class VirtualRig:
         ValueError: if the profile's ``command_delay`` is not below ``period``, or a
             clock name is unknown.
         ProfileError: if a profile name or file cannot be loaded.
+        drivers.secoc.KeyFileError: if the profile's key file cannot be used.
     """
 
     def __init__(
@@ -191,9 +200,11 @@ class VirtualRig:
         own_bus: bool = False,
         hold: bool = False,
         max_wait: float = 0.002,
+        auth_key: bytes | None = None,
     ) -> None:
         try:
-            self._build(bus, profile, clock, faults, seed, period, initial, scenario, own_bus)
+            self._build(bus, profile, clock, faults, seed, period, initial, scenario, own_bus,
+                        auth_key)
         except BaseException:
             if own_bus:
                 bus.shutdown()
@@ -214,6 +225,7 @@ class VirtualRig:
         initial: tuple[float, float, float, float],
         scenario: PaperScenario | None,
         own_bus: bool,
+        auth_key: bytes | None = None,
     ) -> None:
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period = {period!r} s must be finite and > 0")
@@ -256,7 +268,8 @@ class VirtualRig:
 
         self.encoder = EncoderNode(self.profile.sensors, self.plant.pose, seed=seed)
         self.drive = DriveNode(
-            nodes_params, self._link, i_peak=self.profile.actuator.i_peak, period=self.period
+            nodes_params, self._link, i_peak=self.profile.actuator.i_peak, period=self.period,
+            session=self._session(auth_key, seed),
         )
         self.button = EstopButtonNode(nodes_params.button_repeat)
         self.babbler = BabblingNode()
@@ -280,6 +293,18 @@ class VirtualRig:
                         name=f"babbler#{entry.index}",
                     )
                 )
+
+    def _session(self, key: bytes | None, seed: int) -> DriveSession | None:
+        """The drive's authentication session: with ``key``, or the profile's key file."""
+        auth = self.profile.auth
+        if key is None and auth.enabled:
+            key = read_key(auth.key_file)
+        if key is None:
+            return None
+        if self._realtime:
+            return DriveSession(key, lambda: secrets.randbits(32))
+        draw = random.Random(f"pendulum-hil drive session {seed}").getrandbits
+        return DriveSession(key, lambda: draw(32))
 
     # -- composition -----------------------------------------------------------------------
 
@@ -379,11 +404,14 @@ class VirtualRig:
 
     def health_report(self) -> dict[str, dict[str, int]]:
         """Receive counts of the rig and of each node that judges frames."""
-        return {
+        report = {
             "rig": self.health.as_dict(),
             "encoder": self.encoder.health.as_dict(),
             "drive": self.drive.health.as_dict(),
         }
+        if self.drive.session is not None:
+            report["drive_auth"] = self.drive.session.as_dict()
+        return report
 
     # -- driving it ------------------------------------------------------------------------
 

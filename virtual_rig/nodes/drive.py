@@ -52,6 +52,15 @@ DRIVE_FAULT), as the DBC allows, so a supervisor hears about it at once.
 DRIVE_STATUS goes out every ``status_period`` (rig time multiples of it) and, on a state
 or fault change, once more - at most once per control period (a second change within
 the period is reported at the period's end).
+
+Authentication (a :class:`~virtual_rig.nodes.session.DriveSession`, optional): every
+E2E-valid CURRENT_CMD is judged by the session before it is acted on; one that does not
+verify is never acted on, and unless it is harmless (in FAULT, or a command asking for
+nothing in SWITCH_ON_DISABLED) it latches FAULT_E2E with one ESTOP_DRIVE, REASON
+AUTHENTICATION. An ESTOP_HOST that does not verify still stops the drive (counted). Every
+state change reaches the session through :meth:`DriveNode._changed` (a new session on
+entering SWITCH_ON_DISABLED or FAULT), and DRIVE_SESSION goes out before each
+DRIVE_STATUS while the drive makes no force.
 """
 
 from __future__ import annotations
@@ -67,11 +76,13 @@ from drivers.frames import FrameReceiver, FrameTransmitter
 from drivers.protocol import (
     CURRENT_CMD_ID,
     ESTOP_DRIVE_ID,
+    ESTOP_HOST_ID,
     DriveFault,
     DriveState,
     EstopReason,
 )
 from virtual_rig.nodes.base import TIME_EPS, Node, PlantPort
+from virtual_rig.nodes.session import DriveSession, Verdict
 from virtual_rig.profiles.schema import NodeParams
 
 # The states as module constants: ``DriveState.FAULT`` is a class attribute lookup
@@ -93,6 +104,9 @@ _ESTOP_REASON = {
     _OVERCURRENT: int(EstopReason.CURRENT_LIMIT),
     _E2E: int(EstopReason.E2E_ERRORS),
 }
+_AUTHENTICATION = int(EstopReason.AUTHENTICATION)
+_ACCEPT = Verdict.ACCEPT
+_AUTH_FAULT = Verdict.FAULT
 
 
 class DriveNode(Node):
@@ -103,13 +117,17 @@ class DriveNode(Node):
         plant: the drive's access to the physics.
         i_peak: the actuator's peak current, A (``inf`` for an ideal actuator).
         estop_on_fault: send one ESTOP_DRIVE when the drive trips on its own.
+        session: the authentication session, or None (authentication off: tags are not
+            checked).
 
     Attributes:
         state: the CiA 402 state.
         health: receive counts of CURRENT_CMD and ESTOP_* frames this drive judged.
         trip_level: overcurrent trip level, A.
         watchdog_timeout: s.
-        commands: valid CURRENT_CMD frames received.
+        commands: valid CURRENT_CMD frames received (and, with authentication on,
+            verified).
+        session: the authentication session, or None.
     """
 
     name = "drive"
@@ -123,8 +141,10 @@ class DriveNode(Node):
         i_peak: float,
         period: float,
         estop_on_fault: bool = True,
+        session: DriveSession | None = None,
     ) -> None:
         super().__init__()
+        self.session = session
         self.params = params
         self._plant = plant
         self._measured = plant.measured_current
@@ -186,9 +206,18 @@ class DriveNode(Node):
             if msg.arbitration_id == CURRENT_CMD_ID:
                 self._rejected(t)
             return
+        session = self.session
         if isinstance(frame, CurrentCmdFrame):
+            if session is not None:  # authentication: judged before it is acted on
+                verdict = session.judge_command(msg.data, self.state)
+                if verdict is not _ACCEPT:
+                    if verdict is _AUTH_FAULT:
+                        self._trip(_E2E, t, from_frame=True, reason=_AUTHENTICATION)
+                    return
             self._command(frame, t)
         elif isinstance(frame, EstopFrame):
+            if session is not None and msg.arbitration_id == ESTOP_HOST_ID:
+                session.check_estop(msg.data)  # counted; a stop is honoured either way
             self._estop(t)
 
     def _command(self, cmd: CurrentCmdFrame, t: float) -> None:
@@ -250,7 +279,8 @@ class DriveNode(Node):
 
     # -- faults ----------------------------------------------------------------------------
 
-    def _trip(self, fault: int, t: float, *, from_frame: bool = False) -> None:
+    def _trip(self, fault: int, t: float, *, from_frame: bool = False,
+              reason: int | None = None) -> None:
         new_bit = not self._faults & fault
         self._faults |= fault
         self._set_demand(0.0, from_frame=from_frame)
@@ -259,7 +289,8 @@ class DriveNode(Node):
         if changed:
             self._changed(t)
             if new_bit and self.estop_on_fault and fault != _ESTOP:
-                reason = _ESTOP_REASON.get(fault, int(EstopReason.DRIVE_FAULT))
+                if reason is None:
+                    reason = _ESTOP_REASON.get(fault, int(EstopReason.DRIVE_FAULT))
                 msg, _ = self._tx.estop(ESTOP_DRIVE_ID, reason)
                 self.link.send(msg)
 
@@ -332,6 +363,10 @@ class DriveNode(Node):
         return due
 
     def _changed(self, t: float) -> None:
+        """A state or fault change: the session follows the state (a new one on entering
+        SWITCH_ON_DISABLED or FAULT), and the status goes out (at most once a period)."""
+        if self.session is not None:
+            self.session.follow(self.state)
         if t >= self._event_sent + self._period - TIME_EPS:
             self._event_sent = t
             self._event_pending = False
@@ -340,6 +375,9 @@ class DriveNode(Node):
             self._event_pending = True
 
     def _send_status(self) -> None:
+        session = self.session
+        if session is not None and session.announces(self.state):
+            self.link.send(self._tx.drive_session(session.nonce)[0])
         measured, _ = amps_to_mA(self._plant.measured_current())
         msg, _ = self._tx.drive_status(int(self.state), self._faults, measured)
         self.link.send(msg)

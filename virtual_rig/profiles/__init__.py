@@ -12,6 +12,7 @@ from virtual_rig.profiles.loader import (
 )
 from virtual_rig.profiles.schema import (
     ActuatorParams,
+    AuthParams,
     FrictionParams,
     IntegratorParams,
     MechanicsParams,
@@ -23,6 +24,7 @@ from virtual_rig.profiles.schema import (
 
 __all__ = [
     "ActuatorParams",
+    "AuthParams",
     "FrictionParams",
     "IntegratorParams",
     "MechanicsParams",

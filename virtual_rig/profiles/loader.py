@@ -22,6 +22,7 @@ from typing import Any, cast
 
 from virtual_rig.profiles.schema import (
     ActuatorParams,
+    AuthParams,
     FrictionParams,
     IntegratorParams,
     MechanicsParams,
@@ -40,6 +41,7 @@ _SECTIONS = (
     "sensors",
     "integrator",
     "nodes",
+    "auth",
 )
 
 
@@ -201,6 +203,7 @@ class _Validator:
             sensors=self.sensors(self._section(data, "sensors")),
             integrator=self.integrator(self._section(data, "integrator")),
             nodes=self.nodes(self._section(data, "nodes") if "nodes" in data else {}),
+            auth=self.auth(self._section(data, "auth") if "auth" in data else {}),
             source=self.source,
         )
 
@@ -363,6 +366,26 @@ class _Validator:
             ),
             contact_steps_per_period=steps,
         )
+
+    def auth(self, sec: Mapping[str, Any]) -> AuthParams:
+        """The optional ``[auth]`` section: off unless ``enabled = true`` with a
+        ``key_file``; a relative key file is taken from the profile file's folder."""
+        n = "auth"
+        self._no_extra(sec, n, ("enabled", "key_file"))
+        enabled = self._bool(sec, n, "enabled") if "enabled" in sec else False
+        key_file = ""
+        if "key_file" in sec:
+            value = sec["key_file"]
+            if not isinstance(value, str):
+                raise self._fail(n, "key_file", value, "must be a path (a string)")
+            key_file = value.strip()
+        if enabled and not key_file:
+            raise ProfileError(f"{self.source}: [auth] enabled = true needs key_file = the"
+                               " path of a key file (make one with `hil keygen PATH`)")
+        if key_file and not Path(key_file).is_absolute():
+            base = Path(self.source).parent if Path(self.source).is_file() else Path.cwd()
+            key_file = str(base / key_file)
+        return AuthParams(enabled=enabled, key_file=key_file)
 
     def nodes(self, sec: Mapping[str, Any]) -> NodeParams:
         """The optional ``[nodes]`` section; every key has the DBC's default."""

@@ -262,6 +262,25 @@ class NodeParams:
 
 
 @dataclass(frozen=True, slots=True)
+class AuthParams:
+    """The drive's authenticated commands (``drivers.secoc``; section ``[auth]``, optional).
+
+    Attributes:
+        enabled: the drive verifies the tags of CURRENT_CMD and ESTOP_HOST, draws a
+            session nonce and announces it in DRIVE_SESSION. Off: tags are not checked.
+        key_file: the key file (``hil keygen``): absolute, or as written in the profile
+            (the loader resolves a relative path against the profile file's folder).
+    """
+
+    enabled: bool = False
+    key_file: str = ""
+
+    def __post_init__(self) -> None:
+        _require(not self.enabled or bool(self.key_file.strip()),
+                 "AuthParams: enabled needs a key_file")
+
+
+@dataclass(frozen=True, slots=True)
 class RigProfile:
     """A complete description of one virtual rig.
 
@@ -271,6 +290,7 @@ class RigProfile:
         source: where it was loaded from (file path), or ``"<code>"``.
         mechanics, friction, actuator, track, sensors, integrator: the sections.
         nodes: the bus nodes' parameters (optional section; DBC defaults).
+        auth: the drive's authentication (optional section; off).
     """
 
     name: str
@@ -282,4 +302,5 @@ class RigProfile:
     sensors: SensorParams
     integrator: IntegratorParams
     nodes: NodeParams = field(default_factory=NodeParams)
+    auth: AuthParams = field(default_factory=AuthParams)
     source: str = field(default="<code>")
