@@ -1,5 +1,7 @@
 """The rig's own protocol (``pendulum_rig.dbc``), host side: SYNC out, ENCODER and
-DRIVE_STATUS in, CURRENT_CMD and ESTOP_HOST out, ESTOP_BUTTON and ESTOP_DRIVE in."""
+DRIVE_STATUS in, CURRENT_CMD and ESTOP_HOST out, ESTOP_BUTTON and ESTOP_DRIVE in; with
+authentication on (:mod:`drivers.secoc`), DRIVE_SESSION in and every CURRENT_CMD and
+ESTOP_HOST tagged."""
 
 from __future__ import annotations
 
@@ -9,8 +11,14 @@ from typing import ClassVar
 
 import can
 
-from drivers.codec import DriveStatusFrame, EncoderFrame, EstopFrame, encode_current_cmd
-from drivers.drive import DriveAdapter, DriveCommand, DriveFeedback
+from drivers.codec import (
+    DriveSessionFrame,
+    DriveStatusFrame,
+    EncoderFrame,
+    EstopFrame,
+    encode_current_cmd,
+)
+from drivers.drive import SAFE_COMMAND, DriveAdapter, DriveCommand, DriveFeedback
 from drivers.e2e import AliveCounter, LinkHealth
 from drivers.frames import FrameReceiver, FrameTransmitter, make_message
 from drivers.protocol import (
@@ -23,6 +31,7 @@ from drivers.protocol import (
     DriveState,
     EncoderStatus,
 )
+from drivers.secoc import HostAuth
 
 #: Largest current the CURRENT_CMD field carries, in A.
 PROTOCOL_CURRENT_LIMIT_A = CURRENT_MA_MAX / 1000.0
@@ -45,6 +54,12 @@ class RigDriveAdapter(DriveAdapter):
     that answers this cycle's SYNC the cycle's :attr:`sample` (an answer to an older SYNC
     is late and dropped; one whose status flags :data:`INVALID_SAMPLE` bits is a sample
     that is not valid), ESTOP_BUTTON and ESTOP_DRIVE set :attr:`estop_frame`.
+
+    With ``auth`` every CURRENT_CMD and ESTOP_HOST is tagged for the session the last valid
+    DRIVE_SESSION announced (a new nonce starts the freshness again). Until one has been
+    learnt it sends nothing that could leave the disabled state: a command to enable, to
+    reset a fault or with a current goes out as the safe command (counted in
+    ``auth.held``), untagged, which the drive tolerates while disabled.
     """
 
     max_current_A: ClassVar[float] = PROTOCOL_CURRENT_LIMIT_A
@@ -59,6 +74,7 @@ class RigDriveAdapter(DriveAdapter):
         health: LinkHealth | None = None,
         max_delta: int = 2,
         send_timeout_s: float | None = None,
+        auth: HostAuth | None = None,
     ) -> None:
         """Attach to a bus.
 
@@ -74,6 +90,8 @@ class RigDriveAdapter(DriveAdapter):
                 20 ms gap, well inside ``stale_after_s``, not 30 ms). ENCODER accepts
                 steps of 1 only: every cycle has its own answer.
             send_timeout_s: passed to ``bus.send``; None uses the backend's default.
+            auth: authenticate commands (:class:`drivers.secoc.HostAuth` with the key),
+                or None: tags are 0.
 
         Raises:
             ValueError: if a limit or ``max_delta`` is out of range.
@@ -95,7 +113,9 @@ class RigDriveAdapter(DriveAdapter):
         self._tx = FrameTransmitter()
         self._rx_status = FrameReceiver(["DRIVE_STATUS"], health=self.health,
                                         max_delta=max_delta)
-        self._rx = FrameReceiver(HOST_RX, health=self.health)
+        self.auth = auth
+        self._rx = FrameReceiver(HOST_RX if auth is None else (*HOST_RX, "DRIVE_SESSION"),
+                                 health=self.health)
 
     def _put(self, msg: can.Message) -> bool:
         try:
@@ -110,9 +130,17 @@ class RigDriveAdapter(DriveAdapter):
         return self._put(self._tx.sync(cyc))
 
     def _estop(self, reason: int) -> bool:
-        return self._put(self._tx.estop(ESTOP_HOST_ID, reason)[0])
+        msg = self._tx.estop(ESTOP_HOST_ID, reason)[0]
+        if self.auth is not None:
+            msg = make_message(ESTOP_HOST_ID, self.auth.sign_estop(bytes(msg.data)))
+        return self._put(msg)
 
     def _write(self, command: DriveCommand) -> bool:
+        auth = self.auth
+        if (auth is not None and auth.nonce is None
+                and (command.enable or command.fault_reset or command.current_mA)):
+            auth.held += 1  # no session known: nothing that leaves the disabled state
+            command = SAFE_COMMAND
         # The counter advances even if the send fails: the drive then sees a gap, which
         # is the truth about the link.
         payload, _ = encode_current_cmd(
@@ -122,6 +150,8 @@ class RigDriveAdapter(DriveAdapter):
             command.fault_reset,
             command.current_mA,
         )
+        if auth is not None:
+            payload = auth.sign_current_cmd(payload)
         return self._put(make_message(CURRENT_CMD_ID, payload))
 
     def _parse(self, msg: can.Message) -> bool:
@@ -142,6 +172,10 @@ class RigDriveAdapter(DriveAdapter):
                 self.sample_valid = not frame.status & INVALID_SAMPLE
             # else: an answer to an older SYNC is late (what follows a cycle's answer is
             # read in the next cycle, at most a period later): dropped
+            return True
+        if type(frame) is DriveSessionFrame:  # listened to only with authentication
+            assert self.auth is not None
+            self.auth.learn(frame.nonce)
             return True
         assert isinstance(frame, EstopFrame), frame
         self.estop_frame = frame.reason

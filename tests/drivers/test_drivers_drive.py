@@ -421,3 +421,75 @@ def test_the_contract_is_small_enough_for_a_second_protocol() -> None:
         DriveCommand(False, False, False, 0),
     ]
     assert sorted(DriveAdapter.__abstractmethods__) == ["_estop", "_parse", "_sync", "_write"]
+
+
+# -- authentication (drivers.secoc) -----------------------------------------------------
+
+AUTH_KEY = bytes(range(1, 33))
+
+
+class _Request:
+    """What the adapter's write() takes (``hil.supervisor.Decision`` has it)."""
+
+    def __init__(self, enable: bool = False, fault_reset: bool = False,
+                 estop: int | None = None) -> None:
+        self.enable, self.fault_reset, self.estop = enable, fault_reset, estop
+
+
+def _announce(rig: Rig, nonce: int) -> bool:
+    msg, _ = rig.rig_tx.drive_session(nonce)
+    rig.rig_bus.send(msg)
+    return rig.deliver()
+
+
+def test_with_auth_nothing_leaves_the_disabled_state_before_a_session_is_known(
+        request: pytest.FixtureRequest) -> None:
+    from drivers.secoc import CommandVerifier, HostAuth
+
+    rig = Rig(request, auth=HostAuth(AUTH_KEY))
+    try:
+        drive = rig.drive
+        drive.configure()
+        drive.activate()
+        drive.write(_Request(enable=True), 1.0)  # no session: the safe command, untagged
+        frame = rig.command_seen_by_drive()
+        assert bits(frame) == (False, False, False, 0) and frame.tag == 0
+        drive.write(_Request(fault_reset=True), 0.0)
+        assert bits(rig.command_seen_by_drive()) == (False, False, False, 0)
+        assert drive.auth is not None and drive.auth.held == 2
+        # a valid DRIVE_SESSION: from now on every command is tagged for it
+        assert _announce(rig, 0xCAFEF00D)
+        verifier = CommandVerifier(AUTH_KEY, 0xCAFEF00D)
+        drive.write(_Request(enable=True), 0.0)  # the enable edge
+        msg = rig.rig_bus.recv(1.0)
+        assert msg is not None and verifier.verify_current_cmd(msg.data)
+        assert bits(rig.rig_rx.receive(msg)) == (True, False, False, 0)  # type: ignore[arg-type]
+        drive.write(_Request(enable=True), 1.5)
+        msg = rig.rig_bus.recv(1.0)
+        assert msg is not None and verifier.verify_current_cmd(msg.data)
+        assert rig.rig_rx.receive(msg).current_mA == 1500  # type: ignore[union-attr]
+        # the e-stop is tagged too (its own freshness)
+        drive.write(_Request(estop=int(EstopReason.THETA_LIMIT)), 0.0)
+        stop = rig.rig_bus.recv(1.0)
+        assert stop is not None and stop.arbitration_id == ESTOP_HOST_ID
+        assert len(stop.data) == 7 and verifier.verify_estop(stop.data)
+        # a new session (the drive stopped): the freshness starts again, and verifies
+        assert _announce(rig, 0x01020304)
+        verifier.begin(0x01020304)
+        rig.rig_bus.recv(1.0)  # the disabled command after the e-stop (old session)
+        drive.write(_Request(), 0.0)
+        msg = rig.rig_bus.recv(1.0)
+        assert msg is not None and verifier.verify_current_cmd(msg.data)
+        assert drive.auth.sessions == 2
+        assert _announce(rig, 0x01020304) and drive.auth.sessions == 2  # the same: kept
+    finally:
+        rig.shutdown()
+
+
+def test_without_auth_the_tag_is_zero_and_drive_session_is_not_listened_to(rig: Rig) -> None:
+    drive = rig.drive
+    drive.configure()
+    drive.activate()
+    drive.write(_Request(enable=True), 0.0)
+    assert rig.command_seen_by_drive().tag == 0
+    assert not _announce(rig, 5) and rig.drive.health.ignored == 1
