@@ -26,6 +26,7 @@ from controller.registry import make_controller
 from drivers.adapters import create_drive, drive_protocol
 from drivers.drive import DriveAdapter
 from drivers.protocol import BITRATE, dbc_path
+from drivers.secoc import HostAuth, KeyFileError, read_key
 from hil.clock import Clock, make_clock
 from hil.config import Config
 from hil.limits import CommandLimiter
@@ -122,6 +123,20 @@ def _truth_source(rig: VirtualRig) -> Callable[[], tuple[tuple[float, ...], tupl
     return truth
 
 
+def auth_key(cfg: Config) -> bytes | None:
+    """The key of ``[auth]``, or None when authentication is off.
+
+    Raises:
+        HilError: the key file cannot be used (the message names it and what to do).
+    """
+    if not cfg.auth.enabled:
+        return None
+    try:
+        return read_key(cfg.auth.key_file)
+    except KeyFileError as exc:
+        raise HilError(f"{cfg.source}: [auth] key_file: {exc}") from None
+
+
 def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None = None,
                 peer: Peer | None = None, truth: TruthSource | None = None) -> Bridge:
     """The bridge of a configuration on a bus and a clock: the controller (by name, from
@@ -138,10 +153,12 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
     protocol = cfg.drive.protocol
     # the configured limit, within what the protocol's current field can carry
     limit = min(cfg.supervisor.current_limit, drive_protocol(protocol).max_current_A)
+    key = auth_key(cfg)
+    options: dict[str, Any] = {} if key is None else {"auth": HostAuth(key)}
 
     def drive_factory(tap: TxTap) -> DriveAdapter:
         return create_drive(protocol, tap, current_limit_A=limit,  # type: ignore[arg-type]
-                            clock=clock.now)
+                            clock=clock.now, **options)
 
     return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
                   Supervisor(cfg.supervisor, default_monitors(cfg.supervisor)),
@@ -202,11 +219,14 @@ def _virtual_rig(cfg: Config, clock: Clock) -> VirtualRig:
         scenario = PaperScenario.by_number(cfg.rig.scenario) if cfg.rig.scenario else None
         faults = load_schedule(cfg.rig.faults) if cfg.rig.faults else None
         # the rig's clock follows the host's kind: virtual time steps on each SYNC
+        # with [auth] on the in-process drive verifies with the host's key (else as its
+        # profile says): a drive that checks nothing would make such a run test nothing
         return VirtualRig(rig_bus, cfg.rig.profile,
                           clock="realtime" if clock.realtime else "lockstep", faults=faults,
                           seed=cfg.rig.seed, period=cfg.run.period,
                           initial=(math.radians(cfg.rig.theta0_deg), 0.0, cfg.rig.x0, 0.0),
-                          scenario=scenario, own_bus=True, hold=cfg.rig.hold_until_driven)
+                          scenario=scenario, own_bus=True, hold=cfg.rig.hold_until_driven,
+                          auth_key=auth_key(cfg))
     except BaseException:
         rig_bus.shutdown()
         raise

@@ -126,6 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="print the summary (or the comparison) as JSON")
     prep.set_defaults(func=_cmd_report)
 
+    pk = sub.add_parser("keygen", help="a new authentication key file (mode 0600) for"
+                        " [auth] key_file; refuses to overwrite one")
+    pk.add_argument("path", metavar="PATH", help="the key file to write")
+    pk.add_argument("--force", action="store_true", help="replace an existing key file")
+    pk.set_defaults(func=commands.cmd_keygen)
+
     pb = sub.add_parser("bench", help="benchmarks: per-update timings of each component")
     pb.add_argument("--json", action="store_true", help="print machine-readable results")
     pb.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")

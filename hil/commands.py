@@ -128,6 +128,12 @@ def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
     bad = {k: v for k, v in stats.link.items() if v and not k.endswith("good") and k != "good"}
     rows.append(("link errors", f"{sum(bad.values())}",
                  ", ".join(f"{k} {v}" for k, v in bad.items())))
+    auth = getattr(session.bridge.drive, "auth", None)
+    if auth is not None:
+        a = auth.as_dict()
+        rows.append(("authentication", "on" if a["session_known"] else "on, no session",
+                     f"{a['signed']} frames tagged in {a['sessions']} session(s), {a['untagged']}"
+                     f" untagged, {a['held']} commands held for a session"))
     out.write("\nRun summary\n")
     for name, value, note in rows:
         out.write(f"  {name:<32} {value:<28} {note}\n")
@@ -276,6 +282,17 @@ def cmd_check(args: argparse.Namespace) -> int:
     out.write(f"pre-flight: FAILED, waiting for {sup.waiting_for or 'the checks to hold'}"
               f" after {args.timeout:g} s\n")
     return 1
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    """``hil keygen PATH``: a new authentication key (mode 0600); never overwrites one
+    unless ``--force``."""
+    from drivers.secoc import KEY_BYTES, write_key
+
+    write_key(args.path, force=bool(args.force))
+    print(f"hil keygen: wrote a new {KEY_BYTES}-byte key to {args.path} (mode 0600). Name it"
+          " in the profile's [auth] key_file, and give the drive the same key.")
+    return 0
 
 
 def cmd_rig(argv: list[str]) -> int:

@@ -270,6 +270,29 @@ class RealtimeSection:
                              " >= 0 (0 = leave it)")
 
 
+@dataclass(frozen=True, slots=True)
+class AuthSection:
+    """[auth]: authenticated commands (``drivers.secoc``; the DBC documents the layout).
+
+    Attributes:
+        enabled: tag every CURRENT_CMD and ESTOP_HOST for the drive's session (learnt from
+            DRIVE_SESSION); the drive must hold the same key. An in-process virtual rig
+            then verifies with this key too. Off: tags are 0.
+        key_file: the key file (``hil keygen PATH``), 32 bytes as 64 hex digits, readable
+            by its owner only. A relative path is taken from the folder of the profile
+            file that names it (:func:`load_config` stores it resolved).
+    """
+
+    enabled: bool = False
+    key_file: str = ""
+
+    def __post_init__(self) -> None:
+        if self.enabled and not self.key_file.strip():
+            raise ValueError("[auth] enabled = true needs key_file = the path of a key file"
+                             " (make one with `hil keygen PATH`, and give the drive the same"
+                             " key)")
+
+
 @dataclass(frozen=True)
 class Config:
     """A whole run configuration."""
@@ -284,6 +307,7 @@ class Config:
     limits: LimitsSection = field(default_factory=LimitsSection)
     log: LogSection = field(default_factory=LogSection)
     realtime: RealtimeSection = field(default_factory=RealtimeSection)
+    auth: AuthSection = field(default_factory=AuthSection)
     #: where it came from, and its text (for the log's attachment)
     source: str = "<defaults>"
     text: str = ""
@@ -310,6 +334,7 @@ _SECTIONS: dict[str, type] = {
     "limits": LimitsSection,
     "log": LogSection,
     "realtime": RealtimeSection,
+    "auth": AuthSection,
 }
 
 
@@ -520,4 +545,8 @@ def load_config(name_or_path: str | os.PathLike[str],
         named = (flags or {}).get(section, {})
         for k in given:
             origins[(section, k)] = f"{COMMAND_LINE} {named[k]}" if k in named else COMMAND_LINE
-    return from_mapping(merged, str(path), text, origins=origins)
+    cfg = from_mapping(merged, str(path), text, origins=origins)
+    key = cfg.auth.key_file
+    if key and not Path(key).is_absolute():  # next to the profile that names it
+        cfg = replace(cfg, auth=replace(cfg.auth, key_file=str(path.parent / key)))
+    return cfg
