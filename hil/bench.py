@@ -140,6 +140,21 @@ def bench_codecs(quick: bool) -> list[BenchResult]:
     return [BenchResult(f"codec {k}", "us", v, v, 3.0, 0, 0) for k, v in t.items()]
 
 
+def bench_auth(quick: bool) -> list[BenchResult]:
+    """Authenticated commands (``drivers.secoc``): what one frame costs the host (sign) and
+    the drive (verify), beside the tag alone and the stdlib's one-shot ``hmac.new``."""
+    from drivers.bench import auth_timings
+
+    t = auth_timings(batch=500 if quick else 2000, repeats=5 if quick else 15)
+    label = {
+        "sign_current_cmd": "auth: sign a CURRENT_CMD (freshness, tag, CRC again)",
+        "verify_current_cmd": "auth: verify a CURRENT_CMD (freshness, tag, compare)",
+        "tag": "  the tag alone (two copies of precomputed SHA-256 states)",
+        "tag_hmac_new": "  the same tag by hmac.new per frame (not used; comparison)",
+    }
+    return [BenchResult(label[k], "us", v, v, None, 0, 0) for k, v in t.items()]
+
+
 def bench_rig(quick: bool) -> list[BenchResult]:
     """The virtual rig's work per period, its physics alone, and lockstep exchanges over
     each in-process bus (:data:`BUSES`), bare and with the rig."""
@@ -595,6 +610,7 @@ BENCHES: dict[str, Callable[[bool], list[BenchResult]]] = {
     "machine": bench_machine,
     "controller": bench_controllers,
     "codecs": bench_codecs,
+    "auth": bench_auth,
     "rig": bench_rig,
     "logging": bench_logging,
     "full_stack": bench_full_stack,

@@ -136,8 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--json", action="store_true", help="print machine-readable results")
     pb.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
     pb.add_argument("--only", action="append", metavar="NAME",
-                    help="run only this benchmark (repeatable): controller, codecs, rig,"
-                         " logging, full_stack, realtime, paper")
+                    help="run only this benchmark (repeatable): controller, codecs, auth,"
+                         " rig, logging, full_stack, realtime, paper")
     pb.set_defaults(func=_cmd_bench)
     return p
 

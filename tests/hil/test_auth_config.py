@@ -76,3 +76,13 @@ def test_a_group_readable_key_is_refused_by_the_bridge(tmp_path: Path) -> None:
     cfg = load_config("sim", {"auth": {"enabled": True, "key_file": str(path)}})
     with pytest.raises(app.HilError, match="chmod 600"):
         app.auth_key(cfg)
+
+
+def test_hil_bench_has_rows_for_the_tag(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    assert main(["bench", "--only", "auth", "--quick", "--json"]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)["results"]}
+    for name in ("auth: sign a CURRENT_CMD", "auth: verify a CURRENT_CMD"):
+        (row,) = [r for n, r in rows.items() if n.startswith(name)]
+        assert row["unit"] == "us" and row["median"] > 0

@@ -114,6 +114,7 @@ def test_bench_quick_json_reports_every_target() -> None:
     for bus in ("virtual", "inproc"):  # the bus-bound rows, side by side
         assert f"lockstep full stack, logging every channel, {bus}" in names
     assert any(n.startswith("hil paper") for n in names)
+    assert any(n.startswith("auth: sign") for n in names)
     for r in doc["results"]:
         # a share of cycles (overruns, %) may be 0; every time and rate is positive
         assert (r["median"] >= 0 if r["unit"] == "%" else r["median"] > 0), r
