@@ -99,6 +99,9 @@ class Session:
                                                  "period_s": repr(self.bridge.period),
                                                  "clock": self.bridge.clock.name})
             meta: dict[str, object] = dict(stats.as_flat()) if stats is not None else {}
+            auth = getattr(self.bridge.drive, "auth", None)  # what was tagged, not the key
+            if auth is not None:
+                meta.update({f"auth.{k}": v for k, v in auth.as_dict().items()})
             if self.knobs is not None:
                 meta.update({f"knob.{k}": v for k, v in self.knobs.results.items()})
             self.log_stats = self.log.close(meta)

@@ -548,5 +548,5 @@ def load_config(name_or_path: str | os.PathLike[str],
     cfg = from_mapping(merged, str(path), text, origins=origins)
     key = cfg.auth.key_file
     if key and not Path(key).is_absolute():  # next to the profile that names it
-        cfg = replace(cfg, auth=replace(cfg.auth, key_file=str(path.parent / key)))
+        cfg = replace(cfg, auth=replace(cfg.auth, key_file=str(path.parent.resolve() / key)))
     return cfg

@@ -344,6 +344,10 @@ def test_an_authenticated_lockstep_run_replays_bit_identically(tmp_path: Path,
     res = replay(log)
     assert res.identical, res
     assert res.commands >= 1500
+    meta = read_run(log).metadata["stats"]
+    assert meta["auth.signed"] == "1501" and meta["auth.sessions"] == "1"
+    raw = log.read_bytes()  # the key itself is never logged, as bytes or as its file's text
+    assert KEY not in raw and KEY.hex().encode() not in raw
 
 
 def test_the_summary_says_authentication_is_on(key_file: Path) -> None:

@@ -383,8 +383,9 @@ class _Validator:
             raise ProfileError(f"{self.source}: [auth] enabled = true needs key_file = the"
                                " path of a key file (make one with `hil keygen PATH`)")
         if key_file and not Path(key_file).is_absolute():
-            base = Path(self.source).parent if Path(self.source).is_file() else Path.cwd()
-            key_file = str(base / key_file)
+            source = Path(self.source)
+            base = source.parent if source.is_file() else Path.cwd()
+            key_file = str(base.resolve() / key_file)
         return AuthParams(enabled=enabled, key_file=key_file)
 
     def nodes(self, sec: Mapping[str, Any]) -> NodeParams:
