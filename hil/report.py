@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller import metrics
-from drivers.codec import ESTOP_SEEDS, decode_estop
+from drivers.codec import ESTOP_SEEDS, decode_estop, decode_estop_host
 from drivers.e2e import e2e_crc
 from drivers.protocol import (
     CONTROL_PERIOD_S,
@@ -373,7 +373,8 @@ def _estop_frames(run: Run) -> list[dict[str, Any]]:
                 data = bytes.fromhex(str(m.get("data", "")))
             except ValueError:
                 continue
-            f = decode_estop(data)
+            # ESTOP_HOST carries an authentication tag (7 bytes), the other two do not
+            f = (decode_estop_host if fid == ESTOP_HOST_ID else decode_estop)(data)
             if f is None:
                 continue
             key = (direction, int(fid), f.reason)

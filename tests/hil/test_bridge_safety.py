@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from drivers.codec import decode_current_cmd, decode_drive_status, decode_estop
+from drivers.codec import decode_current_cmd, decode_drive_status, decode_estop_host
 from drivers.protocol import (
     CURRENT_CMD_ID,
     DRIVE_STATUS_ID,
@@ -51,7 +51,7 @@ class Recorder:
         return out
 
     def estops(self) -> list[tuple[int, Any]]:
-        return [(self.cycle_of(t), decode_estop(r[4])) for t, r in self.by_topic["/can/tx"]
+        return [(self.cycle_of(t), decode_estop_host(r[4])) for t, r in self.by_topic["/can/tx"]
                 if r[1] == ESTOP_HOST_ID]
 
     def state_changes(self) -> list[tuple[int, str]]:
