@@ -230,6 +230,8 @@ class DriveAdapter(ABC):
             composition root limits the configured one to it).
         lifecycle: the lifecycle state.
         sample: this cycle's sensor sample, None until it arrived (reset by ``sync``).
+        sample_time: the receive timestamp of the sample's frame (python-can's
+            ``msg.timestamp``, s on the bus's time base), once :attr:`sample` is in.
         sample_valid: the sample's status flags no invalid reading, so its values may be
             used. A sample that is not valid arrived intact, but its sensor says it is no
             reading (an angle or cart error, an unreferenced cart, a stale sample).
@@ -239,9 +241,15 @@ class DriveAdapter(ABC):
             hook sets it).
         reported_enabled: the last status report says operation enabled (fresh or not).
         reported_fault: the last status report says fault (a fault state or fault bits).
+        reported_current_A: the measured current of the last status report, A.
+        reports: valid status reports received so far (a new one when it changes).
+        rejected_samples: samples the host refused after they arrived
+            (:meth:`reject_sample`).
     """
 
     max_current_A: ClassVar[float] = math.inf
+    #: the name under which :attr:`health` counts the protocol's sensor-sample frames
+    sample_stream: ClassVar[str] = "SAMPLE"
 
     def __init__(
         self,
@@ -273,10 +281,14 @@ class DriveAdapter(ABC):
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.sample: Sample | None = None
         self.sample_valid = False
+        self.sample_time = 0.0
         self.sync_cycle = -1  # no SYNC yet: no frame answers it
         self.estop_frame: int | None = None
         self.reported_enabled = False
         self.reported_fault = False
+        self.reported_current_A = 0.0
+        self.reports = 0
+        self.rejected_samples = 0
         self._clock = clock
         self._limit_mA, _ = amps_to_mA(current_limit_A)
         self._enable = False
@@ -328,8 +340,10 @@ class DriveAdapter(ABC):
 
         A valid status report of this drive goes to :meth:`_report_status`; the sensor
         reading that answers the current cycle's SYNC goes to :attr:`sample` (with
-        :attr:`sample_valid`; an answer to an older SYNC is late and is dropped); a valid
-        e-stop frame of another node sets :attr:`estop_frame`.
+        :attr:`sample_valid` and :attr:`sample_time`; an answer to an older SYNC is late
+        and is dropped); a valid e-stop frame of another node sets :attr:`estop_frame`. A
+        frame on an identifier only the host sends is another node's: counted in
+        ``self.health.foreign`` (:attr:`foreign_frames`), never taken.
 
         Args:
             msg: any received frame.
@@ -341,9 +355,11 @@ class DriveAdapter(ABC):
 
     def _report_status(self, feedback: DriveFeedback) -> None:
         """A protocol hook's valid status report: the latest, received now."""
-        self._latest = (feedback, self._clock(), self._latest[2] + 1)
+        reports = self.reports = self._latest[2] + 1
+        self._latest = (feedback, self._clock(), reports)
         self.reported_enabled = feedback.state == DriveState.OPERATION_ENABLED
         self.reported_fault = _faulted(feedback.state, feedback.faults)
+        self.reported_current_A = feedback.current_mA * 0.001
 
     def _configure(self) -> None:
         """Bring the drive to a known state (default: nothing to do)."""
@@ -575,6 +591,30 @@ class DriveAdapter(ABC):
             bad frames are counted in :attr:`health`.
         """
         return self._parse(msg)
+
+    @property
+    def foreign_frames(self) -> int:
+        """Frames received on an identifier only the host sends (its commands, its e-stop,
+        its SYNC), since the start. The host never receives its own frames (python-can
+        buses do not echo them), so every one of them is another node's: a second
+        commander on the bus. The protocol hook counts them in ``health.foreign``."""
+        return self.health.foreign
+
+    def reject_sample(self) -> None:
+        """The host refuses this cycle's sample after all (its values are impossible, e.g.
+        a step beyond what the plant can do): it is no longer valid, and it is counted as
+        a refused frame of :attr:`sample_stream` (``implausible``, in ``rejected``
+        instead of ``good``), so that the link's counts and the supervisor's link-error
+        trip see it like any other bad frame."""
+        if self.sample is None:
+            return
+        self.sample_valid = False
+        self.rejected_samples += 1
+        stream = self.health.stream(self.sample_stream)
+        stream.implausible += 1
+        stream.rejected += 1
+        if stream.good > 0:
+            stream.good -= 1
 
     def fresh(self) -> bool:
         """A status report arrived and is within ``stale_after_s`` by the adapter's clock

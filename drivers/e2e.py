@@ -140,8 +140,9 @@ _STREAM_FIELDS = (
     "counter_jumps",
     "lost_frames",
     "invalid_value",
+    "implausible",
 )
-_LINK_FIELDS = ("unknown_id", "bad_frame_type", "ignored", "tx_failed")
+_LINK_FIELDS = ("unknown_id", "bad_frame_type", "ignored", "foreign", "tx_failed")
 
 
 class StreamHealth:
@@ -160,6 +161,10 @@ class StreamHealth:
         lost_frames: sum of the gaps, i.e. how many frames never arrived (a gap that
             an old frame seemed to open is taken back when the stream goes on without it).
         invalid_value: CRC and counter good but a field holds a value the DBC forbids.
+        implausible: the frame passed every check here, but its receiver judged what it
+            says impossible (a sensor sample that moved further than the plant can in
+            the time since the last accepted one) and refused it afterwards; it is then
+            counted here, and in ``rejected``, instead of in ``good``.
     """
 
     __slots__ = _STREAM_FIELDS
@@ -174,6 +179,7 @@ class StreamHealth:
         self.counter_jumps = 0
         self.lost_frames = 0
         self.invalid_value = 0
+        self.implausible = 0
 
     def as_dict(self) -> dict[str, int]:
         """Return the counts by name."""
@@ -191,6 +197,9 @@ class LinkHealth:
         bad_frame_type: extended-identifier, remote, error or CAN FD frames (the rig
             protocol is classic base frames only).
         ignored: frames of a known message this receiver does not listen to (not an error).
+        foreign: frames on an identifier only this participant may send (it never
+            receives its own frames, so each one is another node's): a second sender.
+            Not in ``rejected``: the supervisor judges them on their own.
         tx_failed: frames the bus refused to send.
         streams: one :class:`StreamHealth` per message name.
     """
@@ -202,6 +211,7 @@ class LinkHealth:
         self.unknown_id = 0
         self.bad_frame_type = 0
         self.ignored = 0
+        self.foreign = 0
         self.tx_failed = 0
         chosen = [m.name for m in MESSAGES] if names is None else list(names)
         self.streams: dict[str, StreamHealth] = {name: StreamHealth() for name in chosen}

@@ -26,6 +26,7 @@ from drivers.protocol import (
     CURRENT_MA_MAX,
     DRIVE_STATUS_ID,
     ESTOP_HOST_ID,
+    MESSAGES,
     MESSAGES_BY_NAME,
     DriveFault,
     DriveState,
@@ -43,6 +44,9 @@ INVALID_SAMPLE = int(EncoderStatus.ANGLE_ERROR | EncoderStatus.CART_ERROR
 
 #: What the host listens to besides DRIVE_STATUS (which has a receiver of its own).
 HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
+#: The identifiers only the host sends (the DBC's HOST messages). The host never receives
+#: its own frames, so a frame on one of them is another node's: counted as foreign.
+HOST_TX_IDS = frozenset(m.frame_id for m in MESSAGES if m.sender == "HOST")
 
 
 class RigDriveAdapter(DriveAdapter):
@@ -53,7 +57,10 @@ class RigDriveAdapter(DriveAdapter):
     counter, DLC, field values): DRIVE_STATUS becomes the latest status, the ENCODER frame
     that answers this cycle's SYNC the cycle's :attr:`sample` (an answer to an older SYNC
     is late and dropped; one whose status flags :data:`INVALID_SAMPLE` bits is a sample
-    that is not valid), ESTOP_BUTTON and ESTOP_DRIVE set :attr:`estop_frame`.
+    that is not valid), ESTOP_BUTTON and ESTOP_DRIVE set :attr:`estop_frame`. A frame on
+    one of the host's own identifiers (:data:`HOST_TX_IDS`: SYNC, CURRENT_CMD, ESTOP_HOST),
+    whatever its payload, is another node's and is counted in ``health.foreign``
+    (:attr:`foreign_frames`).
 
     With ``auth`` every CURRENT_CMD and ESTOP_HOST is tagged for the session the last valid
     DRIVE_SESSION announced (a new nonce starts the freshness again). Until one has been
@@ -63,6 +70,7 @@ class RigDriveAdapter(DriveAdapter):
     """
 
     max_current_A: ClassVar[float] = PROTOCOL_CURRENT_LIMIT_A
+    sample_stream: ClassVar[str] = "ENCODER"
 
     def __init__(
         self,
@@ -155,7 +163,13 @@ class RigDriveAdapter(DriveAdapter):
         return self._put(make_message(CURRENT_CMD_ID, payload))
 
     def _parse(self, msg: can.Message) -> bool:
-        if msg.arbitration_id == DRIVE_STATUS_ID:
+        frame_id = msg.arbitration_id
+        if frame_id in HOST_TX_IDS and not (msg.is_extended_id or msg.is_error_frame):
+            # the host's own identifier, from someone else: valid or not, it is a
+            # second sender (the supervisor trips on it); not the host's to take
+            self.health.foreign += 1
+            return False
+        if frame_id == DRIVE_STATUS_ID:
             status = self._rx_status.receive(msg)
             if not isinstance(status, DriveStatusFrame):
                 return False
@@ -170,6 +184,7 @@ class RigDriveAdapter(DriveAdapter):
             if frame.cycle == self.sync_cycle:
                 self.sample = frame
                 self.sample_valid = not frame.status & INVALID_SAMPLE
+                self.sample_time = msg.timestamp
             # else: an answer to an older SYNC is late (what follows a cycle's answer is
             # read in the next cycle, at most a period later): dropped
             return True

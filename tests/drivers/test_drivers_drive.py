@@ -227,13 +227,52 @@ def test_bad_status_frames_are_counted_not_raised(rig: Rig) -> None:
     assert health.good == 1 and health.rejected == 4
 
 
-def test_other_rig_frames_are_ignored(rig: Rig) -> None:
-    # frames of the rig protocol that are not the host's to take: SYNC (the host's own)
-    # and CURRENT_CMD (what the drive takes)
+def test_frames_on_the_hosts_own_identifiers_are_foreign(rig: Rig) -> None:
+    # SYNC, CURRENT_CMD and ESTOP_HOST are the host's to send; it never receives its own
+    # frames, so one it is offered was sent by another node: counted as foreign (valid
+    # or not), never taken, never an error of the link
     sync = rig.rig_tx.sync(3)
     cmd, _ = rig.rig_tx.current_cmd(True, False, False, 100)
-    assert not rig.drive.on_frame(sync) and not rig.drive.on_frame(cmd)
-    assert rig.drive.health.ignored == 2 and rig.drive.health.rejected == 0
+    estop, _ = rig.rig_tx.estop(ESTOP_HOST_ID, int(EstopReason.OPERATOR))
+    garbage = make_message(CURRENT_CMD_ID, b"\x00\x01")  # wrong length, bad CRC: still
+    for msg in (sync, cmd, estop, garbage):
+        assert not rig.drive.on_frame(msg)
+    assert rig.drive.foreign_frames == rig.drive.health.foreign == 4
+    assert rig.drive.health.ignored == 0 and rig.drive.health.rejected == 0
+    assert rig.drive.estop_frame is None  # the host's own e-stop is no stop request to it
+    # an extended frame with the same number is another identifier: a bad frame type
+    ext = can.Message(arbitration_id=CURRENT_CMD_ID, data=bytes(cmd.data), is_extended_id=True)
+    assert not rig.drive.on_frame(ext)
+    assert rig.drive.foreign_frames == 4 and rig.drive.health.bad_frame_type == 1
+    assert rig.drive.health.as_dict()["foreign"] == 4
+
+
+def test_a_status_report_gives_the_measured_current_and_a_count(rig: Rig) -> None:
+    assert rig.drive.reports == 0 and rig.drive.reported_current_A == 0.0
+    assert rig.report(int(DriveState.OPERATION_ENABLED), current_mA=-1234)
+    assert rig.drive.reports == 1 and rig.drive.reported_current_A == pytest.approx(-1.234)
+    assert rig.report(int(DriveState.OPERATION_ENABLED), current_mA=17)
+    assert rig.drive.reports == 2 and rig.drive.reported_current_A == pytest.approx(0.017)
+    assert rig.drive.status().reports == 2
+
+
+def test_a_sample_the_host_refuses_is_counted_as_an_implausible_frame(rig: Rig) -> None:
+    drive = rig.drive
+    drive.configure()
+    drive.activate()
+    drive.sync(5)
+    msg, _ = rig.rig_tx.encoder(0, 5, 100, 200)
+    rig.rig_bus.send(msg)
+    received = rig.host_bus.recv(timeout=1.0)
+    assert received is not None and drive.on_frame(received)
+    assert drive.sample is not None and drive.sample_valid
+    assert drive.sample_time == received.timestamp  # the bus's receive stamp
+    enc = drive.health.streams["ENCODER"]
+    assert enc.good == 1 and enc.rejected == 0
+    drive.reject_sample()
+    assert not drive.sample_valid and drive.rejected_samples == 1
+    assert (enc.good, enc.rejected, enc.implausible) == (0, 1, 1)
+    assert drive.health.rejected == 1 and drive.health.as_dict()["ENCODER.implausible"] == 1
 
 
 def test_the_sample_is_the_encoder_frame_that_answers_this_cycles_sync(rig: Rig) -> None:
