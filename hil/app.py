@@ -141,10 +141,12 @@ def auth_key(cfg: Config) -> bytes | None:
 
 
 def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None = None,
-                peer: Peer | None = None, truth: TruthSource | None = None) -> Bridge:
+                peer: Peer | None = None, truth: TruthSource | None = None,
+                received_times: bool | None = None) -> Bridge:
     """The bridge of a configuration on a bus and a clock: the controller (by name, from
     the registry), the drive adapter (by ``[drive] protocol``), the supervisor with its
-    monitors and the limiter, as the configuration says (``hil replay`` builds the same).
+    monitors and the limiter, as the configuration says (``hil replay`` builds the same,
+    with ``received_times`` of the recorded run: see :class:`hil.loop.Bridge`).
     """
     if cfg.calibration is None:
         raise HilError(f"{cfg.source}: no [calibration] section; the bridge needs counts ↔ SI")
@@ -168,7 +170,8 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
                   CommandLimiter(cfg.limits.slew_rate, period),
                   log=log, peer=peer, truth=truth,
                   read_timeout=cfg.run.read_timeout or None,
-                  bitrate=cfg.bus.bitrate or BITRATE)  # unset: the DBC's, for the bus load
+                  bitrate=cfg.bus.bitrate or BITRATE,  # unset: the DBC's, for the bus load
+                  received_times=received_times)
 
 
 def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | None = None,

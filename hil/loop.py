@@ -49,6 +49,7 @@ from drivers.protocol import BITRATE
 from hil.clock import Clock, Tick
 from hil.limits import CommandLimiter
 from hil.loop_stats import CycleTimings, LoopStats
+from hil.plausibility import SamplePlausibility
 from hil.runlog.records import (
     can_frame_of,
     command,
@@ -58,7 +59,15 @@ from hil.runlog.records import (
     supervisor_state,
     timing,
 )
-from hil.supervisor import Decision, Event, State, Supervisor, Trip, observation
+from hil.supervisor import (
+    Decision,
+    Event,
+    State,
+    Supervisor,
+    SupervisorConfig,
+    Trip,
+    observation,
+)
 
 _new_tuple = tuple.__new__
 _NAN = math.nan
@@ -185,6 +194,19 @@ class _Cycle:
         self.limited = False
 
 
+def _plausibility(sc: SupervisorConfig, cal: RigCalibration, period: float,
+                  received_times: bool) -> SamplePlausibility:
+    """The check of every valid sample before it is used (refused ones hold, like lost
+    ones): the supervisor's bounds, with the encoders' quanta."""
+    return SamplePlausibility(
+        period=period, time_error=sc.sensor_time_error if received_times else 0.0,
+        theta_rate_max=sc.sensor_theta_rate_max, theta_accel_max=sc.sensor_theta_accel_max,
+        x_rate_max=sc.sensor_x_rate_max, x_accel_max=sc.sensor_x_accel_max,
+        stale_periods=sc.stale_periods,
+        theta_error=sc.sensor_count_error * cal.angle.rad_per_count,
+        x_error=sc.sensor_count_error / cal.cart.counts_per_metre)
+
+
 class Bridge:
     """The loop. Build it with its parts, then :meth:`run`.
 
@@ -205,6 +227,9 @@ class Bridge:
             half a period).
         rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
         bitrate: the bus's bit rate, bit/s, for the bus load (default the DBC's 1 Mbit/s).
+        received_times: judge a sample's plausibility at its frame's receive timestamp
+            (True; real time, where a late cycle samples late) or at its cycle's deadline
+            (False; lockstep); default by the clock. A replay passes the recorded run's.
     """
 
     def __init__(
@@ -222,6 +247,7 @@ class Bridge:
         read_timeout: float | None = None,
         rate_gains: TanhGains | None = None,
         bitrate: int = BITRATE,
+        received_times: bool | None = None,
     ) -> None:
         if abs(controller.dt - clock.period) > 1e-12:
             raise ValueError(f"controller dt = {controller.dt} s differs from the clock period"
@@ -239,9 +265,7 @@ class Bridge:
         self._health = self.drive.health  # (the same object for the run)
         self.sup = supervisor
         self.limiter = limiter
-        self.log = log
-        self.peer = peer
-        self.truth = truth
+        self.log, self.peer, self.truth = log, peer, truth
         self.period = clock.period
         self.read_timeout = 0.5 * clock.period if read_timeout is None else read_timeout
         self.bitrate = bitrate
@@ -251,6 +275,8 @@ class Bridge:
         # controller's internals; while it runs this repeats its two TD steps (~1.5 µs).
         self._rate_th = TanhTD(gains, self.period)
         self._rate_x = TanhTD(gains, self.period)
+        rt = self._received_times = clock.realtime if received_times is None else received_times
+        self.plausibility = _plausibility(supervisor.config, calibration, self.period, rt)
         # bound once: used every cycle
         self._to_rad, self._to_m = calibration.angle.to_rad, calibration.cart.to_m
         self._current_for_force = calibration.drive.current_for_force
@@ -258,8 +284,7 @@ class Bridge:
         self.commands: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.stop_event = threading.Event()
         self.stats = LoopStats()
-        self._bits = 0
-        self._t_ns_cycle = 0
+        self._bits = self._t_ns_cycle = 0
         self._t_clock0 = 0.0
         self._ship: Callable[[bool], None] | None = None
         self._ship_every = 1
@@ -432,23 +457,36 @@ class Bridge:
                 return
 
     def _convert(self, c: _Cycle) -> int:
-        """Counts to SI and the supervisor's rate estimates. A sample whose status flags
-        it is no sample: the last good values hold (as for a missing one) and it counts
-        towards the staleness trip. Returns 1 if no sample arrived at all (a timeout)."""
+        """Counts to SI, the sample's plausibility, and the supervisor's rate estimates.
+        A sample whose status flags it is no sample: the last good values hold (as for a
+        missing one) and it counts towards the staleness trip. So is a sample that moved
+        further than the plant can (:mod:`hil.plausibility`); it is also refused like a
+        bad frame (the adapter counts it) and never reaches the controller. Returns 1 if
+        no usable frame arrived (a timeout, or a refused sample)."""
         drive = self.drive
         sample = drive.sample
         c.frame_ok = sample is not None
-        c.sample_ok = ok = sample is not None and drive.sample_valid
+        ok = sample is not None and drive.sample_valid
         c.cycle = drive.sync_cycle
         if sample is not None:
             c.status = sample.status
             c.counter = sample.counter
         if ok:
             assert sample is not None
+            theta = self._to_rad(sample.angle_counts)
+            x = self._to_m(sample.cart_counts)
+            t = drive.sample_time if self._received_times else c.t
+            if not self.plausibility.accept(c.k, t, theta, x):
+                drive.reject_sample()
+                ok = c.frame_ok = False
+        else:
+            self.plausibility.missed()
+        c.sample_ok = ok
+        if ok:
+            assert sample is not None
             c.angle_counts = sample.angle_counts
             c.cart_counts = sample.cart_counts
-            c.theta = theta = self._to_rad(sample.angle_counts)
-            c.x = x = self._to_m(sample.cart_counts)
+            c.theta, c.x = theta, x
             if not c.have_meas:
                 self._rate_th.reset(theta)
                 self._rate_x.reset(x)
@@ -479,13 +517,17 @@ class Bridge:
         cycle's measurement (a non-finite first output trips at once)."""
         drive = self.drive
         sup = self.sup
+        health = self._health
         d = c.d = sup.step(observation(
             t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
             theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
-            link_errors=self._health.rejected,  # all refused frames (unknown ids too)
+            link_errors=health.rejected,  # all refused frames (unknown ids too)
             overrun=overran, drive_seen=drive.fresh(), drive_enabled=drive.reported_enabled,
             drive_fault=drive.reported_fault, estop_frame=drive.estop_frame,
-            output_finite=c.finite))
+            output_finite=c.finite, foreign_frames=health.foreign,
+            drive_current=drive.reported_current_A, drive_reports=drive.reports,
+            current_sent=c.i_out,  # the last cycle's command (this one's is not out yet)
+            sensor_rejects=self.plausibility.rejects))
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)

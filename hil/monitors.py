@@ -48,6 +48,9 @@ class Trip(Enum):
     DRIVE_FAULT = EstopReason.DRIVE_FAULT
     ESTOP_FRAME = EstopReason.BUTTON
     OPERATOR = EstopReason.OPERATOR
+    FOREIGN_SENDER = EstopReason.FOREIGN_SENDER
+    ACTUATOR_TRACKING = EstopReason.ACTUATOR_TRACKING
+    IMPLAUSIBLE_SENSOR = EstopReason.IMPLAUSIBLE_SENSOR
 
 
 class Observation(NamedTuple):
@@ -69,6 +72,15 @@ class Observation(NamedTuple):
         drive_fault: the drive reports a fault (state FAULT or fault bits).
         estop_frame: an ESTOP frame from another node arrived (its reason) or None.
         output_finite: the controller's output this cycle is finite (True if none ran).
+        foreign_frames: cumulative count of frames on the host's own identifiers (its
+            commands, its e-stop) that another node sent (the host never hears its own).
+        drive_current: the measured current of the drive's last status report, A.
+        drive_reports: cumulative count of the drive's valid status reports (a new
+            report when it changes).
+        current_sent: the current of the last command the host sent (the previous
+            cycle's, the wire's whole mA; 0 while the drive is not told to be enabled), A.
+        sensor_rejects: cumulative count of encoder samples the loop refused as
+            implausible (:mod:`hil.plausibility`).
     """
 
     t: float
@@ -85,6 +97,12 @@ class Observation(NamedTuple):
     drive_fault: bool
     estop_frame: int | None
     output_finite: bool
+    # the content monitors' inputs (foreign sender, actuator tracking, sensor plausibility)
+    foreign_frames: int = 0
+    drive_current: float = 0.0
+    drive_reports: int = 0
+    current_sent: float = 0.0
+    sensor_rejects: int = 0
 
 
 _new_tuple = tuple.__new__
@@ -93,14 +111,18 @@ _new_tuple = tuple.__new__
 def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float, x: float,
                 theta_dot: float, x_dot: float, link_errors: int, overrun: bool,
                 drive_seen: bool, drive_enabled: bool, drive_fault: bool,
-                estop_frame: int | None, output_finite: bool) -> Observation:
+                estop_frame: int | None, output_finite: bool,
+                foreign_frames: int = 0, drive_current: float = 0.0, drive_reports: int = 0,
+                current_sent: float = 0.0, sensor_rejects: int = 0) -> Observation:
     """An :class:`Observation` from keywords, for the loop's hot path: calling the class
     itself costs 3-6 times more (a NamedTuple's generated ``__new__``), and a positional
     call would leave the five adjacent bools unnamed. Equal to ``Observation(...)`` of the
-    same keywords (tested)."""
+    same keywords (tested); the content monitors' inputs default as in the class."""
     return _new_tuple(Observation, (t, encoder_ok, encoder_status, theta, x, theta_dot,
                                     x_dot, link_errors, overrun, drive_seen, drive_enabled,
-                                    drive_fault, estop_frame, output_finite))
+                                    drive_fault, estop_frame, output_finite,
+                                    foreign_frames, drive_current, drive_reports,
+                                    current_sent, sensor_rejects))
 
 
 class Finding(NamedTuple):
@@ -266,3 +288,159 @@ class Overruns(Monitor):
             return Finding(Trip.OVERRUN,
                            f"{self._count} overruns in the last {self.window} cycles")
         return None
+
+
+# -- content monitors: what the frames say, not only that they are intact (issue 12) --------
+
+
+class ForeignSender(Monitor):
+    """A frame on one of the host's own identifiers (its current command, its e-stop, its
+    SYNC) that the host did not send trips FOREIGN_SENDER in the cycle that received it.
+
+    The host never receives its own frames (python-can buses do not echo a node's own
+    frames), so every such frame is another node's: a second commander, which neither the
+    CRC nor the alive counter can tell from the host (a node that follows the host's
+    counter passes both, and makes the drive refuse the host's next frame instead). The
+    drive adapter counts them, whatever their payload (``foreign_frames``). Before arming
+    the supervisor holds CHECKING on them itself: the drive is never enabled on a bus with
+    a second commander.
+    """
+
+    def __init__(self) -> None:
+        self._seen = 0
+
+    def check(self, o: Observation) -> Finding | None:
+        """Trip on any foreign frame received since the last cycle."""
+        n = o.foreign_frames
+        if n <= self._seen:  # (a count never falls; an observation without one says 0)
+            return None
+        new, self._seen = n - self._seen, n
+        return Finding(Trip.FOREIGN_SENDER,
+                       f"{new} frame(s) on the host's own identifiers sent by another node"
+                       f" ({n} since the start; the host never receives its own): a second"
+                       " commander on the bus")
+
+
+def _decay(dt: float, tau: float) -> float:
+    """The first-order lag's factor e^(−dt/τ) over ``dt`` s (1 for no time, 0 for τ = 0)."""
+    if dt <= 0.0:
+        return 1.0
+    return math.exp(-dt / tau) if tau > 0.0 else 0.0
+
+
+class ActuatorTracking(Monitor):
+    """The drive's measured current against the current it was told, through the drive's
+    known current-loop response: a report outside the expected band by more than
+    ``tolerance`` A, in every report for ``window`` s, trips ACTUATOR_TRACKING. Judged on
+    each new status report while the drive reports operation enabled.
+
+    The model of the drive (all from config): it takes the host's command ``delay`` s
+    after the start of the cycle that sent it (the host's compute and the frame's time on
+    the bus), saturates it at ``limit`` A (its peak current; the host knows it from its own
+    current limit, which it never commands beyond) and follows it as a first-order lag,
+    ``di/dt = (c − i)/tau`` (``tau = 0``: at once). Each cycle the monitor advances the
+    model exactly over one period with the commands the host sent (zero-order hold, the
+    new one switching in ``delay`` into the period; ``delay`` may exceed a period). Between
+    switches the response is monotonic, so its extremes over a period are at the period's
+    ends and at the switch. A report read in cycle j was measured within the two periods
+    before (in lockstep at the start of cycle j; in real time a frame can be read a cycle
+    after it was sent), so it is judged against the band the model spans over those two
+    periods, widened by ``tolerance``: timing within that window is no mismatch, and a
+    current that does not follow (another node's command, a failing power stage, a wrong
+    scale) is. A single mismatching report is not a trip: the mismatch must persist.
+    """
+
+    def __init__(self, period: float, tau: float, delay: float, limit: float,
+                 tolerance: float, window: float) -> None:
+        self.tolerance = tolerance
+        self.window = window
+        self.limit = limit
+        whole = math.floor(delay / period + 1e-9)  # whole periods of the delay
+        rest = max(0.0, delay - whole * period)  # and the part of one
+        self._a_first = _decay(rest, tau)  # over [t_j-1, t_j-1 + rest): the older command
+        self._a_rest = _decay(period - rest, tau)  # then to t_j: the newer one
+        self._cmds: deque[float] = deque([0.0] * (whole + 2), maxlen=whole + 2)
+        self._i = 0.0  # the model's current at the start of this cycle, A
+        self._lo_prev = self._hi_prev = 0.0  # its extremes over the previous period
+        self._reports = 0
+        self._since = math.nan  # the first report of the current run of mismatches
+
+    def check(self, o: Observation) -> Finding | None:
+        """Advance the model by one period; judge a new report."""
+        u, lim = o.current_sent, self.limit
+        if u > lim:
+            u = lim
+        elif u < -lim:
+            u = -lim
+        cmds = self._cmds
+        cmds.append(u)  # [0]: the command before the switch, [1]: the one after it
+        u0, u1 = cmds[0], cmds[1]
+        i0 = self._i
+        mid = u0 + (i0 - u0) * self._a_first
+        i1 = self._i = u1 + (mid - u1) * self._a_rest
+        lo = i0 if i0 < mid else mid
+        hi = mid if i0 < mid else i0
+        if i1 < lo:
+            lo = i1
+        elif i1 > hi:
+            hi = i1
+        band_lo = lo if lo < self._lo_prev else self._lo_prev
+        band_hi = hi if hi > self._hi_prev else self._hi_prev
+        self._lo_prev, self._hi_prev = lo, hi
+        n = o.drive_reports
+        if n == self._reports:
+            return None
+        self._reports = n
+        m, tol = o.drive_current, self.tolerance
+        if not o.drive_enabled or band_lo - tol <= m <= band_hi + tol:
+            self._since = math.nan
+            return None
+        if self._since != self._since:  # NaN: the first report of a mismatch
+            self._since = o.t
+        held = o.t - self._since
+        if held < self.window - 1e-9:
+            return None
+        return Finding(Trip.ACTUATOR_TRACKING,
+                       f"drive current {m:+.3f} A where {band_lo:+.3f}..{band_hi:+.3f} A"
+                       f" (± {tol} A) was expected from the commands, in every report for"
+                       f" {held:.3f} s")
+
+    def reset(self) -> None:
+        """A new enable: the drive starts from zero current."""
+        self._cmds.extend([0.0] * len(self._cmds))
+        self._i = self._lo_prev = self._hi_prev = 0.0
+        self._since = math.nan
+
+
+class ImplausibleSensor(Monitor):
+    """``max_rejects`` encoder samples refused as implausible (moving further than the plant
+    can, :mod:`hil.plausibility`) within ``window`` s trip IMPLAUSIBLE_SENSOR. One refused
+    sample trips nothing by itself: it is held like a lost one (and counts towards the
+    staleness trip), and never reaches the controller; repeated ones mean a sensor, or a
+    node, that lies. Rejections before the enable (:meth:`reset`) do not count."""
+
+    def __init__(self, max_rejects: int, window: float) -> None:
+        self.max_rejects = max_rejects
+        self.window = window
+        self._n = 0
+        self._times: deque[float] = deque(maxlen=max_rejects)
+
+    def check(self, o: Observation) -> Finding | None:
+        """Remember when samples were refused; trip on the last ``max_rejects``."""
+        n = o.sensor_rejects
+        if n <= self._n:  # (a count never falls; an observation without one says 0)
+            return None
+        times = self._times
+        for _ in range(min(n - self._n, self.max_rejects)):
+            times.append(o.t)
+        self._n = n
+        if len(times) < self.max_rejects or o.t - times[0] > self.window + 1e-9:
+            return None
+        return Finding(Trip.IMPLAUSIBLE_SENSOR,
+                       f"{self.max_rejects} encoder samples refused as implausible within"
+                       f" {o.t - times[0]:.3f} s (a step beyond what the plant can do; the"
+                       f" limit is {self.max_rejects} in {self.window} s)")
+
+    def reset(self) -> None:
+        """A new enable: the refusals before it held the startup; they do not count."""
+        self._times.clear()

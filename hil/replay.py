@@ -31,7 +31,7 @@ import can
 from drivers.codec import decode_current_cmd
 from drivers.protocol import CURRENT_CMD_ID, ESTOP_HOST_ID
 from hil.app import EFFECTIVE_CONFIG, HilError, make_bridge
-from hil.clock import Clock, Tick
+from hil.clock import CLOCKS, Clock, Tick
 from hil.config import Config, from_mapping
 from hil.loop import OPERATOR_PREFIX, Bridge, Recorder
 from hil.runlog import RunData, read_run
@@ -235,7 +235,10 @@ class ReplaySetup:
     def bridge(self, log: Recorder | None) -> Bridge:
         """A bridge built from the run's effective configuration on the replay bus and
         clock, logging to ``log``."""
-        bridge = make_bridge(self.cfg, self.bus, self.clock, log=log)
+        # a sample's plausibility is judged at the time the run judged it: its frame's
+        # receive timestamp (kept in the log) if it ran in real time
+        bridge = make_bridge(self.cfg, self.bus, self.clock, log=log,
+                             received_times=CLOCKS[self.cfg.run.clock].realtime)
         bridge.commands = self.commands
         return bridge
 

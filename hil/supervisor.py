@@ -54,8 +54,11 @@ from typing import NamedTuple
 
 from drivers.protocol import EstopReason, encoder_status_names
 from hil.monitors import (
+    ActuatorTracking,
     DriveHealth,
     Finding,
+    ForeignSender,
+    ImplausibleSensor,
     LinkErrors,
     Monitor,
     MotionLimits,
@@ -114,6 +117,25 @@ class SupervisorConfig:
         ramp_start_fraction: the ramp's start, as a fraction of ``current_limit``.
         current_limit: full current limit, A.
         auto_arm: go from CHECKING to WAIT_CAPTURE without an operator request.
+        tracking_tau: the drive's current loop as the actuator-tracking monitor models
+            it: a first-order lag of this time constant, s (0: it follows at once) ...
+        tracking_delay: ... that takes each command this long after the start of the
+            cycle that sent it (the host's compute and the frame's bus time), s ...
+        tracking_tolerance: ... a measured current (DRIVE_STATUS) further than this from
+            what the model spans is a mismatch, A ...
+        tracking_window: ... and a mismatch in every report for this long trips
+            ACTUATOR_TRACKING, s (0: the first mismatching report).
+        sensor_theta_rate_max, sensor_theta_accel_max: the largest |θ̇| (rad/s) and |θ̈|
+            (rad/s²) the plant can reach; a sample that moved further is refused ...
+        sensor_x_rate_max, sensor_x_accel_max: ... and the same for the cart (m/s,
+            m/s²) ...
+        sensor_count_error: ... allowing each sample this many counts of the encoder's
+            quantum of error (rounding, noise; at least half a count) ...
+        sensor_time_error: ... and, in real time (where a sample's time is its frame's
+            receive timestamp), this much error in its time, s (node latency, bus
+            arbitration).
+        sensor_reject_max, sensor_reject_window: this many refused samples within this
+            many s trip IMPLAUSIBLE_SENSOR.
     """
 
     period: float = 1e-3
@@ -139,6 +161,19 @@ class SupervisorConfig:
     ramp_start_fraction: float = 0.2
     current_limit: float = 2.4
     auto_arm: bool = False
+    # -- content monitors: actuator tracking, sensor plausibility (foreign sender: none) --
+    tracking_tau: float = 0.16e-3
+    tracking_delay: float = 0.5e-3
+    tracking_tolerance: float = 0.05
+    tracking_window: float = 0.02
+    sensor_theta_rate_max: float = 20.0
+    sensor_theta_accel_max: float = 2000.0
+    sensor_x_rate_max: float = 10.0
+    sensor_x_accel_max: float = 300.0
+    sensor_count_error: float = 1.0
+    sensor_time_error: float = 0.1e-3
+    sensor_reject_max: int = 3
+    sensor_reject_window: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -172,10 +207,40 @@ class SupervisorConfig:
                     f"supervisor.{count} = {getattr(self, count)!r}: must not exceed"
                     f" supervisor.{window} = {getattr(self, window)!r} (a count of cycles"
                     " within that window)")
+        self._check_content_monitors()
+
+    def _check_content_monitors(self) -> None:
+        """The ranges of the actuator-tracking and sensor-plausibility keys."""
+        if self.tracking_tau > 0.1:
+            raise ValueError(f"supervisor.tracking_tau = {self.tracking_tau!r}: must be in"
+                             " [0, 0.1] s (a drive's current loop; 0 follows at once)")
+        if self.tracking_delay > 0.01:
+            raise ValueError(f"supervisor.tracking_delay = {self.tracking_delay!r}: must be in"
+                             " [0, 0.01] s (the command's transport delay to the drive)")
+        if self.tracking_tolerance > self.current_limit:
+            raise ValueError(
+                f"supervisor.tracking_tolerance = {self.tracking_tolerance!r} A: must not"
+                f" exceed current_limit = {self.current_limit!r} A (it could never trip)")
+        if self.tracking_window > 1.0:
+            raise ValueError(f"supervisor.tracking_window = {self.tracking_window!r}: must be"
+                             " in [0, 1] s")
+        if not 0.5 <= self.sensor_count_error <= 1000:
+            raise ValueError(
+                f"supervisor.sensor_count_error = {self.sensor_count_error!r}: must be in"
+                " [0.5, 1000] counts (a sample's error, at least the rounding's half count)")
+        if self.sensor_time_error > 0.01:
+            raise ValueError(f"supervisor.sensor_time_error = {self.sensor_time_error!r}: must"
+                             " be in [0, 0.01] s")
+        if self.sensor_reject_window > 60.0:
+            raise ValueError(f"supervisor.sensor_reject_window = {self.sensor_reject_window!r}:"
+                             " must be in (0, 60] s")
 
 
 _POSITIVE = frozenset({"period", "theta_balance", "capture_window", "cart_soft_limit",
-                       "cart_speed_limit", "current_limit", "fault_reset_interval"})
+                       "cart_speed_limit", "current_limit", "fault_reset_interval",
+                       "tracking_tolerance", "sensor_theta_rate_max",
+                       "sensor_theta_accel_max", "sensor_x_rate_max", "sensor_x_accel_max",
+                       "sensor_reject_window"})
 
 
 class Decision(NamedTuple):
@@ -215,9 +280,14 @@ INFO, WARNING, ERROR = 2, 3, 4
 def default_monitors(config: SupervisorConfig) -> list[Monitor]:
     """Today's trips as monitors, in the order they are judged (see :mod:`hil.monitors`)."""
     return [
+        ForeignSender(),
         StaleEncoder(config.stale_periods),
+        ImplausibleSensor(config.sensor_reject_max, config.sensor_reject_window),
         LinkErrors(config.e2e_window, config.e2e_max_errors),
         DriveHealth(),
+        ActuatorTracking(config.period, config.tracking_tau, config.tracking_delay,
+                         config.current_limit, config.tracking_tolerance,
+                         config.tracking_window),
         NonFiniteOutput(),
         MotionLimits(config.theta_balance, config.cart_soft_limit, config.cart_speed_limit),
         Overruns(config.overrun_grace, config.overrun_streak, config.overrun_window,
@@ -254,6 +324,8 @@ class Supervisor:
         self._t_start: float | None = None
         self._link_errors: int | None = None  # the previous cycle's count (CHECKING)
         self._new_link_errors = False
+        self._foreign = 0  # the previous cycle's count of foreign frames (CHECKING)
+        self._new_foreign = 0
         self._why_not = ""
         self._capture_t: float | None = None
         self._estop_reason = EstopReason.OTHER
@@ -331,6 +403,10 @@ class Supervisor:
         n = o.link_errors
         self._new_link_errors = self._link_errors is not None and n != self._link_errors
         self._link_errors = n
+        foreign = o.foreign_frames  # (an observation without the count says 0)
+        self._new_foreign = foreign - self._foreign if foreign > self._foreign else 0
+        if foreign > self._foreign:
+            self._foreign = foreign
         return found
 
     def _step_latched(self, t: float, reset: bool) -> Decision:
@@ -438,6 +514,10 @@ class Supervisor:
     # -- helpers ----------------------------------------------------------------------
     def _check_failure(self, o: Observation) -> str:
         cfg = self.config
+        if self._new_foreign:
+            return (f"a bus without a second commander ({self._new_foreign} frame(s) on the"
+                    " host's own identifiers came from another node: find it and take it"
+                    " off the bus)")
         if o.encoder_status:
             return (f"a clean encoder status (bits {o.encoder_status:#x}:"
                     f" {encoder_status_names(o.encoder_status)})")

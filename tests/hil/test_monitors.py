@@ -4,14 +4,18 @@ enabled, findings before arming only hold the startup, ``reset()`` on each new e
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 import pytest
 
 from hil.monitors import (
+    ActuatorTracking,
     DriveHealth,
     Finding,
+    ForeignSender,
+    ImplausibleSensor,
     LinkErrors,
     Monitor,
     MotionLimits,
@@ -39,6 +43,12 @@ def test_the_fast_builder_equals_the_class() -> None:
     assert observation(**BASE) == Observation(**BASE)
     assert type(observation(**BASE)) is Observation
     assert observation(**BASE).drive_enabled is True and observation(**BASE).estop_frame is None
+    # the content monitors' inputs, in their order at the end, and their defaults
+    extra = dict(foreign_frames=2, drive_current=-0.5, drive_reports=7, current_sent=0.25,
+                 sensor_rejects=1)
+    assert observation(**BASE, **extra) == Observation(**BASE, **extra)
+    assert Observation._fields[-5:] == tuple(extra)
+    assert observation(**BASE)[-5:] == (0, 0.0, 0, 0.0, 0)
 
 
 def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:
@@ -165,3 +175,128 @@ def test_the_default_list_trips_in_todays_order() -> None:
     t = _step(sup2, 0.0, 0.1)
     sup2.step(obs(t=t, encoder_ok=False, drive_fault=True))  # the fault alone trips
     assert sup2.trip is Trip.DRIVE_FAULT
+
+
+# -- content monitors --------------------------------------------------------------------------
+
+
+def test_foreign_sender_trips_on_every_new_foreign_frame_and_only_then() -> None:
+    m = ForeignSender()
+    assert m.check(obs()) is None
+    found = m.check(obs(foreign_frames=2))
+    assert found is not None and found.trip is Trip.FOREIGN_SENDER
+    assert found.detail.startswith("2 frame(s) on the host's own identifiers")
+    assert m.check(obs(foreign_frames=2)) is None  # nothing new
+    assert m.check(obs(foreign_frames=0)) is None  # (the safe stop's observation says 0)
+    assert m.check(obs(foreign_frames=3)) == Finding(
+        Trip.FOREIGN_SENDER, "1 frame(s) on the host's own identifiers sent by another node"
+        " (3 since the start; the host never receives its own): a second commander on the bus")
+
+
+def _tracking(tau: float = 0.0, delay: float = 0.0, window: float = 0.02,
+              limit: float = 2.4) -> ActuatorTracking:
+    return ActuatorTracking(period=1e-3, tau=tau, delay=delay, limit=limit, tolerance=0.05,
+                            window=window)
+
+
+def _drive(m: ActuatorTracking, cmds: list[float], measured: Callable[[int], float],
+           every: int = 10, enabled: bool = True) -> list[tuple[int, Finding]]:
+    """Cycle k sent cmds[k] (the observation of cycle k carries cmds[k - 1]); a report
+    every ``every`` cycles says ``measured(k)``."""
+    found = []
+    reports = 0
+    for k in range(len(cmds)):
+        if k % every == 0:
+            reports += 1
+        f = m.check(obs(t=k * 1e-3, current_sent=cmds[k - 1] if k else 0.0,
+                        drive_reports=reports, drive_current=measured(k),
+                        drive_enabled=enabled))
+        if f is not None:
+            found.append((k, f))
+    return found
+
+
+def test_actuator_tracking_follows_an_ideal_drive_and_trips_on_an_offset_after_the_window() -> None:
+    cmds = [0.3 * math.sin(k / 40.0) for k in range(400)]
+    assert _drive(_tracking(), cmds, lambda k: cmds[k - 1] if k else 0.0) == []
+    # 0.15 A more than asked from cycle 200 on: the reports of 200, 210 mismatch, the one
+    # of 220 (window 20 ms after the first) trips, and every one after
+    found = _drive(_tracking(), cmds,
+                   lambda k: (cmds[k - 1] if k else 0.0) + (0.15 if k >= 200 else 0.0))
+    assert [k for k, _ in found][:2] == [220, 230]
+    assert found[0][1].trip is Trip.ACTUATOR_TRACKING
+    assert "for 0.020 s" in found[0][1].detail and "± 0.05 A" in found[0][1].detail
+    # window 0: the first mismatching report trips (the first report, here)
+    assert _drive(_tracking(window=0.0), cmds, lambda k: 1.0)[0][0] == 0
+
+
+def test_actuator_tracking_a_good_report_ends_a_mismatch_and_only_enabled_drives_count() -> None:
+    cmds = [0.0] * 300
+    # every other report wrong: never a mismatch in every report for the window
+    assert _drive(_tracking(), cmds, lambda k: 0.2 if (k // 10) % 2 else 0.0) == []
+    # a disabled drive's current is not judged
+    assert _drive(_tracking(), [1.0] * 300, lambda k: 0.0, enabled=False) == []
+
+
+def test_actuator_tracking_models_the_lag_and_the_delay_of_the_current_loop() -> None:
+    tau, delay, period = 0.5e-3, 0.3e-3, 1e-3
+    cmds = [0.0] * 20 + [1.0] * 100  # a step sent in cycle 20
+
+    def first_order(k: int) -> float:  # the drive's current at the start of cycle k
+        t = (k - 21) * period + (period - delay)  # since the step took effect
+        return 1.0 - math.exp(-t / tau) if t > 0 else 0.0
+
+    # every cycle a report (the worst case for a band): the exact response never mismatches
+    assert _drive(_tracking(tau, delay), cmds, first_order, every=1) == []
+    # the response of a drive four times slower does, for longer than the window
+    slow = _drive(_tracking(tau, delay, window=0.002), cmds,
+                  lambda k: first_order(k) if k < 21 else 1.0 - math.exp(
+                      -((k - 21) * period + period - delay) / (4 * tau)), every=1)
+    assert slow and 22 < slow[0][0] <= 30  # (the band spans two periods: not at once)
+    # a delay of more than a period: the command of two cycles before is the one acting
+    assert _drive(_tracking(0.0, 1.5e-3), cmds,
+                  lambda k: 1.0 if k >= 22 else 0.0, every=1) == []
+
+
+def test_actuator_tracking_saturates_the_model_at_the_drives_peak() -> None:
+    cmds = [3.0] * 100  # beyond the 2.4 A the drive can give (the host never asks this)
+    assert _drive(_tracking(), cmds, lambda k: 2.4 if k else 0.0) == []
+    assert _drive(_tracking(), cmds, lambda k: 3.0 if k else 0.0) != []
+
+
+def test_actuator_tracking_reset_starts_the_model_from_zero() -> None:
+    m = _tracking(tau=1e-3)
+    _drive(m, [2.0] * 50, lambda k: 2.0)
+    m.reset()
+    assert m.check(obs(t=1.0, drive_reports=100, drive_current=0.0, current_sent=0.0)) is None
+
+
+def test_implausible_sensor_trips_on_n_refusals_within_the_window() -> None:
+    m = ImplausibleSensor(max_rejects=3, window=1.0)
+    assert m.check(obs(t=0.0, sensor_rejects=1)) is None
+    assert m.check(obs(t=0.5, sensor_rejects=2)) is None
+    assert m.check(obs(t=0.6, sensor_rejects=2)) is None
+    found = m.check(obs(t=0.9, sensor_rejects=3))
+    assert found is not None and found.trip is Trip.IMPLAUSIBLE_SENSOR
+    assert found.detail.startswith("3 encoder samples refused as implausible within 0.900 s")
+    # spread wider than the window: no trip
+    m2 = ImplausibleSensor(max_rejects=3, window=1.0)
+    assert all(m2.check(obs(t=0.6 * n, sensor_rejects=n)) is None for n in range(1, 10))
+    # two at once count twice; a reset forgets those before it; 0 is no count
+    m3 = ImplausibleSensor(max_rejects=3, window=1.0)
+    assert m3.check(obs(t=0.0, sensor_rejects=2)) is None
+    m3.reset()
+    assert m3.check(obs(t=0.1, sensor_rejects=3)) is None
+    assert m3.check(obs(t=0.2, sensor_rejects=0)) is None
+    assert m3.check(obs(t=0.3, sensor_rejects=5)) is not None
+
+
+def test_the_default_list_judges_a_foreign_sender_first() -> None:
+    """A foreign frame in the cycle the drive reports the fault it caused (a foreign
+    ESTOP_HOST): the trip names the cause, not the consequence."""
+    cfg = SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01, ramp_time=0.01)
+    sup = Supervisor(cfg)
+    t = _step(sup, 0.0, 0.1)
+    assert sup.state is State.RUNNING
+    sup.step(obs(t=t, foreign_frames=1, drive_fault=True))
+    assert sup.trip is Trip.FOREIGN_SENDER

@@ -109,6 +109,28 @@ def test_refuses_to_arm_with_bad_link_health() -> None:
     assert not any(d.enable for d in r.decisions)
 
 
+def test_a_second_commander_on_the_bus_holds_checking() -> None:
+    """A frame on the host's own identifiers from another node, every 20 ms (the checks
+    need 50 ms): never out of CHECKING, never enabled, and CHECKING says why; once the
+    bus is quiet the startup goes on."""
+    r = Rig()
+    for k in range(1000):
+        r.cycle(foreign_frames=1 + k // 20)
+        if k % 20 == 0:
+            assert "a bus without a second commander" in r.sup.waiting_for
+    assert all(d.state is State.CHECKING and not d.enable for d in r.decisions)
+    assert not r.sup.checks_ok
+    assert any("second commander" in e.message for e in r.sup.events)
+    r.run_until(State.RUNNING, foreign_frames=50)  # no new ones
+
+
+def test_a_second_commander_during_capture_goes_back_to_checking() -> None:
+    r = Rig()
+    r.run_until(State.WAIT_CAPTURE)
+    assert r.cycle(foreign_frames=1).state is State.CHECKING  # type: ignore[attr-defined]
+    assert "second commander" in r.sup.events[-1].message
+
+
 def test_capture_must_be_held_for_the_hold_time() -> None:
     r = Rig()
     r.run_until(State.WAIT_CAPTURE)
@@ -345,7 +367,22 @@ def _latched_until_reset(r: Rig) -> None:
      ({"capture_window": 1.0}, "capture_window"), ({"current_limit": math.nan}, "current_limit"),
      ({"e2e_max_errors": 2000}, r"e2e_max_errors = 2000: must not exceed supervisor.e2e_window"),
      ({"overrun_window_max": 5, "overrun_window": 4}, "overrun_window_max = 5"),
-     ({"fault_reset_interval": 0.0}, "fault_reset_interval")],
+     ({"fault_reset_interval": 0.0}, "fault_reset_interval"),
+     ({"tracking_tau": 0.2}, r"tracking_tau = 0.2: must be in \[0, 0.1\] s"),
+     ({"tracking_tau": -1e-3}, "tracking_tau = -0.001: must be a finite number >= 0"),
+     ({"tracking_delay": 0.02}, r"tracking_delay = 0.02: must be in \[0, 0.01\] s"),
+     ({"tracking_tolerance": 0.0}, "tracking_tolerance = 0.0: must be a finite number > 0"),
+     ({"tracking_tolerance": 3.0}, "tracking_tolerance = 3.0 A: must not exceed current_limit"),
+     ({"tracking_window": 2.0}, r"tracking_window = 2.0: must be in \[0, 1\] s"),
+     ({"sensor_theta_rate_max": 0.0}, "sensor_theta_rate_max = 0.0: must be a finite number > 0"),
+     ({"sensor_theta_accel_max": -5.0}, "sensor_theta_accel_max = -5.0: must be a finite"),
+     ({"sensor_x_rate_max": math.inf}, "sensor_x_rate_max = inf: must be a finite number"),
+     ({"sensor_x_accel_max": 0}, "sensor_x_accel_max = 0: must be a finite number > 0"),
+     ({"sensor_count_error": 0.25}, r"sensor_count_error = 0.25: must be in \[0.5, 1000\]"),
+     ({"sensor_time_error": 0.05}, r"sensor_time_error = 0.05: must be in \[0, 0.01\] s"),
+     ({"sensor_reject_max": 0}, "sensor_reject_max = 0: must be an integer >= 1"),
+     ({"sensor_reject_window": 0.0}, "sensor_reject_window = 0.0: must be a finite number > 0"),
+     ({"sensor_reject_window": 100.0}, r"sensor_reject_window = 100.0: must be in \(0, 60\]")],
 )
 def test_bad_config_is_named(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):

@@ -1,0 +1,151 @@
+"""The sample plausibility check (``hil.plausibility``), pure: samples in, verdicts out."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from hil.plausibility import SamplePlausibility
+
+T = 1e-3
+Q_TH = 2 * math.pi / 10000  # the rig's encoders: 10000 counts a turn, 1 µm a count
+Q_X = 1e-6
+
+
+def check(stale: int = 3, time_error: float = 0.0) -> SamplePlausibility:
+    return SamplePlausibility(period=T, theta_rate_max=20.0, theta_accel_max=2000.0,
+                              x_rate_max=10.0, x_accel_max=300.0, theta_error=Q_TH,
+                              x_error=Q_X, time_error=time_error, stale_periods=stale)
+
+
+def quantised(v: float, q: float) -> float:
+    return round(v / q) * q
+
+
+def motion(k: int, a_th: float = 1500.0, a_x: float = 250.0) -> tuple[float, float]:
+    """A swing whose accelerations peak just below the bounds: θ̈ = −a_th sin(ωt), and so
+    on (ω = 100 rad/s: the rates peak at 15 rad/s and 2.5 m/s, below theirs)."""
+    t, w = k * T, 100.0
+    return a_th / w**2 * math.sin(w * t), a_x / w**2 * math.sin(w * t + 1.0)
+
+
+def test_motion_within_the_bounds_is_never_refused() -> None:
+    for seed in range(5):
+        rng = random.Random(seed)
+        p = check()
+        off = rng.uniform(-1, 1)
+        for k in range(3000):
+            th, x = motion(k)
+            assert p.accept(k, k * T, quantised(th + off, Q_TH), quantised(x, Q_X)), k
+        assert p.rejects == 0 and p.reanchors == 1
+
+
+def test_a_forged_step_is_refused_and_the_next_true_sample_accepted() -> None:
+    p = check()
+    for k in range(100):
+        assert p.accept(k, k * T, *motion(k))
+    th, x = motion(100)
+    assert not p.accept(100, 100 * T, th + 0.1, x)  # the forged +0.1 rad (finding 2)
+    assert p.accept(101, 101 * T, *motion(101))  # two periods after the last accepted
+    assert p.rejects == 1
+    # a cart step of 5 mm in a period is refused too (the cart moves ~0.3 mm here)
+    assert not p.accept(102, 102 * T, motion(102)[0], motion(102)[1] + 0.005)
+    assert p.rejects == 2
+
+
+def test_a_small_forged_step_passes_and_the_bound_is_what_the_docstring_says() -> None:
+    """Upright at rest: the acceleration bound is ½·A·T·2T + 2e·2 = A·T² + 4e."""
+    p = check()
+    for k in range(10):
+        assert p.accept(k, k * T, 0.0, 0.0)
+    bound = 2000.0 * T * T + 4 * Q_TH
+    assert p.accept(10, 10 * T, 0.99 * bound, 0.0)
+    p2 = check()
+    for k in range(10):
+        p2.accept(k, k * T, 0.0, 0.0)
+    assert not p2.accept(10, 10 * T, 1.01 * bound, 0.0)
+
+
+def test_a_slow_drift_beyond_the_rate_bound_is_refused() -> None:
+    """A forgery that ramps with little acceleration passes the acceleration bound; the
+    rate bound stops it (20 rad/s: 20 mrad a period plus the samples' error)."""
+    p = check()
+    th, refused = 0.0, None
+    for k in range(2000):
+        th += min(k, 30) * 1e-3  # the rate grows by 1 rad/s a period, to 30 rad/s
+        if not p.accept(k, k * T, th, 0.0):
+            refused = k
+            break
+    assert refused is not None and 20 <= refused <= 22
+
+
+def test_the_first_sample_is_accepted_and_the_second_gets_the_rate_bound_only() -> None:
+    p = check()
+    assert p.accept(5, 5 * T, 1.0, 0.2)  # anything: nothing to compare it with
+    assert p.reanchors == 1
+    assert not p.accept(6, 6 * T, 1.0 + 0.03, 0.2)  # beyond 20 rad/s
+    p = check()
+    p.accept(5, 5 * T, 1.0, 0.2)
+    assert p.accept(6, 6 * T, 1.0 + 0.019, 0.2)  # no slope yet: the rate bound only
+    assert not p.accept(7, 7 * T, 1.0 + 0.019, 0.2)  # now the acceleration bound holds
+
+
+@pytest.mark.parametrize("stale", [1, 3, 5])
+def test_the_reference_is_given_up_only_after_more_than_stale_periods_misses(stale: int) -> None:
+    """A jump is refused as long as the staleness trip has not fired (at most
+    ``stale_periods`` cycles without an accepted sample, refused or missing); after one
+    more it is the new reference (the supervisor has tripped by then, if the drive could
+    be enabled)."""
+    p = check(stale)
+    for k in range(10):
+        p.accept(k, k * T, 0.0, 0.0)
+    for j in range(stale):  # refused jumps and missing samples both count
+        if j % 2:
+            p.missed()
+        else:
+            assert not p.accept(10 + j, (10 + j) * T, 1.0, 0.0)
+    assert not p.accept(10 + stale, (10 + stale) * T, 1.0, 0.0)  # still judged
+    assert p.reanchors == 1
+    assert p.accept(11 + stale, (11 + stale) * T, 1.0, 0.0)  # one more: a new reference
+    assert p.reanchors == 2
+    assert p.accept(12 + stale, (12 + stale) * T, 1.0, 0.0)  # and judged against it
+
+
+def test_the_angle_wraps_at_pi() -> None:
+    p = check()
+    th = math.pi - 0.004
+    for k in range(10):  # through the wrap at 4 rad/s
+        assert p.accept(k, k * T, math.remainder(th + 0.004 * k, 2 * math.pi), 0.0), k
+    assert p.rejects == 0
+
+
+def test_real_time_samples_are_judged_at_their_time_and_a_stepping_clock_is_capped() -> None:
+    """A sample taken 0.8 ms late (a late wake) moved further than its deadline allows;
+    at its receive time it is plausible. A timestamp that jumps 1 s ahead widens the
+    bounds by two periods at most: a 0.2 rad jump is still refused."""
+    v = 3.0  # m/s, steady
+    p = check(time_error=0.1e-3)
+    for k in range(10):
+        assert p.accept(k, 100.0 + k * T, 0.0, v * k * T)
+    late = 10 * T + 0.8e-3
+    assert p.accept(10, 100.0 + late, 0.0, v * late)
+    by_deadline = check()
+    for k in range(10):
+        by_deadline.accept(k, k * T, 0.0, v * k * T)
+    assert not by_deadline.accept(10, 10 * T, 0.0, v * late)
+    p2 = check(time_error=0.1e-3)
+    for k in range(10):
+        p2.accept(k, 100.0 + k * T, 0.0, 0.0)
+    assert not p2.accept(10, 101.0, 0.2, 0.0)
+    assert not p2.accept(11, math.nan, 0.2, 0.0)  # no timestamp at all: capped too
+
+
+def test_bad_bounds_are_named() -> None:
+    with pytest.raises(ValueError, match=r"theta_rate_max = 0\.0: must be finite and > 0"):
+        SamplePlausibility(period=T, theta_rate_max=0.0, theta_accel_max=1.0, x_rate_max=1.0,
+                           x_accel_max=1.0, theta_error=1e-3, x_error=1e-6, stale_periods=3)
+    with pytest.raises(ValueError, match="stale_periods = 0"):
+        SamplePlausibility(period=T, theta_rate_max=1.0, theta_accel_max=1.0, x_rate_max=1.0,
+                           x_accel_max=1.0, theta_error=1e-3, x_error=1e-6, stale_periods=0)
