@@ -358,7 +358,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
     from hil.config import load_config
     from hil.limits import CommandLimiter
     from hil.loop import Bridge
-    from hil.supervisor import Decision, State
+    from hil.supervisor import Decision, State, SupervisorConfig
 
     cal = load_config("sim").calibration
     assert cal is not None
@@ -413,6 +413,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
 
     class Supervisor:
         state = State.RUNNING
+        config = SupervisorConfig()  # (the loop's sample check takes its bounds)
         events: ClassVar[list[Any]] = []
         trip = None
         trip_detail = ""

@@ -227,9 +227,10 @@ class Bridge:
             half a period).
         rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
         bitrate: the bus's bit rate, bit/s, for the bus load (default the DBC's 1 Mbit/s).
-        received_times: judge a sample's plausibility at its frame's receive timestamp
-            (True; real time, where a late cycle samples late) or at its cycle's deadline
-            (False; lockstep); default by the clock. A replay passes the recorded run's.
+        received_times: judge a sample's plausibility with its frame's receive timestamp
+            beside its cycle's deadline (True; real time, where a late cycle samples late)
+            or at its deadline alone (False; lockstep, where the rig samples exactly
+            then); default by the clock. A replay passes the recorded run's.
     """
 
     def __init__(
@@ -475,8 +476,8 @@ class Bridge:
             assert sample is not None
             theta = self._to_rad(sample.angle_counts)
             x = self._to_m(sample.cart_counts)
-            t = drive.sample_time if self._received_times else c.t
-            if not self.plausibility.accept(c.k, t, theta, x):
+            stamp = drive.sample_time if self._received_times else c.t
+            if not self.plausibility.accept(c.k, c.t, stamp, theta, x):
                 drive.reject_sample()
                 ok = c.frame_ok = False
         else:

@@ -10,11 +10,17 @@ called when the drive is about to be enabled (entering ARMING).
 
 Today's trips (DESIGN.md, "Safety"), in the order they are judged:
 
+* :class:`ForeignSender`: a frame on the host's own identifiers that another node sent
+  (the host never receives its own);
 * :class:`StaleEncoder`: no valid encoder frame for more than ``stale_periods``;
+* :class:`ImplausibleSensor`: ``sensor_reject_max`` samples refused as implausible
+  (:mod:`hil.plausibility`) within ``sensor_reject_window``;
 * :class:`LinkErrors`: more than ``e2e_max_errors`` refused frames in ``e2e_window``
   cycles;
 * :class:`DriveHealth`: a drive fault, a stale drive status, the drive leaving operation
   enabled once it had reported it;
+* :class:`ActuatorTracking`: the drive's measured current does not follow the commands
+  through its current loop's known response;
 * :class:`NonFiniteOutput`: the controller's output is not finite;
 * :class:`MotionLimits`: |θ|, |x| or |ẋ| beyond its limit (judged on a valid sample);
 * :class:`Overruns`: an overrun streak, or too many overruns in a window (those in the
@@ -359,7 +365,10 @@ class ActuatorTracking(Monitor):
         rest = max(0.0, delay - whole * period)  # and the part of one
         self._a_first = _decay(rest, tau)  # over [t_j-1, t_j-1 + rest): the older command
         self._a_rest = _decay(period - rest, tau)  # then to t_j: the newer one
-        self._cmds: deque[float] = deque([0.0] * (whole + 2), maxlen=whole + 2)
+        # the commands still to act: the last one only, or a queue for a longer delay
+        self._cmds: deque[float] | None = (deque([0.0] * (whole + 2), maxlen=whole + 2)
+                                           if whole else None)
+        self._u_last = 0.0  # (without the queue) the command before the newest
         self._i = 0.0  # the model's current at the start of this cycle, A
         self._lo_prev = self._hi_prev = 0.0  # its extremes over the previous period
         self._reports = 0
@@ -373,8 +382,12 @@ class ActuatorTracking(Monitor):
         elif u < -lim:
             u = -lim
         cmds = self._cmds
-        cmds.append(u)  # [0]: the command before the switch, [1]: the one after it
-        u0, u1 = cmds[0], cmds[1]
+        if cmds is None:  # the switch within this period: from the last command to u
+            u0, u1 = self._u_last, u
+            self._u_last = u
+        else:
+            cmds.append(u)  # [0]: the command before the switch, [1]: the one after it
+            u0, u1 = cmds[0], cmds[1]
         i0 = self._i
         mid = u0 + (i0 - u0) * self._a_first
         i1 = self._i = u1 + (mid - u1) * self._a_rest
@@ -407,8 +420,9 @@ class ActuatorTracking(Monitor):
 
     def reset(self) -> None:
         """A new enable: the drive starts from zero current."""
-        self._cmds.extend([0.0] * len(self._cmds))
-        self._i = self._lo_prev = self._hi_prev = 0.0
+        if self._cmds is not None:
+            self._cmds.extend([0.0] * len(self._cmds))
+        self._i = self._lo_prev = self._hi_prev = self._u_last = 0.0
         self._since = math.nan
 
 

@@ -9,13 +9,14 @@ treated like a missing one (the last values hold, and it counts towards the stal
 trip); repeated refusals trip IMPLAUSIBLE_SENSOR (:class:`hil.monitors.ImplausibleSensor`).
 
 The bounds, per axis (θ in rad, x in m): the plant's largest rate V and acceleration A
-(configuration), and the largest error e of one sample: ``count_error`` counts of the
-encoder's quantum (the calibration's), plus V·δ for a sample time known to within δ.
-With the last accepted sample p_a, Δt before, and, when there is one, the accepted
-sample before it, p_b, Δt_b before p_a, a sample m is accepted when
+(configuration), and the largest error e_i of sample i: ``count_error`` counts of the
+encoder's quantum (the calibration's), plus V·τ_i for a sample time known to within τ_i
+(below). With the last accepted sample p_a, Δt before, and, when there is one, the
+accepted sample before it, p_b, Δt_b before p_a, a sample m is accepted when
 
-* (rate)          |m − p_a| ≤ V·Δt + 2e, and
-* (acceleration)  |m − p_a − (p_a − p_b)·Δt/Δt_b| ≤ ½·A·Δt·(Δt + Δt_b) + 2e·(1 + Δt/Δt_b).
+* (rate)          |m − p_a| ≤ V·Δt + e + e_a, and
+* (acceleration)  |m − p_a − (p_a − p_b)·Δt/Δt_b|
+                      ≤ ½·A·Δt·(Δt + Δt_b) + e + e_a·(1 + Δt/Δt_b) + e_b·Δt/Δt_b.
 
 The second is exact for any motion with |p̈| ≤ A (Taylor at p_a: the true part is
 ½p̈₁Δt² + ½p̈₂·Δt·Δt_b) plus the three samples' errors. The first bounds what the second
@@ -24,15 +25,25 @@ the circle (the angle wraps at ±π). Both grow with the time since the last acc
 sample, so a sample after a gap gets the room the plant had.
 
 **When a sample was taken.** In lockstep the rig samples at the deadline of the SYNC it
-answers, so the time is the cycle's (Δt = whole periods, δ = 0). In real time a cycle
-can wake late by up to a period without skipping one (more on a loaded machine), and
-the SYNC, and so the sample, goes out as late: at a cart speed of 3 m/s a 1 ms late
-sample is 3 mm off where its deadline puts it, ten times the acceleration bound. There
-the time is the frame's receive timestamp (python-can's, which the run log keeps, so a
-replay judges the same), known to within δ (``time_error``: the node's latency and the
-bus's arbitration); Δt is kept within (0.01, k − k_a + 2] periods of the deadlines, so a
-clock that steps never widens a bound by more than two periods.
-
+answers: the time is the deadline's, exactly (τ = 0). In real time it is not: a cycle
+can wake late by up to a period without skipping one (more on a loaded machine), and the
+SYNC, and so the sample, goes out as late (at 3 m/s a sample 1 ms late is 3 mm from
+where its deadline puts it, ten times the acceleration bound); and the frame's receive
+timestamp can be late instead, when its sender stalls between sampling and sending
+(the in-process rig does, when the host's process does). Both are known, and the run
+log keeps both (a replay judges alike): the deadline d_i, and the receive timestamp r_i
+on the bus's clock. The sample was taken after its deadline and before its timestamp, so
+with D_i = r_i − d_i and m the least D of the recent samples (the one with the least
+lateness and latency), it was taken within λ_i = D_i − m of d_i plus that least latency,
+which every sample shares. So Δt is the mean of the deadlines' and the timestamps'
+differences, and τ_i = λ_i/2 plus ``time_error`` (what the least sample's own latency may
+vary, e.g. a frame's arbitration wait): a sample of a disturbed cycle is judged with the
+room its uncertainty needs, the others tightly. m is the least of the last 500 to 1000
+samples (the two clocks drift apart slowly: NTP slews the bus's). A lateness of more than
+10 periods is taken for a step of the bus's clock, not a late sample (a cycle that late
+has long overrun): that sample's time, and a reference's from before the step, is its
+deadline, and after a forward step m is learnt anew from it. Δt is kept within
+(0.01, k − k_a + 2] periods whatever the stamps say.
 **The first sample, and after a gap.** With no accepted sample yet there is nothing to
 compare with: the first one is accepted (and the one after it gets the rate bound only,
 having no slope to extrapolate). This is never blind acceptance while running: at the
@@ -57,6 +68,10 @@ import math
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+#: samples per block of the least lateness (the least of this block and the last one)
+_BLOCK = 500
+#: a lateness beyond this many periods is a step of the bus's clock
+_STEP_PERIODS = 10
 
 
 class SamplePlausibility:
@@ -69,7 +84,8 @@ class SamplePlausibility:
         x_rate_max, x_accel_max: the cart's largest |ẋ| (m/s) and |ẍ| (m/s²).
         theta_error, x_error: the largest error of one sample's value, rad and m (the
             encoder's quantum times the counts of error allowed).
-        time_error: the largest error of a sample's time, s (0 for deadlines in lockstep).
+        time_error: what the time of the least late sample may be off by, s (in real
+            time; with deadlines alone, lockstep, 0).
         stale_periods: the supervisor's staleness limit: after more cycles than this
             without an accepted sample the reference is given up.
 
@@ -79,8 +95,7 @@ class SamplePlausibility:
             a gap of more than ``stale_periods`` cycles).
     """
 
-    __slots__ = ("_T", "_a_th", "_a_x", "_dt_b", "_e_th", "_e_x", "_k_a", "_misses",
-                 "_s_th", "_s_x", "_stale", "_t_a", "_th_a", "_v_th", "_v_x", "_x_a",
+    __slots__ = ("_bounds", "_least", "_least_cur", "_least_n", "_misses", "_ref", "_stale",
                  "reanchors", "rejects")
 
     def __init__(self, *, period: float, theta_rate_max: float, theta_accel_max: float,
@@ -98,65 +113,96 @@ class SamplePlausibility:
         if not (isinstance(stale_periods, int) and stale_periods >= 1):
             raise ValueError(f"SamplePlausibility: stale_periods = {stale_periods!r}: must be"
                              " an integer >= 1")
-        self._T = period
-        self._v_th, self._v_x = theta_rate_max, x_rate_max
-        self._a_th, self._a_x = theta_accel_max, x_accel_max
-        # 2e per axis: the value's error and what the time's error can move it
-        self._e_th = 2.0 * (theta_error + theta_rate_max * time_error)
-        self._e_x = 2.0 * (x_error + x_rate_max * time_error)
+        # read once a sample, as one tuple: T; V and ½A per axis; each sample's error per
+        # axis, and what one second of its time's uncertainty adds to it (V)
+        self._bounds = (period, theta_rate_max, x_rate_max, 0.5 * theta_accel_max,
+                        0.5 * x_accel_max, theta_error + theta_rate_max * time_error,
+                        x_error + x_rate_max * time_error, _STEP_PERIODS * period)
         self._stale = stale_periods
         self.rejects = 0
         self.reanchors = 0
+        # the least D = timestamp − deadline of the last block of samples, and of this one
+        self._least = self._least_cur = math.inf
+        self._least_n = 0
         self.reset()
 
     def reset(self) -> None:
         """Forget every reference: the next sample is accepted as the first."""
-        self._k_a = -1  # the cycle of the last accepted sample (-1: none)
-        self._t_a = self._th_a = self._x_a = 0.0  # its time and values
-        self._s_th = self._s_x = 0.0  # the rates from the one before to it, per s
-        self._dt_b = 0.0  # the time between the two (0: only one reference)
+        # the last accepted sample: its cycle (-1: none), deadline, D, values, the rates
+        # from the one before to it (per s), the time between the two (0: none) and the
+        # D of that one
+        self._ref: tuple[int, float, float, float, float, float, float, float, float] = (
+            -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._misses = 0  # cycles without an accepted sample since
 
     def missed(self) -> None:
         """A cycle without a valid sample (none arrived, or its status flags it)."""
         self._misses += 1
 
-    def accept(self, k: int, t: float, theta: float, x: float) -> bool:
-        """Judge the valid sample of cycle ``k`` (the deadline's index), taken at ``t`` s:
-        True to use it, False to refuse it (counted in :attr:`rejects` and as a missed
-        cycle)."""
-        k_a = self._k_a
+    def accept(self, k: int, deadline: float, stamp: float, theta: float, x: float) -> bool:
+        """Judge the valid sample of cycle ``k``, whose deadline was ``deadline`` s and
+        whose frame was received at ``stamp`` (s, the bus's clock; ``deadline`` itself
+        where there is none to trust, lockstep): True to use it, False to refuse it
+        (counted in :attr:`rejects` and as a missed cycle)."""
+        # D and the least of the recent ones (this block's and the last one's)
+        big_d = stamp - deadline
+        least = self._least if self._least < self._least_cur else self._least_cur
+        if big_d != big_d:  # NaN: no timestamp; as late as the least
+            big_d = least if least < math.inf else 0.0
+        elif big_d - least > self._bounds[7]:  # the bus's clock stepped ahead: anew
+            self._least = self._least_cur = least = big_d
+            self._least_n = 0
+        else:
+            if big_d < self._least_cur:
+                self._least_cur = big_d
+                if big_d < least:
+                    least = big_d
+            self._least_n += 1
+            if self._least_n >= _BLOCK:  # the block is full: it becomes the last one
+                self._least, self._least_cur, self._least_n = self._least_cur, math.inf, 0
+        k_a, d_a, big_d_a, th_a, x_a, s_th, s_x, dt_b, big_d_b = self._ref
         if k_a < 0 or self._misses > self._stale or k <= k_a:
             self.reanchors += 1
-            self._k_a, self._t_a, self._th_a, self._x_a = k, t, theta, x
-            self._dt_b = 0.0
+            self._ref = (k, deadline, big_d, theta, x, 0.0, 0.0, 0.0, 0.0)
             self._misses = 0
             return True
-        dt = t - self._t_a
-        cap = (k - k_a + 2) * self._T
+        T, v_th, v_x, ha_th, ha_x, e_th, e_x, step = self._bounds
+        # half of each sample's lateness beyond the least: its time's uncertainty (none
+        # for a sample on the other side of a step of the bus's clock)
+        late = big_d - least
+        u = 0.5 * late if 0.0 < late <= step else 0.0
+        late = big_d_a - least
+        u_a = 0.5 * late if 0.0 < late <= step else 0.0
+        late = big_d_b - least
+        u_b = 0.5 * late if 0.0 < late <= step else 0.0
+        dt = deadline - d_a + u - u_a  # the mean of the deadlines' and stamps' steps
+        cap = (k - k_a + 2) * T
         if not dt <= cap:  # (NaN too)
             dt = cap
-        elif dt < 0.01 * self._T:
-            dt = 0.01 * self._T
-        dth = theta - self._th_a
+        elif dt < 0.01 * T:
+            dt = 0.01 * T
+        dth = theta - th_a
         if dth > _PI:
             dth -= _TWO_PI
         elif dth < -_PI:
             dth += _TWO_PI
-        dx = x - self._x_a
-        e_th, e_x = self._e_th, self._e_x
-        ok = abs(dth) <= self._v_th * dt + e_th and abs(dx) <= self._v_x * dt + e_x
-        dt_b = self._dt_b
-        if ok and dt_b > 0.0:
-            spread = 0.5 * dt * (dt + dt_b)
-            errs = 1.0 + dt / dt_b
-            ok = (abs(dth - self._s_th * dt) <= self._a_th * spread + e_th * errs
-                  and abs(dx - self._s_x * dt) <= self._a_x * spread + e_x * errs)
+        dx = x - x_a
+        b_th = v_th * (dt + u + u_a) + 2.0 * e_th  # the rate bounds
+        b_x = v_x * (dt + u + u_a) + 2.0 * e_x
+        ok = -b_th <= dth <= b_th and -b_x <= dx <= b_x
+        if ok and dt_b > 0.0:  # the acceleration bounds, about the extrapolation
+            rho = dt / dt_b
+            spread = dt * (dt + dt_b)
+            unsure = u + u_a * (1.0 + rho) + u_b * rho  # the times' uncertainties, s
+            errs = 2.0 + 2.0 * rho
+            b_th = ha_th * spread + e_th * errs + v_th * unsure
+            b_x = ha_x * spread + e_x * errs + v_x * unsure
+            r_th, r_x = dth - s_th * dt, dx - s_x * dt
+            ok = -b_th <= r_th <= b_th and -b_x <= r_x <= b_x
         if not ok:
             self.rejects += 1
             self._misses += 1
             return False
-        self._s_th, self._s_x, self._dt_b = dth / dt, dx / dt, dt
-        self._k_a, self._t_a, self._th_a, self._x_a = k, t, theta, x
+        self._ref = (k, deadline, big_d, theta, x, dth / dt, dx / dt, dt, big_d_a)
         self._misses = 0
         return True

@@ -9,8 +9,9 @@ The supervisor is pure logic: the loop feeds it one :class:`Observation` per cyc
 executes the :class:`Decision` it returns. It never touches the bus or a clock.
 
 * CHECKING: frames arrive (bus up), the drive reports, disabled and fault-free; the
-  encoder answered every SYNC; no new link errors; readings plausible (cart inside its
-  soft limits and still, encoder status clean). All of it for ``check_time``.
+  encoder answered every SYNC; no new link errors; no frame on the host's own identifiers
+  from another node (a second commander); readings plausible (cart inside its soft
+  limits and still, encoder status clean). All of it for ``check_time``.
 * WAIT_CAPTURE (only once the operator asked to arm, or ``auto_arm``): the pendulum held
   inside ``capture_window`` and nearly still for ``capture_hold``.
 * ARMING: request enable and wait (``enable_timeout``) for the drive to report operation
@@ -24,12 +25,15 @@ executes the :class:`Decision` it returns. It never touches the bus or a clock.
 Trips come from a list of **monitors** (:mod:`hil.monitors`): each is called every cycle,
 observation in, a finding or None out; while the drive may be enabled (ARMING, RUNNING)
 the first finding sends ESTOP in the cycle that detects it. The default list
-(:func:`default_monitors`) holds today's trips: no valid encoder frame for more than
-``stale_periods`` (a frame whose encoder status flags its sample counts as none); more
-than ``e2e_max_errors`` link errors in the last ``e2e_window`` cycles; a drive fault (a
-FAULT or FAULT_REACTION_ACTIVE state, or fault bits), the drive's status going stale, or
-the drive leaving operation enabled once it had reported it; a non-finite controller
-output; |θ| beyond ``theta_balance``, the cart beyond ``cart_soft_limit`` or faster than
+(:func:`default_monitors`) holds today's trips: a frame on the host's own identifiers
+from another node; no valid encoder frame for more than ``stale_periods`` (a frame whose
+encoder status flags its sample, or a sample refused as implausible, counts as none);
+``sensor_reject_max`` implausible samples within ``sensor_reject_window``; more than
+``e2e_max_errors`` link errors in the last ``e2e_window`` cycles; a drive fault (a FAULT
+or FAULT_REACTION_ACTIVE state, or fault bits), the drive's status going stale, or the
+drive leaving operation enabled once it had reported it; the drive's measured current
+not following the commands (``tracking_*``); a non-finite controller output; |θ| beyond
+``theta_balance``, the cart beyond ``cart_soft_limit`` or faster than
 ``cart_speed_limit``; an overrun streak of ``overrun_streak`` cycles, or more than
 ``overrun_window_max`` overruns in the last ``overrun_window`` cycles (overruns in the
 first ``overrun_grace`` of the run are forgiven, not merely held back). An ESTOP frame
@@ -131,9 +135,10 @@ class SupervisorConfig:
             m/s²) ...
         sensor_count_error: ... allowing each sample this many counts of the encoder's
             quantum of error (rounding, noise; at least half a count) ...
-        sensor_time_error: ... and, in real time (where a sample's time is its frame's
-            receive timestamp), this much error in its time, s (node latency, bus
-            arbitration).
+        sensor_time_error: ... and, in real time (where a sample's time is known from
+            its deadline and its frame's receive timestamp, to within their
+            disagreement), this much more error in its time, s (the variation of the
+            sensor's own latency: a frame's arbitration wait).
         sensor_reject_max, sensor_reject_window: this many refused samples within this
             many s trip IMPLAUSIBLE_SENSOR.
     """

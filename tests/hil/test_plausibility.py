@@ -38,20 +38,20 @@ def test_motion_within_the_bounds_is_never_refused() -> None:
         off = rng.uniform(-1, 1)
         for k in range(3000):
             th, x = motion(k)
-            assert p.accept(k, k * T, quantised(th + off, Q_TH), quantised(x, Q_X)), k
+            assert p.accept(k, k * T, k * T, quantised(th + off, Q_TH), quantised(x, Q_X)), k
         assert p.rejects == 0 and p.reanchors == 1
 
 
 def test_a_forged_step_is_refused_and_the_next_true_sample_accepted() -> None:
     p = check()
     for k in range(100):
-        assert p.accept(k, k * T, *motion(k))
+        assert p.accept(k, k * T, k * T, *motion(k))
     th, x = motion(100)
-    assert not p.accept(100, 100 * T, th + 0.1, x)  # the forged +0.1 rad (finding 2)
-    assert p.accept(101, 101 * T, *motion(101))  # two periods after the last accepted
+    assert not p.accept(100, 100 * T, 100 * T, th + 0.1, x)  # the forged +0.1 rad (finding 2)
+    assert p.accept(101, 101 * T, 101 * T, *motion(101))  # two periods after the last accepted
     assert p.rejects == 1
     # a cart step of 5 mm in a period is refused too (the cart moves ~0.3 mm here)
-    assert not p.accept(102, 102 * T, motion(102)[0], motion(102)[1] + 0.005)
+    assert not p.accept(102, 102 * T, 102 * T, motion(102)[0], motion(102)[1] + 0.005)
     assert p.rejects == 2
 
 
@@ -59,13 +59,13 @@ def test_a_small_forged_step_passes_and_the_bound_is_what_the_docstring_says() -
     """Upright at rest: the acceleration bound is ½·A·T·2T + 2e·2 = A·T² + 4e."""
     p = check()
     for k in range(10):
-        assert p.accept(k, k * T, 0.0, 0.0)
+        assert p.accept(k, k * T, k * T, 0.0, 0.0)
     bound = 2000.0 * T * T + 4 * Q_TH
-    assert p.accept(10, 10 * T, 0.99 * bound, 0.0)
+    assert p.accept(10, 10 * T, 10 * T, 0.99 * bound, 0.0)
     p2 = check()
     for k in range(10):
-        p2.accept(k, k * T, 0.0, 0.0)
-    assert not p2.accept(10, 10 * T, 1.01 * bound, 0.0)
+        p2.accept(k, k * T, k * T, 0.0, 0.0)
+    assert not p2.accept(10, 10 * T, 10 * T, 1.01 * bound, 0.0)
 
 
 def test_a_slow_drift_beyond_the_rate_bound_is_refused() -> None:
@@ -75,7 +75,7 @@ def test_a_slow_drift_beyond_the_rate_bound_is_refused() -> None:
     th, refused = 0.0, None
     for k in range(2000):
         th += min(k, 30) * 1e-3  # the rate grows by 1 rad/s a period, to 30 rad/s
-        if not p.accept(k, k * T, th, 0.0):
+        if not p.accept(k, k * T, k * T, th, 0.0):
             refused = k
             break
     assert refused is not None and 20 <= refused <= 22
@@ -83,13 +83,13 @@ def test_a_slow_drift_beyond_the_rate_bound_is_refused() -> None:
 
 def test_the_first_sample_is_accepted_and_the_second_gets_the_rate_bound_only() -> None:
     p = check()
-    assert p.accept(5, 5 * T, 1.0, 0.2)  # anything: nothing to compare it with
+    assert p.accept(5, 5 * T, 5 * T, 1.0, 0.2)  # anything: nothing to compare it with
     assert p.reanchors == 1
-    assert not p.accept(6, 6 * T, 1.0 + 0.03, 0.2)  # beyond 20 rad/s
+    assert not p.accept(6, 6 * T, 6 * T, 1.0 + 0.03, 0.2)  # beyond 20 rad/s
     p = check()
-    p.accept(5, 5 * T, 1.0, 0.2)
-    assert p.accept(6, 6 * T, 1.0 + 0.019, 0.2)  # no slope yet: the rate bound only
-    assert not p.accept(7, 7 * T, 1.0 + 0.019, 0.2)  # now the acceleration bound holds
+    p.accept(5, 5 * T, 5 * T, 1.0, 0.2)
+    assert p.accept(6, 6 * T, 6 * T, 1.0 + 0.019, 0.2)  # no slope yet: the rate bound only
+    assert not p.accept(7, 7 * T, 7 * T, 1.0 + 0.019, 0.2)  # now the acceleration bound holds
 
 
 @pytest.mark.parametrize("stale", [1, 3, 5])
@@ -100,46 +100,74 @@ def test_the_reference_is_given_up_only_after_more_than_stale_periods_misses(sta
     be enabled)."""
     p = check(stale)
     for k in range(10):
-        p.accept(k, k * T, 0.0, 0.0)
+        p.accept(k, k * T, k * T, 0.0, 0.0)
     for j in range(stale):  # refused jumps and missing samples both count
         if j % 2:
             p.missed()
         else:
-            assert not p.accept(10 + j, (10 + j) * T, 1.0, 0.0)
-    assert not p.accept(10 + stale, (10 + stale) * T, 1.0, 0.0)  # still judged
+            assert not p.accept(10 + j, (10 + j) * T, (10 + j) * T, 1.0, 0.0)
+    assert not p.accept(10 + stale, (10 + stale) * T, (10 + stale) * T, 1.0, 0.0)  # judged
     assert p.reanchors == 1
-    assert p.accept(11 + stale, (11 + stale) * T, 1.0, 0.0)  # one more: a new reference
+    assert p.accept(11 + stale, (11 + stale) * T, (11 + stale) * T, 1.0, 0.0)  # a new one
     assert p.reanchors == 2
-    assert p.accept(12 + stale, (12 + stale) * T, 1.0, 0.0)  # and judged against it
+    assert p.accept(12 + stale, (12 + stale) * T, (12 + stale) * T, 1.0, 0.0)  # judged by it
 
 
 def test_the_angle_wraps_at_pi() -> None:
     p = check()
     th = math.pi - 0.004
     for k in range(10):  # through the wrap at 4 rad/s
-        assert p.accept(k, k * T, math.remainder(th + 0.004 * k, 2 * math.pi), 0.0), k
+        assert p.accept(k, k * T, k * T, math.remainder(th + 0.004 * k, 2 * math.pi), 0.0), k
     assert p.rejects == 0
 
 
-def test_real_time_samples_are_judged_at_their_time_and_a_stepping_clock_is_capped() -> None:
-    """A sample taken 0.8 ms late (a late wake) moved further than its deadline allows;
-    at its receive time it is plausible. A timestamp that jumps 1 s ahead widens the
-    bounds by two periods at most: a 0.2 rad jump is still refused."""
-    v = 3.0  # m/s, steady
+def _real_time(events: dict[int, tuple[float, float, float]],
+               stamps: bool = True) -> list[bool]:
+    """The cart at 3 m/s, the pole still, 30 cycles: ``events`` maps a cycle to (how late
+    it sampled, how much later its frame was stamped, a forged step of θ). The bus's
+    clock is the epoch's; the sensor answers 0.2 ms after sampling."""
     p = check(time_error=0.1e-3)
-    for k in range(10):
-        assert p.accept(k, 100.0 + k * T, 0.0, v * k * T)
-    late = 10 * T + 0.8e-3
-    assert p.accept(10, 100.0 + late, 0.0, v * late)
-    by_deadline = check()
-    for k in range(10):
-        by_deadline.accept(k, k * T, 0.0, v * k * T)
-    assert not by_deadline.accept(10, 10 * T, 0.0, v * late)
-    p2 = check(time_error=0.1e-3)
-    for k in range(10):
-        p2.accept(k, 100.0 + k * T, 0.0, 0.0)
-    assert not p2.accept(10, 101.0, 0.2, 0.0)
-    assert not p2.accept(11, math.nan, 0.2, 0.0)  # no timestamp at all: capped too
+    out = []
+    for k in range(30):
+        late, stall, forged = events.get(k, (0.0, 0.0, 0.0))
+        d = k * T
+        stamp = 1.8e9 + d + late + 0.2e-3 + stall if stamps else d
+        out.append(p.accept(k, d, stamp, forged, 3.0 * (d + late)))
+    return out
+
+
+def test_a_real_time_sample_is_judged_between_its_deadline_and_its_timestamp() -> None:
+    """A cycle that woke 0.8 ms late sampled 0.8 ms late (the cart 2.4 mm further): its
+    timestamp says so, and it is plausible, where its deadline alone would refuse it. A
+    sensor that stalled 5 ms between sampling and sending: the stamp is late, the deadline
+    right; both that sample and the next are plausible. A forged step is refused in
+    either case, and in an undisturbed cycle the bound is as tight as in lockstep."""
+    assert all(_real_time({10: (0.8e-3, 0.0, 0.0)}))
+    assert not all(_real_time({10: (0.8e-3, 0.0, 0.0)}, stamps=False))
+    assert all(_real_time({10: (0.0, 5e-3, 0.0)}))
+    assert _real_time({10: (0.0, 0.0, 0.1)}).count(False) == 1
+    assert _real_time({10: (0.8e-3, 0.0, 0.1)}).count(False) == 1
+    assert _real_time({10: (0.0, 5e-3, 0.2)}).count(False) == 1
+    # undisturbed: A·T² + 4·(e + V·time_error) = 12.5 mrad
+    assert not _real_time({10: (0.0, 0.0, 0.014)})[10]
+    assert _real_time({10: (0.0, 0.0, 0.011)})[10]  # (and the truth after it looks a step)
+
+
+def test_a_step_of_the_bus_clock_is_no_late_sample() -> None:
+    """The bus's clock steps 1 s ahead, or back: the samples are judged by their
+    deadlines across the step (nothing refused, a forged step still is), and the least
+    lateness is learnt anew, so the bounds are tight again at once."""
+    for jump in (1.0, -1.0):
+        p = check(time_error=0.1e-3)
+        verdicts = []
+        for k in range(40):
+            d = k * T
+            stamp = 1.8e9 + d + 0.2e-3 + (jump if k >= 10 else 0.0)
+            verdicts.append(p.accept(k, d, stamp, 0.1 if k == 20 else 0.0, 3.0 * d))
+        assert verdicts.count(False) == 1 and not verdicts[20], (jump, verdicts)
+    p = check(time_error=0.1e-3)
+    assert p.accept(0, 0.0, math.nan, 0.0, 0.0) and p.accept(1, T, math.nan, 0.0, 0.0)
+    assert not p.accept(2, 2 * T, math.nan, 0.1, 0.0)  # no timestamp: by the deadline
 
 
 def test_bad_bounds_are_named() -> None:
