@@ -39,10 +39,11 @@ which every sample shares. So Δt is the mean of the deadlines' and the timestam
 differences, and τ_i = λ_i/2 plus ``time_error`` (what the least sample's own latency may
 vary, e.g. a frame's arbitration wait): a sample of a disturbed cycle is judged with the
 room its uncertainty needs, the others tightly. m is the least of the last 500 to 1000
-samples (the two clocks drift apart slowly: NTP slews the bus's). A lateness of more than
-10 periods is taken for a step of the bus's clock, not a late sample (a cycle that late
-has long overrun): that sample's time, and a reference's from before the step, is its
-deadline, and after a forward step m is learnt anew from it. Δt is kept within
+samples (the two clocks drift apart slowly: NTP slews the bus's). A sample's time is
+taken as uncertain by at most 10 periods: a lateness beyond that is a stall of the host
+(its sample then judged with 5 ms of room each way) or a step of the bus's clock, after
+which m is learnt anew from that sample (the next ones are judged tightly again at once;
+after a stall the next sample's own lateness brings m back). Δt is kept within
 (0.01, k − k_a + 2] periods whatever the stamps say.
 **The first sample, and after a gap.** With no accepted sample yet there is nothing to
 compare with: the first one is accepted (and the one after it gets the rate bound only,
@@ -149,8 +150,8 @@ class SamplePlausibility:
         least = self._least if self._least < self._least_cur else self._least_cur
         if big_d != big_d:  # NaN: no timestamp; as late as the least
             big_d = least if least < math.inf else 0.0
-        elif big_d - least > self._bounds[7]:  # the bus's clock stepped ahead: anew
-            self._least = self._least_cur = least = big_d
+        elif big_d - least > self._bounds[7]:  # a stall, or the bus's clock stepped
+            self._least = self._least_cur = big_d  # (for the next: judged by the last)
             self._least_n = 0
         else:
             if big_d < self._least_cur:
@@ -167,14 +168,14 @@ class SamplePlausibility:
             self._misses = 0
             return True
         T, v_th, v_x, ha_th, ha_x, e_th, e_x, step = self._bounds
-        # half of each sample's lateness beyond the least: its time's uncertainty (none
-        # for a sample on the other side of a step of the bus's clock)
+        # half of each sample's lateness beyond the least, at most 10 periods: its
+        # time's uncertainty
         late = big_d - least
-        u = 0.5 * late if 0.0 < late <= step else 0.0
+        u = 0.0 if not late > 0.0 else 0.5 * (late if late < step else step)
         late = big_d_a - least
-        u_a = 0.5 * late if 0.0 < late <= step else 0.0
+        u_a = 0.0 if not late > 0.0 else 0.5 * (late if late < step else step)
         late = big_d_b - least
-        u_b = 0.5 * late if 0.0 < late <= step else 0.0
+        u_b = 0.0 if not late > 0.0 else 0.5 * (late if late < step else step)
         dt = deadline - d_a + u - u_a  # the mean of the deadlines' and stamps' steps
         cap = (k - k_a + 2) * T
         if not dt <= cap:  # (NaN too)
