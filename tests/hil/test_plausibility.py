@@ -145,6 +145,9 @@ def test_a_real_time_sample_is_judged_between_its_deadline_and_its_timestamp() -
     assert all(_real_time({10: (0.8e-3, 0.0, 0.0)}))
     assert not all(_real_time({10: (0.8e-3, 0.0, 0.0)}, stamps=False))
     assert all(_real_time({10: (0.0, 5e-3, 0.0)}))
+    # a stall of 45 ms (a loaded machine): its time uncertain by 5 ms at most, still room
+    assert all(_real_time({10: (0.0, 45e-3, 0.0)}))
+    assert _real_time({10: (0.0, 45e-3, 0.25)}).count(False) == 1
     assert _real_time({10: (0.0, 0.0, 0.1)}).count(False) == 1
     assert _real_time({10: (0.8e-3, 0.0, 0.1)}).count(False) == 1
     assert _real_time({10: (0.0, 5e-3, 0.2)}).count(False) == 1
