@@ -162,14 +162,33 @@ def _after(states: list[Any], k: int) -> list[Any]:
     return [s for s in states if s.t > (k + 0.5) * 1e-3]
 
 
+def blind_host(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The host as it was before its foreign-sender monitor: it takes no frame on its own
+    identifiers for another node's (what authentication adds is the drive's refusal,
+    whoever else notices)."""
+    import drivers.rig_drive
+
+    monkeypatch.setattr(drivers.rig_drive, "HOST_TX_IDS", frozenset())
+
+
+@pytest.mark.parametrize("host_hears", [True, False], ids=["host hears", "host blind"])
 @pytest.mark.parametrize("profile", ["sim", "rig-sim"])
 def test_a_counter_following_sender_cannot_push_a_running_cart(
-        profile: str, key_file: Path, attacker_for: Callable[[Config], Attacker]) -> None:
+        profile: str, host_hears: bool, key_file: Path,
+        attacker_for: Callable[[Config], Attacker], monkeypatch: pytest.MonkeyPatch) -> None:
+    if not host_hears:
+        blind_host(monkeypatch)
     cfg = config(profile, key_file)
     stats, rig, states = takeover(cfg, attacker_for(cfg), start=1500)
     assert rig.drive.session is not None and rig.drive.session.faults == 1  # the first
     assert rig.drive.state is DriveState.FAULT and rig.drive.faults & DriveFault.E2E
-    assert stats.final_state == "ESTOP" and "AUTHENTICATION" in stats.trip_detail
+    # the host hears the forged frame in the cycle it was sent, a cycle before the
+    # drive's ESTOP_DRIVE (AUTHENTICATION) reaches it; blind, it trips on the latter
+    assert stats.final_state == "ESTOP"
+    if host_hears:
+        assert stats.trip == "FOREIGN_SENDER", stats.trip_detail
+    else:
+        assert "AUTHENTICATION" in stats.trip_detail
     after = _after(states, 1500)
     # the forged current never reached the plant: it was zero from the first forged frame
     assert max(abs(s.current) for s in after) < 1e-3
@@ -179,7 +198,9 @@ def test_a_counter_following_sender_cannot_push_a_running_cart(
 
 @pytest.mark.parametrize("profile", ["sim", "rig-sim"])
 def test_a_counter_following_sender_pushes_a_running_cart_without_auth(
-        profile: str, attacker_for: Callable[[Config], Attacker]) -> None:
+        profile: str, attacker_for: Callable[[Config], Attacker],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    blind_host(monkeypatch)  # (hearing it, the host trips FOREIGN_SENDER: test_bridge_trust)
     cfg = config(profile, None)
     stats, rig, states = takeover(cfg, attacker_for(cfg), start=1500)
     after = _after(states, 1500)
