@@ -26,12 +26,16 @@ only a timeout on the receiving side can see that, which is the supervisor's job
 
 A receiver can also look for a **second sender** (``detect_second_sender``; the drive
 does, for CURRENT_CMD and ESTOP_HOST): one transmitter never sends two different
-payloads under one alive counter, so a frame that repeats the last accepted counter
-with *different* bytes means two nodes transmit the identifier, e.g. a foreign node
-that follows the host's counter (its frame n+1 arrives first, then the host's own
-n+1). It is counted as ``second_sender`` (and refused, except on event streams, whose
-every stop is acted on); the same counter with the same bytes stays a duplicate
-(``repeated_counter``). The receiver keeps a copy of the last accepted payload for it.
+payloads under one alive counter within half the counter's cycle, so a frame whose
+counter was accepted recently with *different* bytes means two nodes transmit the
+identifier, e.g. a foreign node that follows the host's counter (its frame n+1 arrives
+first, then the host's own n+1; or its n+1 and n+2, then the host's n+1, refused as an
+old frame, and n+2). "Recently" is within ``horizon`` seconds of the receiver's clock
+(``check(data, now)``; the drive: 8 periods, while a sender of one frame a period reuses
+a counter after 16), or, without a time, the last accepted counter only. It is counted
+as ``second_sender`` (and refused, except on event streams, whose every stop is acted
+on); the same counter with the same bytes stays a duplicate (``repeated_counter``). The
+receiver keeps a copy of each accepted payload for it.
 """
 
 from __future__ import annotations
@@ -149,9 +153,10 @@ _STREAM_FIELDS = (
     "counter_jumps",
     "lost_frames",
     "invalid_value",
+    "implausible",
     "second_sender",
 )
-_LINK_FIELDS = ("unknown_id", "bad_frame_type", "ignored", "tx_failed")
+_LINK_FIELDS = ("unknown_id", "bad_frame_type", "ignored", "foreign", "tx_failed")
 
 
 class StreamHealth:
@@ -170,6 +175,10 @@ class StreamHealth:
         lost_frames: sum of the gaps, i.e. how many frames never arrived (a gap that
             an old frame seemed to open is taken back when the stream goes on without it).
         invalid_value: CRC and counter good but a field holds a value the DBC forbids.
+        implausible: the frame passed every check here, but its receiver judged what it
+            says impossible (a sensor sample that moved further than the plant can in
+            the time since the last accepted one) and refused it afterwards; it is then
+            counted here, and in ``rejected``, instead of in ``good``.
         second_sender: alive counter equal to the last accepted one with a different
             payload: two transmitters on one identifier (counted only by receivers that
             look for it; refused except on event streams).
@@ -187,6 +196,7 @@ class StreamHealth:
         self.counter_jumps = 0
         self.lost_frames = 0
         self.invalid_value = 0
+        self.implausible = 0
         self.second_sender = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -205,6 +215,9 @@ class LinkHealth:
         bad_frame_type: extended-identifier, remote, error or CAN FD frames (the rig
             protocol is classic base frames only).
         ignored: frames of a known message this receiver does not listen to (not an error).
+        foreign: frames on an identifier only this participant may send (it never
+            receives its own frames, so each one is another node's): a second sender.
+            Not in ``rejected``: the supervisor judges them on their own.
         tx_failed: frames the bus refused to send.
         streams: one :class:`StreamHealth` per message name.
     """
@@ -216,6 +229,7 @@ class LinkHealth:
         self.unknown_id = 0
         self.bad_frame_type = 0
         self.ignored = 0
+        self.foreign = 0
         self.tx_failed = 0
         chosen = [m.name for m in MESSAGES] if names is None else list(names)
         self.streams: dict[str, StreamHealth] = {name: StreamHealth() for name in chosen}
@@ -281,11 +295,12 @@ class E2EReceiverState:
     It counts into a :class:`StreamHealth` and never raises.
     """
 
-    __slots__ = ("_cand_lost", "_candidate", "_last", "_last_payload", "accept_repeat",
-                 "detect_second_sender", "health", "max_delta", "seed")
+    __slots__ = ("_cand_lost", "_candidate", "_last", "_seen", "_seen_t", "accept_repeat",
+                 "detect_second_sender", "health", "horizon", "max_delta", "seed")
 
     def __init__(self, data_id: int, health: StreamHealth, max_delta: int = 1,
-                 accept_repeat: bool = False, detect_second_sender: bool = False) -> None:
+                 accept_repeat: bool = False, detect_second_sender: bool = False,
+                 horizon: float = 0.008) -> None:
         """Prepare the check.
 
         Args:
@@ -295,12 +310,15 @@ class E2EReceiverState:
                 accepted but counted as jumps with their lost frames.
             accept_repeat: accept a frame whose counter repeats the last one (counted as
                 ``repeated_counter``): for event frames whose every copy must be acted on.
-            detect_second_sender: compare a repeated counter's payload with the last
-                accepted one; different bytes count as ``second_sender`` (see the module
-                docstring). Costs a copy of every accepted payload.
+            detect_second_sender: compare a frame's payload with the one last accepted
+                under its counter, if that was within ``horizon`` s; different bytes count
+                as ``second_sender`` (see the module docstring). Costs a copy of every
+                accepted payload.
+            horizon: s, how recent an accepted counter is compared (with a ``now``).
 
         Raises:
-            ValueError: if ``max_delta`` is outside 1..15 or ``data_id`` outside 0..65535.
+            ValueError: if ``max_delta`` is outside 1..15, ``data_id`` outside 0..65535
+                or ``horizon`` not a finite number > 0.
         """
         if not 1 <= max_delta < ALIVE_COUNTER_MODULO:
             raise ValueError(f"max_delta must be in 1..15, got {max_delta!r}")
@@ -308,9 +326,14 @@ class E2EReceiverState:
         self.health = health
         self.max_delta = max_delta
         self.accept_repeat = accept_repeat
+        if not (0 < horizon < float("inf")):
+            raise ValueError(f"horizon must be a finite number > 0 s, got {horizon!r}")
         self.detect_second_sender = detect_second_sender
+        self.horizon = horizon
         self._last = -1
-        self._last_payload = b""  # the last accepted payload (detect_second_sender only)
+        # per counter value: the payload last accepted under it, and when (detection only)
+        self._seen: list[bytes | None] = [None] * ALIVE_COUNTER_MODULO
+        self._seen_t = [0.0] * ALIVE_COUNTER_MODULO
         self._candidate = -1  # the counter of the last frame rejected for a jump
         self._cand_lost = 0  # the frames its jump counted as lost
 
@@ -320,14 +343,21 @@ class E2EReceiverState:
         Call after a deliberate pause (e.g. a node restart) so it is not counted as loss.
         """
         self._last = -1
-        self._last_payload = b""
+        self._seen = [None] * ALIVE_COUNTER_MODULO
         self._candidate = -1
 
-    def check(self, data: bytes | bytearray) -> bool:
+    def forget(self, counter: int) -> None:
+        """The owner did not take the frame accepted under ``counter`` (e.g. its tag did
+        not verify): it no longer counts for the second-sender rule."""
+        self._seen[counter & 0x0F] = None
+
+    def check(self, data: bytes | bytearray, now: float | None = None) -> bool:
         """Check CRC and alive counter of a payload of the right length.
 
         Args:
             data: the full payload (length already checked by the caller).
+            now: the receiver's time, s, for the second-sender rule's horizon (None:
+                compare with the last accepted counter only).
 
         Returns:
             True if the frame is accepted. Rejections are counted, never raised.
@@ -338,11 +368,36 @@ class E2EReceiverState:
             health.rejected += 1
             return False
         counter = data[1] & 0x0F
+        if self.detect_second_sender:
+            if self._collides(data, counter, now):
+                # one counter, two payloads: no single transmitter does that
+                health.second_sender += 1
+                if self.accept_repeat:
+                    return True
+                health.rejected += 1
+                return False
+            ok = self._sequence(data, counter)
+            if ok:
+                self._seen[counter] = bytes(data)
+                self._seen_t[counter] = 0.0 if now is None else now
+            return ok
+        return self._sequence(data, counter)
+
+    def _collides(self, data: bytes | bytearray, counter: int, now: float | None) -> bool:
+        """Other bytes than those accepted under ``counter`` recently (see the module)."""
+        seen = self._seen[counter]
+        if seen is None or seen == data:
+            return False
+        if now is None:
+            return counter == self._last
+        return now - self._seen_t[counter] <= self.horizon
+
+    def _sequence(self, data: bytes | bytearray, counter: int) -> bool:
+        """The alive counter's sequence (the CRC is good)."""
+        health = self.health
         last = self._last
         if last < 0:
             self._last = counter
-            if self.detect_second_sender:
-                self._last_payload = bytes(data)
             return True
         mod = ALIVE_COUNTER_MODULO
         max_delta = self.max_delta
@@ -356,8 +411,6 @@ class E2EReceiverState:
                 health.lost_frames -= self._cand_lost
                 self._candidate = -1
             self._last = counter
-            if self.detect_second_sender:
-                self._last_payload = bytes(data)
             return True
         if cand >= 0 and 1 <= (counter - cand) % mod <= max_delta:
             # It follows on from the frame that jumped: the jump was real (frames were
@@ -368,16 +421,10 @@ class E2EReceiverState:
                 health.lost_frames += step - 1
             self._last = counter
             self._candidate = -1
-            if self.detect_second_sender:
-                self._last_payload = bytes(data)
             return True
         if delta == 0:
             # Keep _last: the replayed frame says nothing new about the sequence.
-            if self.detect_second_sender and data != self._last_payload:
-                # one counter, two payloads: no single transmitter does that
-                health.second_sender += 1
-            else:
-                health.repeated_counter += 1
+            health.repeated_counter += 1
             if self.accept_repeat:
                 return True
             health.rejected += 1

@@ -21,14 +21,18 @@ from collections.abc import Callable, Iterable
 import can
 
 from drivers.codec import (
+    NO_TAG,
     DriveStatusFrame,
     Frame,
     decode_current_cmd,
+    decode_drive_session,
     decode_drive_status,
     decode_encoder,
     decode_estop,
+    decode_estop_host,
     decode_sync,
     encode_current_cmd,
+    encode_drive_session,
     encode_drive_status,
     encode_encoder,
     encode_estop,
@@ -38,6 +42,7 @@ from drivers.e2e import AliveCounter, E2EReceiverState, LinkHealth, StreamHealth
 from drivers.protocol import (
     ALIVE_COUNTER_MODULO,
     CURRENT_CMD_ID,
+    DRIVE_SESSION_ID,
     DRIVE_STATUS_ID,
     ENCODER_ID,
     ESTOP_BUTTON_ID,
@@ -59,7 +64,8 @@ _DECODERS: dict[int, _Decoder] = {
     ENCODER_ID: decode_encoder,
     CURRENT_CMD_ID: decode_current_cmd,
     DRIVE_STATUS_ID: decode_drive_status,
-    ESTOP_HOST_ID: decode_estop,
+    DRIVE_SESSION_ID: decode_drive_session,
+    ESTOP_HOST_ID: decode_estop_host,
     ESTOP_BUTTON_ID: decode_estop,
     ESTOP_DRIVE_ID: decode_estop,
 }
@@ -185,6 +191,7 @@ class FrameReceiver:
         max_delta: int = 1,
         event_max_delta: int = ALIVE_COUNTER_MODULO - 1,
         second_sender: Iterable[str] = (),
+        second_sender_horizon: float = 0.008,
     ) -> None:
         """Listen to some or all messages.
 
@@ -198,9 +205,12 @@ class FrameReceiver:
                 accepts any step (gaps are still counted), and event messages accept a
                 repeated counter too: a stop must not be ignored because an earlier one
                 was lost or its sender restarted.
-            second_sender: messages (among ``names``, E2E-protected) whose repeated
-                alive counter is compared by payload: different bytes are a second
+            second_sender: messages (among ``names``, E2E-protected) whose frames are
+                compared with the payload accepted under the same alive counter within
+                ``second_sender_horizon`` s (the ``now`` given to :meth:`receive`; the
+                last accepted counter without one): different bytes are a second
                 sender, counted as ``second_sender`` (see :mod:`drivers.e2e`).
+            second_sender_horizon: s; less than 16 of the sender's periods.
 
         Raises:
             ValueError: if a name is not a message of the DBC (or, for
@@ -232,7 +242,8 @@ class FrameReceiver:
                 else E2EReceiverState(spec.data_id, stream_health,
                                       event_max_delta if event else max_delta,
                                       accept_repeat=event,
-                                      detect_second_sender=name in watched)
+                                      detect_second_sender=name in watched,
+                                      horizon=second_sender_horizon)
             )
             self._streams[spec.frame_id] = _Stream(
                 name,
@@ -243,11 +254,12 @@ class FrameReceiver:
                 stream_health,
             )
 
-    def receive(self, msg: can.Message) -> Frame | None:
+    def receive(self, msg: can.Message, now: float | None = None) -> Frame | None:
         """Judge and decode one received frame.
 
         Args:
             msg: the frame as python-can delivered it.
+            now: the receiver's time, s, for the second-sender rule (see the class).
 
         Returns:
             The decoded frame (a :mod:`drivers.codec` NamedTuple), or None if it was
@@ -270,7 +282,7 @@ class FrameReceiver:
             health.rejected += 1
             return None
         e2e = stream.e2e
-        if e2e is not None and not e2e.check(data):
+        if e2e is not None and not e2e.check(data, now):
             return None
         frame = stream.decode(data)
         if frame is None:  # unreachable after the length check; kept so decode stays total
@@ -284,6 +296,14 @@ class FrameReceiver:
             return None
         health.good += 1
         return frame
+
+    def forget(self, msg: can.Message) -> None:
+        """The frame ``msg``, accepted here, was not taken by the receiver's owner (e.g.
+        its authentication tag did not verify): it no longer counts for the
+        second-sender rule (its counter's sequence stays as accepted)."""
+        stream = self._streams.get(msg.arbitration_id)
+        if stream is not None and stream.e2e is not None and len(msg.data) > 1:
+            stream.e2e.forget(msg.data[1])
 
     def reset(self, name: str | None = None) -> None:
         """Forget the alive-counter history of one message (or all), e.g. after a restart.
@@ -340,7 +360,7 @@ class FrameTransmitter:
 
     def current_cmd(
         self, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int,
-        *, switch_on: bool = False,
+        tag: bytes = NO_TAG, *, switch_on: bool = False,
     ) -> tuple[can.Message, bool]:
         """CURRENT_CMD; see :func:`drivers.codec.encode_current_cmd`.
 
@@ -349,7 +369,7 @@ class FrameTransmitter:
         """
         payload, clamped = encode_current_cmd(
             self._counters[CURRENT_CMD_ID].next(), enable, quick_stop, fault_reset, current_mA,
-            switch_on=switch_on,
+            tag, switch_on=switch_on,
         )
         return make_message(CURRENT_CMD_ID, payload), clamped
 
@@ -385,3 +405,12 @@ class FrameTransmitter:
             )
         payload, clamped = encode_estop(frame_id, self._counters[frame_id].next(), source, reason)
         return make_message(frame_id, payload), clamped
+
+    def drive_session(self, nonce: int) -> tuple[can.Message, bool]:
+        """DRIVE_SESSION announcing ``nonce``; see :func:`drivers.codec.encode_drive_session`.
+
+        Returns:
+            ``(message, clamped)``.
+        """
+        payload, clamped = encode_drive_session(self._counters[DRIVE_SESSION_ID].next(), nonce)
+        return make_message(DRIVE_SESSION_ID, payload), clamped

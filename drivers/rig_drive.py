@@ -1,5 +1,7 @@
 """The rig's own protocol (``pendulum_rig.dbc``), host side: SYNC out, ENCODER and
-DRIVE_STATUS in, CURRENT_CMD and ESTOP_HOST out, ESTOP_BUTTON and ESTOP_DRIVE in."""
+DRIVE_STATUS in, CURRENT_CMD and ESTOP_HOST out, ESTOP_BUTTON and ESTOP_DRIVE in; with
+authentication on (:mod:`drivers.secoc`), DRIVE_SESSION in and every CURRENT_CMD and
+ESTOP_HOST tagged."""
 
 from __future__ import annotations
 
@@ -9,8 +11,14 @@ from typing import ClassVar
 
 import can
 
-from drivers.codec import DriveStatusFrame, EncoderFrame, EstopFrame, encode_current_cmd
-from drivers.drive import DriveAdapter, DriveCommand, DriveFeedback
+from drivers.codec import (
+    DriveSessionFrame,
+    DriveStatusFrame,
+    EncoderFrame,
+    EstopFrame,
+    encode_current_cmd,
+)
+from drivers.drive import SAFE_COMMAND, DriveAdapter, DriveCommand, DriveFeedback
 from drivers.e2e import AliveCounter, LinkHealth
 from drivers.frames import FrameReceiver, FrameTransmitter, make_message
 from drivers.protocol import (
@@ -18,11 +26,13 @@ from drivers.protocol import (
     CURRENT_MA_MAX,
     DRIVE_STATUS_ID,
     ESTOP_HOST_ID,
+    MESSAGES,
     MESSAGES_BY_NAME,
     DriveFault,
     DriveState,
     EncoderStatus,
 )
+from drivers.secoc import HostAuth
 
 #: Largest current the CURRENT_CMD field carries, in A.
 PROTOCOL_CURRENT_LIMIT_A = CURRENT_MA_MAX / 1000.0
@@ -34,6 +44,9 @@ INVALID_SAMPLE = int(EncoderStatus.ANGLE_ERROR | EncoderStatus.CART_ERROR
 
 #: What the host listens to besides DRIVE_STATUS (which has a receiver of its own).
 HOST_RX = ("ENCODER", "ESTOP_BUTTON", "ESTOP_DRIVE")
+#: The identifiers only the host sends (the DBC's HOST messages). The host never receives
+#: its own frames, so a frame on one of them is another node's: counted as foreign.
+HOST_TX_IDS = frozenset(m.frame_id for m in MESSAGES if m.sender == "HOST")
 
 
 class RigDriveAdapter(DriveAdapter):
@@ -44,10 +57,20 @@ class RigDriveAdapter(DriveAdapter):
     counter, DLC, field values): DRIVE_STATUS becomes the latest status, the ENCODER frame
     that answers this cycle's SYNC the cycle's :attr:`sample` (an answer to an older SYNC
     is late and dropped; one whose status flags :data:`INVALID_SAMPLE` bits is a sample
-    that is not valid), ESTOP_BUTTON and ESTOP_DRIVE set :attr:`estop_frame`.
+    that is not valid), ESTOP_BUTTON and ESTOP_DRIVE set :attr:`estop_frame`. A frame on
+    one of the host's own identifiers (:data:`HOST_TX_IDS`: SYNC, CURRENT_CMD, ESTOP_HOST),
+    whatever its payload, is another node's and is counted in ``health.foreign``
+    (:attr:`foreign_frames`).
+
+    With ``auth`` every CURRENT_CMD and ESTOP_HOST is tagged for the session the last valid
+    DRIVE_SESSION announced (a new nonce starts the freshness again). Until one has been
+    learnt it sends nothing that could leave the disabled state: a command to enable, to
+    reset a fault or with a current goes out as the safe command (counted in
+    ``auth.held``), untagged, which the drive tolerates while disabled.
     """
 
     max_current_A: ClassVar[float] = PROTOCOL_CURRENT_LIMIT_A
+    sample_stream: ClassVar[str] = "ENCODER"
 
     def __init__(
         self,
@@ -59,6 +82,7 @@ class RigDriveAdapter(DriveAdapter):
         health: LinkHealth | None = None,
         max_delta: int = 2,
         send_timeout_s: float | None = None,
+        auth: HostAuth | None = None,
     ) -> None:
         """Attach to a bus.
 
@@ -74,6 +98,8 @@ class RigDriveAdapter(DriveAdapter):
                 20 ms gap, well inside ``stale_after_s``, not 30 ms). ENCODER accepts
                 steps of 1 only: every cycle has its own answer.
             send_timeout_s: passed to ``bus.send``; None uses the backend's default.
+            auth: authenticate commands (:class:`drivers.secoc.HostAuth` with the key),
+                or None: tags are 0.
 
         Raises:
             ValueError: if a limit or ``max_delta`` is out of range.
@@ -95,7 +121,9 @@ class RigDriveAdapter(DriveAdapter):
         self._tx = FrameTransmitter()
         self._rx_status = FrameReceiver(["DRIVE_STATUS"], health=self.health,
                                         max_delta=max_delta)
-        self._rx = FrameReceiver(HOST_RX, health=self.health)
+        self.auth = auth
+        self._rx = FrameReceiver(HOST_RX if auth is None else (*HOST_RX, "DRIVE_SESSION"),
+                                 health=self.health)
 
     def _put(self, msg: can.Message) -> bool:
         try:
@@ -110,9 +138,18 @@ class RigDriveAdapter(DriveAdapter):
         return self._put(self._tx.sync(cyc))
 
     def _estop(self, reason: int) -> bool:
-        return self._put(self._tx.estop(ESTOP_HOST_ID, reason)[0])
+        msg = self._tx.estop(ESTOP_HOST_ID, reason)[0]
+        if self.auth is not None:
+            msg = make_message(ESTOP_HOST_ID, self.auth.sign_estop(bytes(msg.data)))
+        return self._put(msg)
 
     def _write(self, command: DriveCommand) -> bool:
+        auth = self.auth
+        if (auth is not None and auth.nonce is None
+                and (command.enable or command.switch_on or command.fault_reset
+                     or command.current_mA)):
+            auth.held += 1  # no session known: nothing that leaves the disabled state
+            command = SAFE_COMMAND
         # The counter advances even if the send fails: the drive then sees a gap, which
         # is the truth about the link.
         payload, _ = encode_current_cmd(
@@ -123,10 +160,18 @@ class RigDriveAdapter(DriveAdapter):
             command.current_mA,
             switch_on=command.switch_on,
         )
+        if auth is not None:
+            payload = auth.sign_current_cmd(payload)
         return self._put(make_message(CURRENT_CMD_ID, payload))
 
     def _parse(self, msg: can.Message) -> bool:
-        if msg.arbitration_id == DRIVE_STATUS_ID:
+        frame_id = msg.arbitration_id
+        if frame_id in HOST_TX_IDS and not (msg.is_extended_id or msg.is_error_frame):
+            # the host's own identifier, from someone else: valid or not, it is a
+            # second sender (the supervisor trips on it); not the host's to take
+            self.health.foreign += 1
+            return False
+        if frame_id == DRIVE_STATUS_ID:
             status = self._rx_status.receive(msg)
             if not isinstance(status, DriveStatusFrame):
                 return False
@@ -141,8 +186,13 @@ class RigDriveAdapter(DriveAdapter):
             if frame.cycle == self.sync_cycle:
                 self.sample = frame
                 self.sample_valid = not frame.status & INVALID_SAMPLE
+                self.sample_time = msg.timestamp
             # else: an answer to an older SYNC is late (what follows a cycle's answer is
             # read in the next cycle, at most a period later): dropped
+            return True
+        if type(frame) is DriveSessionFrame:  # listened to only with authentication
+            assert self.auth is not None
+            self.auth.learn(frame.nonce)
             return True
         assert isinstance(frame, EstopFrame), frame
         self.estop_frame = frame.reason

@@ -508,3 +508,32 @@ def test_second_sender_needs_a_protected_message_it_listens_to(
         names: list[str], watched: list[str]) -> None:
     with pytest.raises(ValueError, match=f"second_sender \\['{watched[0]}'\\]"):
         FrameReceiver(names, second_sender=watched)
+
+
+def test_a_sender_two_frames_ahead_collides_within_the_horizon() -> None:
+    # foreign n+1 and n+2 right after the host's n: the host's n+1 is refused as an old
+    # frame, its n+2 would follow on from it; both repeat counters accepted 1-2 ms ago
+    # with other bytes
+    rx = FrameReceiver(["CURRENT_CMD"], second_sender=["CURRENT_CMD"],
+                       second_sender_horizon=0.008)
+    assert rx.receive(_command(0, 100), 0.000) is not None  # the host's 0
+    assert rx.receive(_command(1, 250), 0.0001) is not None  # foreign 1 and 2
+    assert rx.receive(_command(2, 250), 0.0002) is not None
+    assert rx.receive(_command(1, 100), 0.001) is None  # the host's 1: collides
+    assert rx.receive(_command(2, 100), 0.002) is None  # and its 2
+    health = rx.health.stream("CURRENT_CMD")
+    assert health.second_sender == 2
+
+
+def test_a_lossy_sender_reusing_its_counters_is_no_second_sender() -> None:
+    # one frame a period, every 7th lost: each counter comes back 16 periods later,
+    # beyond the 8-period horizon, with other bytes (another current)
+    rx = FrameReceiver(["CURRENT_CMD"], second_sender=["CURRENT_CMD"],
+                       second_sender_horizon=0.008)
+    for k in range(200):
+        if k % 7 != 3:
+            rx.receive(_command(k % 16, k), k * 1e-3)
+    health = rx.health.stream("CURRENT_CMD")
+    lost = [k for k in range(200) if k % 7 == 3]
+    assert lost[-1] == 199  # the last one is never seen as lost: nothing follows it
+    assert health.second_sender == 0 and health.lost_frames == len(lost) - 1

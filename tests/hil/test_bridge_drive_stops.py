@@ -247,7 +247,6 @@ def test_a_counter_following_sender_stops_the_run_within_one_period(tmp_path: Pa
     s = session()
     assert s.rig is not None
     foreign = can.Bus(interface="virtual", channel=s.cfg.bus.channel, ignore_config=True)
-    sent: list[int] = []
 
     def follow() -> None:  # after the host's command of this cycle: the next counter
         msg = foreign.recv(0)
@@ -260,23 +259,25 @@ def test_a_counter_following_sender_stops_the_run_within_one_period(tmp_path: Pa
         payload, _ = encode_current_cmd(last.counter + 1, True, False, False,
                                         last.current_mA + 150, switch_on=True)
         foreign.send(make_message(CURRENT_CMD_ID, payload))
-        sent.append(round(s.rig.time / PERIOD))  # type: ignore[union-attr]
 
     try:
         rec = run(s, 1.5, {1.2: follow})
     finally:
         foreign.shutdown()
         s.close()
-    k = next(c for c, m in rec.log() if m.startswith("ESTOP"))
-    cmds = [c for c, _ in rec.commands()]
-    follow_cycle = max(c for c in cmds if c <= 1200)
-    # the host's next command collides (the rig takes it at the next SYNC); the drive
-    # faults on it and says so at once: the host stops in the cycle after the collision
-    assert k == follow_cycle + 2
-    assert s.bridge.sup.trip is Trip.ESTOP_FRAME and "SECOND_SENDER" in s.bridge.sup.trip_detail
+    log = rec.log()
+    k = next(c for c, m in log if m.startswith("ESTOP"))
+    follow_cycle = max(c for c, _ in rec.commands() if c <= 1200)
+    # the host hears the foreign frame in the next cycle (FOREIGN_SENDER: SS1); its quick
+    # stop command of that cycle collides with the foreign frame's counter: the drive
+    # faults (SECOND_SENDER) at once, and the ESTOP_DRIVE ends the braking phase in the
+    # cycle after: STO
+    assert k == follow_cycle + 1 and s.bridge.sup.trip is Trip.FOREIGN_SENDER
     assert s.rig.drive.faults & DriveFault.E2E
     assert s.rig.drive.health.stream("CURRENT_CMD").second_sender == 1
-    assert EstopReason.SECOND_SENDER.name in next(m for c, m in rec.log() if c == k)
+    assert any(c == k + 1 and "SS1 braking over" in m and EstopReason.SECOND_SENDER.name in m
+               for c, m in log), log
+    assert s.rig.drive.quick_stops == []  # it faulted on the colliding frame: STO
 
 
 def test_a_run_that_ends_while_the_drive_brakes_ends_with_sto() -> None:

@@ -25,18 +25,20 @@ class CounterFollower:
     """A foreign node on the bus that hears the host's CURRENT_CMD and sends its own with
     the next alive counter, a valid CRC and the host's command plus ``extra_mA``."""
 
-    def __init__(self, channel: str, extra_mA: int = 150) -> None:
+    def __init__(self, channel: str, extra_mA: int = 150, lead: int = 1) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
         self.extra_mA = extra_mA
+        self.lead = lead  # frames sent ahead of the host each time (counters +1..+lead)
         self.sent = 0
 
     def follow(self) -> None:
         msg = self.bus.recv(0)
         while msg is not None:
             cmd = decode_current_cmd(msg.data) if msg.arbitration_id == CURRENT_CMD_ID else None
-            if cmd is not None:
-                payload, _ = encode_current_cmd(cmd.counter + 1, cmd.enable, cmd.quick_stop,
-                                                False, cmd.current_mA + self.extra_mA,
+            for ahead in range(1, self.lead + 1) if cmd is not None else ():
+                payload, _ = encode_current_cmd(cmd.counter + ahead, cmd.enable,
+                                                cmd.quick_stop, False,
+                                                cmd.current_mA + self.extra_mA,
                                                 switch_on=cmd.switch_on)
                 self.bus.send(make_message(CURRENT_CMD_ID, payload))
                 self.sent += 1
@@ -48,17 +50,21 @@ class CounterFollower:
 
 
 @pytest.fixture
-def attacked() -> Iterator[tuple[LockstepSession, CounterFollower]]:
+def attacked(request: pytest.FixtureRequest) -> Iterator[tuple[LockstepSession, CounterFollower]]:
     channel = f"second-sender-{next(_channels)}"
     with LockstepSession("rig", channel=channel, initial=HANGING) as s:
-        foreign = CounterFollower(channel)
+        foreign = CounterFollower(channel, lead=getattr(request, "param", 1))
         try:
             yield s, foreign
         finally:
             foreign.bus.shutdown()
 
 
-@pytest.mark.parametrize("every", [2, 20])  # 20: a rate under the drive's E2E limit
+# every: after every n-th host command (20: a rate under the drive's E2E limit); lead:
+# that many frames ahead (3: the host's next frames are refused as old ones, then would
+# follow on: they collide all the same)
+@pytest.mark.parametrize(("every", "attacked"), [(2, 1), (20, 1), (20, 3)],
+                         indirect=["attacked"], ids=["every 2nd", "every 20th", "3 ahead"])
 def test_a_counter_following_sender_faults_the_drive_before_the_cart_moves(
         attacked: tuple[LockstepSession, CounterFollower], every: int) -> None:
     s, foreign = attacked
@@ -149,3 +155,37 @@ def test_a_second_estop_host_sender_is_a_stop_and_a_second_sender_fault() -> Non
         assert s.rig.drive.faults == DriveFault.ESTOP | DriveFault.E2E
         assert [f.reason for f in s.probe.estops if f.source == 3] == [
             EstopReason.SECOND_SENDER]
+
+
+def test_with_authentication_an_unverified_frame_does_not_count_as_a_sender() -> None:
+    # the session judges a frame that does not verify (here in FAULT, where it is only
+    # ignored); its bytes must not make the host's own next frame a "second sender", or
+    # any node could add a fault that way (and keep the drive from being reset)
+    from drivers.secoc import HostAuth
+
+    key = bytes(range(1, 33))
+    channel = f"second-sender-{next(_channels)}"
+    with LockstepSession("rig", channel=channel, initial=HANGING, host_auth=HostAuth(key),
+                         auth_key=key) as s:
+        foreign = CounterFollower(channel)
+        try:
+            s.cycle()
+            s.probe.estop()  # FAULT (ESTOP); a new session, which the host learns
+            for _ in range(5):
+                s.cycle()
+            for _ in range(3):  # the foreign node follows three of the host's commands
+                foreign.drain()
+                s.cycle()
+                foreign.follow()
+                s.rig.service()
+            for _ in range(60):  # beyond the e-stop's hold
+                s.cycle()
+                foreign.drain()
+        finally:
+            foreign.bus.shutdown()
+        drive = s.rig.drive
+        assert drive.session is not None and drive.session.ignored >= 3
+        assert drive.faults == DriveFault.ESTOP  # no second-sender fault on top
+        assert drive.health.stream("CURRENT_CMD").second_sender == 0
+        s.cycle(fault_reset=True)  # and the host's own reset clears it
+        assert drive.state == DriveState.SWITCH_ON_DISABLED and not drive.faults

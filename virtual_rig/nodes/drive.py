@@ -65,11 +65,14 @@ STO):
   loop clamps at i_peak, so in practice only fault injection makes this happen). Commands
   up to the trip level are saturated at i_peak by the actuator.
 * E2E ("CURRENT_CMD integrity"): ``e2e_error_limit`` CURRENT_CMD frames rejected within
-  ``e2e_window`` s; or a **second sender**: a CURRENT_CMD or ESTOP_HOST that repeats the
-  last accepted alive counter with a different payload (one transmitter never does that;
-  two nodes on one identifier do, e.g. a foreign node that sends the counter after the
-  host's, whose frame the host's own next one then collides with). The same counter with
-  the same bytes is a duplicate: rejected and counted, no fault. A second sender's
+  ``e2e_window`` s; or a **second sender**: a CURRENT_CMD or ESTOP_HOST whose alive
+  counter was accepted within the last 8 periods with a different payload (one
+  transmitter of a frame a period reuses a counter only after 16; two nodes on one
+  identifier do it at once, e.g. a foreign node that sends the counters after the
+  host's, whose frames the host's own next ones then collide with). The same counter
+  with the same bytes is a duplicate: rejected and counted, no fault. With
+  authentication on only verified frames count (one that does not verify is the
+  session's to judge, below). A second sender's
   cause stays present for ``e2e_window`` after the last collision.
 * END_STOP: the cart hit an end stop while OPERATION_ENABLED or QUICK_STOP_ACTIVE
   (a cart resting on a stop while disabled, e.g. after homing, is not a fault).
@@ -85,6 +88,15 @@ SECOND_SENDER, DRIVE_FAULT), as the DBC allows, so a supervisor hears about it a
 DRIVE_STATUS goes out every ``status_period`` (rig time multiples of it) and, on a state
 or fault change, once more - at most once per control period (a second change within
 the period is reported at the period's end).
+
+Authentication (a :class:`~virtual_rig.nodes.session.DriveSession`, optional): every
+E2E-valid CURRENT_CMD is judged by the session before it is acted on; one that does not
+verify is never acted on, and unless it is harmless (in FAULT, or a command asking for
+nothing in SWITCH_ON_DISABLED) it latches FAULT_E2E with one ESTOP_DRIVE, REASON
+AUTHENTICATION. An ESTOP_HOST that does not verify still stops the drive (counted). Every
+state change reaches the session through :meth:`DriveNode._changed` (a new session on
+entering SWITCH_ON_DISABLED or FAULT), and DRIVE_SESSION goes out before each
+DRIVE_STATUS while the drive makes no force.
 """
 
 from __future__ import annotations
@@ -106,6 +118,7 @@ from drivers.protocol import (
     EstopReason,
 )
 from virtual_rig.nodes.base import TIME_EPS, Node, PlantPort
+from virtual_rig.nodes.session import DriveSession, Verdict
 from virtual_rig.profiles.schema import NodeParams
 
 # The states as module constants: ``DriveState.FAULT`` is a class attribute lookup
@@ -129,6 +142,9 @@ _ESTOP_REASON = {
     _E2E: int(EstopReason.E2E_ERRORS),
 }
 _SECOND_SENDER = int(EstopReason.SECOND_SENDER)
+_AUTHENTICATION = int(EstopReason.AUTHENTICATION)
+_ACCEPT = Verdict.ACCEPT
+_AUTH_FAULT = Verdict.FAULT
 
 
 class DriveNode(Node):
@@ -139,17 +155,21 @@ class DriveNode(Node):
         plant: the drive's access to the physics.
         i_peak: the actuator's peak current, A (``inf`` for an ideal actuator).
         estop_on_fault: send one ESTOP_DRIVE when the drive trips on its own.
+        session: the authentication session, or None (authentication off: tags are not
+            checked).
 
     Attributes:
         state: the CiA 402 state.
         health: receive counts of CURRENT_CMD and ESTOP_* frames this drive judged.
         trip_level: overcurrent trip level, A.
         watchdog_timeout: s.
-        commands: valid CURRENT_CMD frames received.
+        commands: valid CURRENT_CMD frames received (and, with authentication on,
+            verified).
         speed: the drive's own cart speed estimate, m/s (from its motor encoder).
         quick_stops: how each quick stop ended, in order: ``"rest"`` (speed at or
             below the rest speed), ``"timeout"``, ``"cut"`` (QUICK_STOP=0) or
             ``"fault"``.
+        session: the authentication session, or None.
     """
 
     name = "drive"
@@ -163,8 +183,10 @@ class DriveNode(Node):
         i_peak: float,
         period: float,
         estop_on_fault: bool = True,
+        session: DriveSession | None = None,
     ) -> None:
         super().__init__()
+        self.session = session
         self.params = params
         self._plant = plant
         self._measured = plant.measured_current
@@ -174,8 +196,10 @@ class DriveNode(Node):
         self.trip_level = i_peak + params.overcurrent_margin
         self.watchdog_timeout = params.watchdog_periods * period
         self.estop_on_fault = estop_on_fault
-        # one alive counter with two payloads on these is a second sender (drivers.e2e)
-        self._rx = FrameReceiver(list(self.listens), second_sender=("CURRENT_CMD", "ESTOP_HOST"))
+        # one alive counter with two payloads on these within 8 periods (half the
+        # counter's cycle at the host's one frame a period) is a second sender
+        self._rx = FrameReceiver(list(self.listens), second_sender=("CURRENT_CMD", "ESTOP_HOST"),
+                                 second_sender_horizon=8 * period)
         self.health = self._rx.health
         self._cmd_health = self.health.stream("CURRENT_CMD")
         self._estop_host_health = self.health.stream("ESTOP_HOST")
@@ -242,16 +266,27 @@ class DriveNode(Node):
 
     def on_frame(self, msg: can.Message, t: float) -> None:
         """Judge a CURRENT_CMD or ESTOP_* frame and act on it."""
-        frame = self._rx.receive(msg)
+        frame = self._rx.receive(msg, t)
         if frame is None:
             if msg.arbitration_id == CURRENT_CMD_ID:
                 if self._heard_collisions() != self._collisions:
                     self._second_sender(t)
                 self._rejected(t)
             return
+        session = self.session
         if isinstance(frame, CurrentCmdFrame):
+            if session is not None:  # authentication: judged before it is acted on
+                verdict = session.judge_command(msg.data, self.state)
+                if verdict is not _ACCEPT:
+                    # not taken: its bytes do not count for the second-sender rule
+                    self._rx.forget(msg)
+                    if verdict is _AUTH_FAULT:
+                        self._trip(_E2E, t, from_frame=True, reason=_AUTHENTICATION)
+                    return
             self._command(frame, t)
         elif isinstance(frame, EstopFrame):
+            if session is not None and msg.arbitration_id == ESTOP_HOST_ID:
+                session.check_estop(msg.data)  # counted; a stop is honoured either way
             self._estop(t)
             if msg.arbitration_id == ESTOP_HOST_ID \
                     and self._heard_collisions() != self._collisions:
@@ -488,6 +523,10 @@ class DriveNode(Node):
         return due
 
     def _changed(self, t: float) -> None:
+        """A state or fault change: the session follows the state (a new one on entering
+        SWITCH_ON_DISABLED or FAULT), and the status goes out (at most once a period)."""
+        if self.session is not None:
+            self.session.follow(self.state)
         if t >= self._event_sent + self._period - TIME_EPS:
             self._event_sent = t
             self._event_pending = False
@@ -496,6 +535,9 @@ class DriveNode(Node):
             self._event_pending = True
 
     def _send_status(self) -> None:
+        session = self.session
+        if session is not None and session.announces(self.state):
+            self.link.send(self._tx.drive_session(session.nonce)[0])
         measured, _ = amps_to_mA(self._plant.measured_current())
         msg, _ = self._tx.drive_status(int(self.state), self._faults, measured)
         self.link.send(msg)
