@@ -74,7 +74,9 @@ class EncoderFrame(NamedTuple):
 
 class CurrentCmdFrame(NamedTuple):
     """CURRENT_CMD (0x210): the host's command; ``current_mA`` in mA, -32768..32767;
-    ``tag`` the AUTH_TAG signal (bytes 4..7 read little-endian; 0 without authentication)."""
+    ``tag`` the AUTH_TAG signal (bytes 4..7 read little-endian; 0 without authentication).
+
+    ``switch_on`` (bit 15) is last so that the fields before it keep their places."""
 
     crc: int
     counter: int
@@ -83,6 +85,7 @@ class CurrentCmdFrame(NamedTuple):
     fault_reset: bool
     current_mA: int
     tag: int
+    switch_on: bool
 
 
 class DriveStatusFrame(NamedTuple):
@@ -283,17 +286,20 @@ def decode_encoder(data: bytes | bytearray) -> EncoderFrame | None:
 
 def encode_current_cmd(
     counter: int, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int,
-    tag: bytes = NO_TAG,
+    tag: bytes = NO_TAG, *, switch_on: bool = False,
 ) -> tuple[bytes, bool]:
     """Encode CURRENT_CMD with its E2E CRC.
 
     Args:
         counter: alive counter, wrapped modulo 16.
-        enable: request operation enabled.
+        enable: enable operation (acted on with ``switch_on`` only, in SWITCHED_ON or
+            OPERATION_ENABLED; see the DBC's state machine).
         quick_stop: request a quick stop.
         fault_reset: fault reset request (the drive acts on its rising edge).
         current_mA: commanded current in mA, clamped to -32768..32767.
         tag: the 4 AUTH_TAG bytes (default zero: no authentication).
+        switch_on: switch on (0: shutdown); a drive follows CURRENT only with both
+            ``switch_on`` and ``enable`` set.
 
     Returns:
         ``(8-byte payload, clamped)``.
@@ -306,6 +312,8 @@ def encode_current_cmd(
     b1 = (counter & 0x0F) | (0x10 if enable else 0) | (0x20 if quick_stop else 0)
     if fault_reset:
         b1 |= 0x40
+    if switch_on:
+        b1 |= 0x80
     return _protect(CURRENT_CMD_SEED, _CURRENT_CMD_PACK(b1, current_mA) + tag), clamped
 
 
@@ -315,7 +323,8 @@ def decode_current_cmd(data: bytes | bytearray) -> CurrentCmdFrame | None:
         return None
     crc, b1, current, tag = _CURRENT_CMD_UNPACK(data)
     return _new(CurrentCmdFrame, (
-        crc, b1 & 0x0F, bool(b1 & 0x10), bool(b1 & 0x20), bool(b1 & 0x40), current, tag
+        crc, b1 & 0x0F, bool(b1 & 0x10), bool(b1 & 0x20), bool(b1 & 0x40), current, tag,
+        bool(b1 & 0x80)
     ))
 
 

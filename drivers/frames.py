@@ -7,7 +7,8 @@ checks, in this order, and counts the first failure in its :class:`LinkHealth`:
 2. identifier (in the DBC, and one this receiver listens to),
 3. payload length (the DBC's DLC),
 4. E2E CRC, then the alive counter (not for SYNC; on the ESTOP_* event frames a gap is
-   counted but does not refuse the stop),
+   counted but does not refuse the stop; where asked, a repeated counter with another
+   payload is counted as a second sender),
 5. field values the DBC forbids (DRIVE_STATUS.STATE above 7).
 
 A refused frame gives None; nothing on this path raises, whatever the bytes.
@@ -189,6 +190,8 @@ class FrameReceiver:
         health: LinkHealth | None = None,
         max_delta: int = 1,
         event_max_delta: int = ALIVE_COUNTER_MODULO - 1,
+        second_sender: Iterable[str] = (),
+        second_sender_horizon: float = 0.008,
     ) -> None:
         """Listen to some or all messages.
 
@@ -202,9 +205,16 @@ class FrameReceiver:
                 accepts any step (gaps are still counted), and event messages accept a
                 repeated counter too: a stop must not be ignored because an earlier one
                 was lost or its sender restarted.
+            second_sender: messages (among ``names``, E2E-protected) whose frames are
+                compared with the payload accepted under the same alive counter within
+                ``second_sender_horizon`` s (the ``now`` given to :meth:`receive`; the
+                last accepted counter without one): different bytes are a second
+                sender, counted as ``second_sender`` (see :mod:`drivers.e2e`).
+            second_sender_horizon: s; less than 16 of the sender's periods.
 
         Raises:
-            ValueError: if a name is not a message of the DBC, or ``max_delta`` or
+            ValueError: if a name is not a message of the DBC (or, for
+                ``second_sender``, not one listened to with E2E), or ``max_delta`` or
                 ``event_max_delta`` is outside 1..15.
         """
         chosen = [m.name for m in MESSAGES] if names is None else list(names)
@@ -213,6 +223,13 @@ class FrameReceiver:
             raise ValueError(
                 f"unknown message name(s) {unknown}; expected some of {sorted(MESSAGES_BY_NAME)}"
             )
+        watched = set(second_sender)
+        bad = sorted(n for n in watched
+                     if n not in chosen or MESSAGES_BY_NAME[n].data_id is None)
+        if bad:
+            raise ValueError(
+                f"second_sender {bad}: must be E2E-protected messages this receiver listens to"
+                f" (some of {sorted(n for n in chosen if MESSAGES_BY_NAME[n].data_id)})")
         self.health = health if health is not None else LinkHealth(chosen)
         self._streams: dict[int, _Stream] = {}
         for name in chosen:
@@ -224,7 +241,9 @@ class FrameReceiver:
                 if spec.data_id is None
                 else E2EReceiverState(spec.data_id, stream_health,
                                       event_max_delta if event else max_delta,
-                                      accept_repeat=event)
+                                      accept_repeat=event,
+                                      detect_second_sender=name in watched,
+                                      horizon=second_sender_horizon)
             )
             self._streams[spec.frame_id] = _Stream(
                 name,
@@ -235,11 +254,12 @@ class FrameReceiver:
                 stream_health,
             )
 
-    def receive(self, msg: can.Message) -> Frame | None:
+    def receive(self, msg: can.Message, now: float | None = None) -> Frame | None:
         """Judge and decode one received frame.
 
         Args:
             msg: the frame as python-can delivered it.
+            now: the receiver's time, s, for the second-sender rule (see the class).
 
         Returns:
             The decoded frame (a :mod:`drivers.codec` NamedTuple), or None if it was
@@ -262,7 +282,7 @@ class FrameReceiver:
             health.rejected += 1
             return None
         e2e = stream.e2e
-        if e2e is not None and not e2e.check(data):
+        if e2e is not None and not e2e.check(data, now):
             return None
         frame = stream.decode(data)
         if frame is None:  # unreachable after the length check; kept so decode stays total
@@ -276,6 +296,14 @@ class FrameReceiver:
             return None
         health.good += 1
         return frame
+
+    def forget(self, msg: can.Message) -> None:
+        """The frame ``msg``, accepted here, was not taken by the receiver's owner (e.g.
+        its authentication tag did not verify): it no longer counts for the
+        second-sender rule (its counter's sequence stays as accepted)."""
+        stream = self._streams.get(msg.arbitration_id)
+        if stream is not None and stream.e2e is not None and len(msg.data) > 1:
+            stream.e2e.forget(msg.data[1])
 
     def reset(self, name: str | None = None) -> None:
         """Forget the alive-counter history of one message (or all), e.g. after a restart.
@@ -332,7 +360,7 @@ class FrameTransmitter:
 
     def current_cmd(
         self, enable: bool, quick_stop: bool, fault_reset: bool, current_mA: int,
-        tag: bytes = NO_TAG,
+        tag: bytes = NO_TAG, *, switch_on: bool = False,
     ) -> tuple[can.Message, bool]:
         """CURRENT_CMD; see :func:`drivers.codec.encode_current_cmd`.
 
@@ -341,7 +369,7 @@ class FrameTransmitter:
         """
         payload, clamped = encode_current_cmd(
             self._counters[CURRENT_CMD_ID].next(), enable, quick_stop, fault_reset, current_mA,
-            tag,
+            tag, switch_on=switch_on,
         )
         return make_message(CURRENT_CMD_ID, payload), clamped
 

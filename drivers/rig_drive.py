@@ -146,7 +146,8 @@ class RigDriveAdapter(DriveAdapter):
     def _write(self, command: DriveCommand) -> bool:
         auth = self.auth
         if (auth is not None and auth.nonce is None
-                and (command.enable or command.fault_reset or command.current_mA)):
+                and (command.enable or command.switch_on or command.fault_reset
+                     or command.current_mA)):
             auth.held += 1  # no session known: nothing that leaves the disabled state
             command = SAFE_COMMAND
         # The counter advances even if the send fails: the drive then sees a gap, which
@@ -157,6 +158,7 @@ class RigDriveAdapter(DriveAdapter):
             command.quick_stop,
             command.fault_reset,
             command.current_mA,
+            switch_on=command.switch_on,
         )
         if auth is not None:
             payload = auth.sign_current_cmd(payload)

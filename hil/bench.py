@@ -232,7 +232,7 @@ def bare_exchange(cycles: int, interface: str = "virtual") -> float:
             msg = host.recv(0)
             assert msg is not None
             hrx.receive(msg)
-            host.send(htx.current_cmd(True, False, False, 100)[0])
+            host.send(htx.current_cmd(True, False, False, 100, switch_on=True)[0])
             msg = node.recv(0)
             assert msg is not None
             nrx.receive(msg)
@@ -331,7 +331,8 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     obs = [observation(t=k * 1e-3, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
                        theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
                        drive_seen=True, drive_enabled=k > 50, drive_fault=False,
-                       estop_frame=None, output_finite=True) for k in range(2000)]
+                       estop_frame=None, output_finite=True, drive_braking=False)
+           for k in range(2000)]
     for o in obs[:200]:
         sup.step(o)
 
@@ -419,7 +420,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
         trip_detail = ""
         decision = Decision(state=State.RUNNING, enable=True, use_controller=True,
                             current_limit=2.0, estop=None, fault_reset=False,
-                            reset_controller=False)
+                            reset_controller=False, quick_stop=False)
 
         def step(self, o: Any) -> Decision:
             return self.decision

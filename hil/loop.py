@@ -356,7 +356,7 @@ class Bridge:
         n_cycles = round(duration / self.period) if duration > 0 else None
         c = _Cycle(Decision(state=self.sup.state, enable=False, use_controller=False,
                             current_limit=0.0, estop=None, fault_reset=False,
-                            reset_controller=False))
+                            reset_controller=False, quick_stop=False))
         tm = CycleTimings()
         cycles = overruns = missed = timeouts = 0
         overran = False
@@ -527,7 +527,7 @@ class Bridge:
             output_finite=c.finite, foreign_frames=drive.foreign_frames,
             drive_current=drive.reported_current_A, drive_reports=drive.reports,
             current_sent=c.i_out,  # the last cycle's command (this one's is not out yet)
-            sensor_rejects=self.plausibility.rejects))
+            sensor_rejects=self.plausibility.rejects, drive_braking=drive.reported_braking))
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)
@@ -671,15 +671,19 @@ class Bridge:
         estop: int | None = None
         try:
             if error is not None and sup.state is not State.ESTOP:
-                sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}", t)
+                sup.trip_now(Trip.OPERATOR, f"loop ended by {type(error).__name__}: {error}", t,
+                             sto=True)  # no cycles left to brake in
                 estop = int(Trip.OPERATOR.value)
+            elif sup.braking:  # an SS1 stop still braking: the loop ends now, so STO
+                cut = sup.end_braking(t, "the loop ended")
+                estop = None if cut is None else int(cut)
             elif sup.state not in (State.ESTOP, State.STOPPED):
                 sup.request_stop()
                 sup.step(observation(
                     t=t, encoder_ok=False, encoder_status=0, theta=0.0, x=0.0, theta_dot=0.0,
                     x_dot=0.0, link_errors=0, overrun=False, drive_seen=False,
                     drive_enabled=False, drive_fault=False, estop_frame=None,
-                    output_finite=True))
+                    output_finite=True, drive_braking=False))
         except Exception:  # the drive must still be disabled below
             pass
         sent = False

@@ -87,6 +87,8 @@ class Observation(NamedTuple):
             cycle's, the wire's whole mA; 0 while the drive is not told to be enabled), A.
         sensor_rejects: cumulative count of encoder samples the loop refused as
             implausible (:mod:`hil.plausibility`).
+        drive_braking: the drive reports it is braking the cart to rest on its own
+            (quick stop active, SS1).
     """
 
     t: float
@@ -109,6 +111,7 @@ class Observation(NamedTuple):
     drive_reports: int = 0
     current_sent: float = 0.0
     sensor_rejects: int = 0
+    drive_braking: bool = False
 
 
 _new_tuple = tuple.__new__
@@ -119,7 +122,8 @@ def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float
                 drive_seen: bool, drive_enabled: bool, drive_fault: bool,
                 estop_frame: int | None, output_finite: bool,
                 foreign_frames: int = 0, drive_current: float = 0.0, drive_reports: int = 0,
-                current_sent: float = 0.0, sensor_rejects: int = 0) -> Observation:
+                current_sent: float = 0.0, sensor_rejects: int = 0,
+                drive_braking: bool = False) -> Observation:
     """An :class:`Observation` from keywords, for the loop's hot path: calling the class
     itself costs 3-6 times more (a NamedTuple's generated ``__new__``), and a positional
     call would leave the five adjacent bools unnamed. Equal to ``Observation(...)`` of the
@@ -128,7 +132,7 @@ def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float
                                     x_dot, link_errors, overrun, drive_seen, drive_enabled,
                                     drive_fault, estop_frame, output_finite,
                                     foreign_frames, drive_current, drive_reports,
-                                    current_sent, sensor_rejects))
+                                    current_sent, sensor_rejects, drive_braking))
 
 
 class Finding(NamedTuple):

@@ -82,7 +82,8 @@ class _Link:
     so a node's call costs one call, not two or three.
     """
 
-    __slots__ = ("_rig", "apply_current", "in_contact", "measured_current", "post", "send")
+    __slots__ = ("_rig", "apply_current", "in_contact", "measured_current", "motor_position",
+                 "post", "send")
 
     def __init__(self, rig: VirtualRig) -> None:
         self._rig = rig
@@ -92,6 +93,7 @@ class _Link:
         self.in_contact = rig.plant.touches_stop
         # takes ``from_frame`` by keyword as PlantPort says, in one call
         self.apply_current = rig._apply_current
+        self.motor_position = rig.plant.motor_position
 
     @property
     def now(self) -> float:

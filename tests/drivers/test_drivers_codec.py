@@ -91,6 +91,7 @@ def ours_encode(name: str, s: dict[str, int]) -> tuple[bytes, bool]:
             bool(s["FAULT_RESET"]),
             s["CURRENT"],
             s["AUTH_TAG"].to_bytes(4, "little"),
+            switch_on=bool(s["SWITCH_ON"]),
         )
     if name == "DRIVE_STATUS":
         faults = _bits(s, DriveFault, "FAULT_")
@@ -135,6 +136,7 @@ def signals_of(frame: Frame, name: str) -> dict[str, int]:
             "ENABLE": int(frame.enable),
             "QUICK_STOP": int(frame.quick_stop),
             "FAULT_RESET": int(frame.fault_reset),
+            "SWITCH_ON": int(frame.switch_on),
             "CURRENT": frame.current_mA,
             "AUTH_TAG": frame.tag,
         }

@@ -4,7 +4,9 @@ everyone sends, so it can compute any CRC and follow any alive counter).
 
 Each attack runs twice: with [auth] on it must not move the cart; the very same attack
 with [auth] off must (the ``*_without_auth`` tests), so each safety test is one that
-fails without authentication, which is what the bridge had before.
+fails without authentication, which is what the bridge had before. (The drive's
+CiA 402 enable sequence and second-sender rule, which need no key, now stop the
+counter-following attacks without authentication too: those tests say so.)
 """
 
 from __future__ import annotations
@@ -81,7 +83,8 @@ class Attacker:
     def command(self, current_mA: int, *, enable: bool = True) -> None:
         self.listen()
         c = (self.last_counter + 1) % 16
-        payload, _ = encode_current_cmd(c, enable, False, False, current_mA)
+        payload, _ = encode_current_cmd(c, enable, False, False, current_mA,
+                                        switch_on=enable)  # the running command's bits
         self.bus.send(make_message(CURRENT_CMD_ID, payload))
         self.last_counter = c
         self.sent += 1
@@ -197,16 +200,21 @@ def test_a_counter_following_sender_cannot_push_a_running_cart(
 
 
 @pytest.mark.parametrize("profile", ["sim", "rig-sim"])
-def test_a_counter_following_sender_pushes_a_running_cart_without_auth(
+def test_without_auth_the_second_sender_rule_stops_a_counter_following_sender(
         profile: str, attacker_for: Callable[[Config], Attacker],
         monkeypatch: pytest.MonkeyPatch) -> None:
+    # Once the forged +2 A pushed the running cart, unnoticed. Without authentication
+    # the drive now catches it too: the host's next command repeats the forged frame's
+    # counter with other bytes, in the same period here, so the forged current is
+    # overridden before it acts (FAULT_E2E, ESTOP_DRIVE with SECOND_SENDER). With
+    # authentication the forged frame itself is refused (above), whatever the timing.
     blind_host(monkeypatch)  # (hearing it, the host trips FOREIGN_SENDER: test_bridge_trust)
     cfg = config(profile, None)
     stats, rig, states = takeover(cfg, attacker_for(cfg), start=1500)
     after = _after(states, 1500)
-    assert stats.final_state == "STOPPED" and not rig.drive.faults  # nobody noticed
-    assert max(abs(s.current) for s in after) > 1.9  # the forged 2 A on top of the host's
-    assert max(abs(s.v) for s in after[:100]) > abs(after[0].v) + 0.05
+    assert max(abs(s.current) for s in after) < 1.0  # the forged 2 A never acted
+    assert rig.drive.faults & DriveFault.E2E and stats.final_state == "ESTOP"
+    assert "SECOND_SENDER" in stats.trip_detail
 
 
 def enable_at_rest(cfg: Config, attacker: Attacker) -> tuple[Any, VirtualRig, list[Any]]:
@@ -230,11 +238,15 @@ def test_a_foreign_sender_cannot_enable_the_drive_before_arming(
     assert max(abs(s.v) for s in states) == 0.0 and max(abs(s.current) for s in states) == 0.0
 
 
-def test_a_foreign_sender_enables_the_drive_before_arming_without_auth(
+def test_a_foreign_sender_is_refused_before_arming_without_auth_too(
         attacker_for: Callable[[Config], Attacker]) -> None:
+    # Once, this enabled the drive (READY_TO_SWITCH_ON took ENABLE=1). Now a READY drive
+    # never enables on an enable-operation frame (only through switch on), and the host's
+    # next command collides with the forged one: a second-sender fault.
     cfg = config("rig-sim", None)
     _, rig, states = enable_at_rest(cfg, attacker_for(cfg))
-    assert rig.released_at is not None and max(abs(s.v) for s in states) > 0.05
+    assert rig.released_at is None and max(abs(s.v) for s in states) == 0.0
+    assert rig.drive.state is DriveState.FAULT and rig.drive.faults & DriveFault.E2E
 
 
 # -- replaying a recorded run (finding 5) ------------------------------------------------

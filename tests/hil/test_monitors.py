@@ -32,7 +32,7 @@ from hil.supervisor import State, Supervisor, SupervisorConfig
 BASE: dict[str, Any] = dict(t=1.0, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
                             theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
                             drive_seen=True, drive_enabled=True, drive_fault=False,
-                            estop_frame=None, output_finite=True)
+                            estop_frame=None, output_finite=True, drive_braking=False)
 
 
 def obs(**changes: Any) -> Observation:
@@ -43,12 +43,13 @@ def test_the_fast_builder_equals_the_class() -> None:
     assert observation(**BASE) == Observation(**BASE)
     assert type(observation(**BASE)) is Observation
     assert observation(**BASE).drive_enabled is True and observation(**BASE).estop_frame is None
-    # the content monitors' inputs, in their order at the end, and their defaults
+    # the content monitors' inputs, in their order at the end (then drive_braking), and
+    # their defaults
     extra = dict(foreign_frames=2, drive_current=-0.5, drive_reports=7, current_sent=0.25,
                  sensor_rejects=1)
     assert observation(**BASE, **extra) == Observation(**BASE, **extra)
-    assert Observation._fields[-5:] == tuple(extra)
-    assert observation(**BASE)[-5:] == (0, 0.0, 0, 0.0, 0)
+    assert Observation._fields[-6:] == (*extra, "drive_braking")
+    assert observation(**BASE)[-6:] == (0, 0.0, 0, 0.0, 0, False)
 
 
 def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:

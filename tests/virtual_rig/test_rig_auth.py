@@ -60,7 +60,8 @@ class Attacker:
                 counter: int | None = None) -> None:
         self.listen()
         c = (self.last_counter + 1) % 16 if counter is None else counter
-        payload, _ = encode_current_cmd(c, enable, False, fault_reset, current_mA, self.tag)
+        payload, _ = encode_current_cmd(c, enable, False, fault_reset, current_mA, self.tag,
+                                        switch_on=enable)
         self.bus.send(make_message(CURRENT_CMD_ID, payload))
         self.last_counter = c
         self.sent += 1
@@ -95,9 +96,11 @@ def drive_estops(s: LockstepSession) -> list[int]:
 
 
 def enable(s: LockstepSession, cycles: int = 5, current_mA: int = 0) -> None:
-    """The host's sequence: disabled commands (SWITCH_ON_DISABLED → READY), then enable."""
+    """The host's sequence: disabled commands (SWITCH_ON_DISABLED → READY), switch on,
+    then enable operation."""
     for _ in range(3):
         s.cycle()
+    s.cycle(switch_on=True)
     for _ in range(cycles):
         s.cycle(current_mA, enable=True)
 
@@ -116,7 +119,7 @@ def test_an_authenticated_host_drives_the_rig_and_the_session_is_announced_while
         ids = [(k, m.arbitration_id) for k, m in s.probe.received]
         sessions = [k for k, i in ids if i == DRIVE_SESSION_ID]
         assert sessions and max(sessions) < 5  # announced while disabled, not once enabled
-        assert s.rig.drive.session.as_dict()["verified"] == 24
+        assert s.rig.drive.session.as_dict()["verified"] == 25
         assert s.rig.drive.session.as_dict()["faults"] == 0
 
 
@@ -187,13 +190,21 @@ def test_a_counter_following_sender_cannot_move_the_cart(tag: bytes) -> None:
         s.close()
 
 
-def test_a_counter_following_sender_moves_the_cart_without_auth() -> None:
+def test_without_auth_a_counter_following_sender_is_a_second_sender() -> None:
+    # without authentication the drive still catches it, a frame later: the host's next
+    # command repeats the foreign frame's counter with other bytes (and a READY drive
+    # never enables on ENABLE alone); with it, the foreign frame itself faults the drive
     s = session(False)
     a = Attacker(s.channel)
     try:
+        speeds: list[float] = []
+        s.rig.subscribe(lambda k, st: speeds.append(st.v))
         counter_following_at_rest(s, a)
-        assert s.rig.drive.commands > 100 and not s.rig.drive.faults  # nothing noticed
-        assert abs(s.rig.truth().v) > 0.1  # what the test above forbids
+        drive = s.rig.drive
+        assert drive.state is DriveState.FAULT and drive.faults == DriveFault.E2E
+        assert drive_estops(s) == [EstopReason.SECOND_SENDER]
+        assert drive.health.stream("CURRENT_CMD").second_sender >= 1
+        assert max(abs(v) for v in speeds) < 1e-9
     finally:
         a.close()
         s.close()
@@ -234,10 +245,16 @@ def test_a_foreign_fault_reset_does_not_clear_a_latched_fault(
 
 
 def test_a_foreign_fault_reset_clears_a_fault_without_auth() -> None:
+    # it does clear the fault it aims at; the drive's second-sender rule then faults
+    # again on the host's next command (a fault the foreign node cannot reset while the
+    # host keeps talking), with authentication it is refused outright (above)
     s = session(False)
     a = Attacker(s.channel)
     try:
-        assert foreign_reset(s, a) is not DriveState.FAULT
+        foreign_reset(s, a)
+        assert not s.rig.drive.faults & DriveFault.WATCHDOG  # the foreign reset acted
+        assert s.rig.drive.faults == DriveFault.E2E
+        assert drive_estops(s)[-1] == EstopReason.SECOND_SENDER
     finally:
         a.close()
         s.close()
@@ -245,13 +262,18 @@ def test_a_foreign_fault_reset_clears_a_fault_without_auth() -> None:
 
 def replay_after_a_controlled_stop(s: LockstepSession, a: Attacker) -> None:
     """The host runs, then stops in a controlled way (the drive back in READY); the
-    attacker replays the host's own enable segment recorded earlier in the session."""
+    attacker replays the host's own enable sequence recorded earlier in the session,
+    whole (shutdown, switch on, enable operation), once none of the host's counters is
+    recent any more (the second-sender rule's 8 periods): a pure replay."""
     s.probe.sent = []
     enable(s, 30, 800)
     recorded = list(s.probe.sent)
-    for _ in range(5):
-        s.cycle()  # ENABLE=0: READY_TO_SWITCH_ON
+    for _ in range(20):
+        s.cycle()  # a disable: SWITCH_ON_DISABLED, then the idle commands ready it
     assert s.rig.drive.state is DriveState.READY_TO_SWITCH_ON
+    for _ in range(10):
+        s.cycle(command=False)  # the host falls silent (replayed at once, the recorded
+        # frames would collide with its last ones: the second-sender rule's catch)
     for msg in recorded:
         if msg.arbitration_id == CURRENT_CMD_ID:
             s.cycle(command=False)
