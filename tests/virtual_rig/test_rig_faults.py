@@ -149,6 +149,25 @@ def test_an_honest_frozen_encoder_sets_stale_sample() -> None:
         assert len({(f.angle_counts, f.cart_counts) for f in stale}) == 1
 
 
+@pytest.mark.parametrize(("freeze", "angle_frozen", "cart_frozen"),
+                         [("both", True, True), ("angle", True, False), ("cart", False, True)])
+def test_a_frozen_encoder_freezes_the_counts_it_is_told_to(freeze: str, angle_frozen: bool,
+                                                          cart_frozen: bool) -> None:
+    # the pole swings and the cart is pushed: both counts change every period when live
+    entry = {"fault": "frozen_encoder", "start_cycle": 10, "duration": 15, "freeze": freeze}
+    with _session([entry], initial=(0.5, 0.0, 0.0, 0.3)) as s:
+        frames = [s.cycle() for _ in range(30)]
+        frozen = [f for f in frames[10:25] if f is not None]
+        assert len(frozen) == 15 and s.probe.stale == 0
+        assert (len({f.angle_counts for f in frozen}) == 1) is angle_frozen
+        assert (len({f.cart_counts for f in frozen}) == 1) is cart_frozen
+        assert frames[10] is not None and frames[9] is not None
+        if angle_frozen:  # the last count before the fault repeats
+            assert frames[10].angle_counts == frames[9].angle_counts
+        if cart_frozen:
+            assert frames[10].cart_counts == frames[9].cart_counts
+
+
 def test_a_babbling_node_floods_the_receivers() -> None:
     entries = [
         {"fault": "babble", "id": 0x005, "start_cycle": 10, "duration": 20, "burst": 3},
@@ -282,6 +301,7 @@ def test_faults_are_repeatable_for_a_seed_and_differ_across_seeds() -> None:
         ),
         ({"fault": "delay", "message": "ENCODER", "periods": 0}, ["'periods' = 0"]),
         ({"fault": "frozen_encoder", "message": "SYNC"}, ["'message' = 'SYNC'", "ENCODER"]),
+        ({"fault": "frozen_encoder", "freeze": "pole"}, ["'freeze' = 'pole'", "both, angle, cart"]),
         ({"fault": "babble", "id": 0x800}, ["'id' = 2048", "0..2047"]),
         ({"fault": "babble", "id": 1, "message": "SYNC"}, ["only one of id and message"]),
         ({"fault": "drive_fault"}, ["'cause' is missing", "INTERNAL"]),

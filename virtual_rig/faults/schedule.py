@@ -35,7 +35,9 @@ fault                   parameters (default)
 ``bit_flip``            ``bits`` (1) random bits flipped in the payload, after the CRC
 ``frozen_encoder``      ENCODER only: the last counts before the fault repeat, with
                         fresh counters and CRC; ``stale_flag`` (false) also sets
-                        STALE_SAMPLE (an honest sensor)
+                        STALE_SAMPLE (an honest sensor); ``freeze`` (``both``):
+                        which counts repeat, ``both``, ``angle`` or ``cart`` (the
+                        other one stays live)
 ``babble``              a babbling node: ``id`` (0x001) or ``message`` to flood,
                         ``burst`` (4) frames every ``interval_s`` (0.001) s, ``dlc``
                         (8), ``fill`` (0xAA)
@@ -157,6 +159,8 @@ _PARAMS: dict[str, dict[str, _Param]] = {
     },
     "frozen_encoder": {
         "stale_flag": _Param(False, _is_bool, "true or false"),
+        "freeze": _Param("both", lambda v: v in ("both", "angle", "cart"),
+                         "one of both, angle, cart"),
     },
     "babble": {
         "id": _Param(None, _int_in(0, 0x7FF), "an 11-bit identifier 0..2047"),

@@ -166,6 +166,9 @@ class _Frozen(_FrameFault):
         self.counts: tuple[int, int] | None = None
         self._seen: can.Message | None = None  # the last sample seen, not decoded yet
         self.stale = bool(entry.params["stale_flag"])
+        freeze = entry.params["freeze"]
+        self.angle_live = freeze == "cart"  # the count that stays live, if one does
+        self.cart_live = freeze == "angle"
 
     def observe(self, msg: can.Message) -> None:
         # Only the last sample before the fault matters: keep it, decode it when the
@@ -188,9 +191,14 @@ class _Frozen(_FrameFault):
         if self.counts is None:  # frozen from the very first sample: freeze that one
             self.counts = (frame.angle_counts, frame.cart_counts)
         status = frame.status | _STALE if self.stale else frame.status
+        angle, cart = self.counts
+        if self.angle_live:
+            angle = frame.angle_counts
+        elif self.cart_live:
+            cart = frame.cart_counts
         # The node's fresh alive counter and cycle stay; the CRC is recomputed, so only
         # plausibility (or STALE_SAMPLE, if the sensor is honest) can tell.
-        payload, _ = encode_encoder(frame.counter, status, frame.cycle, *self.counts)
+        payload, _ = encode_encoder(frame.counter, status, frame.cycle, angle, cart)
         return [_copy(msg, payload)]
 
 
