@@ -1,0 +1,230 @@
+"""A force-fed observer of the nominal model (34), with a guaranteed bound on its rate errors.
+
+The TANH tracking differentiator (4) estimates a rate from positions alone, so under a
+hard acceleration it lags (an 80 N step on the rig: 1.6 m/s read where the cart ran at
+2.2-2.65 m/s). This observer is told the force that acted (the loop knows the current it
+really sent) and predicts with the model, so an acceleration the model explains causes no
+lag; the measured positions only correct what the model gets wrong.
+
+Per channel (θ and x_c) a two-state discrete Luenberger observer. Over the period from
+sample k-1 to sample k the force was, with the command-to-force delay δ,
+
+    F = (δ/h)·u_{k-2} + (1 - δ/h)·u_{k-1}
+
+(u_j: the force of the current sent after sample j). With ``(f', b)`` of (34) at the
+estimate of sample k-1 (``f1', b1`` for θ, ``f2', b2`` for x_c)::
+
+    a  = f' + b·F                                    the nominal acceleration (34)
+    p⁻ = p̂ + h·v̂ + ½·h²·a,   v⁻ = v̂ + h·a           predict
+    r  = z - p⁻                                      the measured position z (θ wrapped)
+    p̂  = p⁻ + α·r,           v̂ = v⁻ + (β/h)·r       correct (skipped without a sample)
+
+Both poles of the error dynamics sit at ``z = exp(-ω·h)`` (ω the bandwidth, rad/s):
+``α = 1 - exp(-2ωh)``, ``β = (1 - exp(-ωh))²``.
+
+**The bound.** The true acceleration differs from ``a`` by a model error ``w``, taken to
+be bounded by
+
+    |w| <= g = ε_rel·(|f'| + |b·F|) + ε_abs + ½·|b|·|u_{k-1} - u_{k-2}|
+
+(ε_rel: the relative error of the plant's parameters and force constant; ε_abs:
+friction and disturbances, rad/s² or m/s²; the last term: the delay known to within
+half a period). The estimation error obeys the same linear recursion driven by ``w``,
+and its impulse responses from ``w`` to both errors are non-negative (checked at
+construction), so the recursion driven by ``g`` instead bounds |error| componentwise.
+A measurement error of at most half a count adds a constant (the l1 norm of the
+response from the measurement to the rate error, times q/2). The bound holds once the
+start-up transient has passed (about 5/ω after :meth:`ModelObserver.reset`); it is what
+the supervisor's model monitors judge against (``hil.monitors``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from controller.checks import finite_positive
+from controller.model import CartPoleParams, NominalModel
+
+_TWO_PI = 2.0 * math.pi
+_remainder = math.remainder
+#: the command-to-force delay is known to within this fraction of a period
+DELAY_TOLERANCE = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class ModelTolerance:
+    """How far the true plant may be from the nominal model (34), per channel.
+
+    Attributes:
+        rel_theta, rel_x: relative error of the model's terms (|f'| + |b·F|) in θ̈ and
+            ẍ_c, in [0, 1): parameters, force constant.
+        abs_theta: what the model leaves out of θ̈ (friction, disturbances), rad/s².
+        abs_x: ... of ẍ_c, m/s².
+    """
+
+    rel_theta: float = 0.6
+    rel_x: float = 0.3
+    abs_theta: float = 1.0
+    abs_x: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("rel_theta", "rel_x"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0 <= v < 1):
+                raise ValueError(f"ModelTolerance.{name} = {v!r}: must be in [0, 1)")
+        finite_positive("ModelTolerance.abs_theta", self.abs_theta, allow_zero=True,
+                        unit="rad/s²")
+        finite_positive("ModelTolerance.abs_x", self.abs_x, allow_zero=True, unit="m/s²")
+
+
+def observer_gains(bandwidth: float, dt: float) -> tuple[float, float]:
+    """``(α, β)`` that put both error poles at ``exp(-bandwidth·dt)``."""
+    p = math.exp(-bandwidth * dt)
+    return 1.0 - p * p, (1.0 - p) ** 2
+
+
+def _responses(alpha: float, beta: float, dt: float) -> tuple[float, float]:
+    """The error recursion's impulse responses: the smallest value of the responses from
+    the model error ``w`` to either error (it must be >= 0 for the bound to hold), and the
+    l1 norm of the response from a measurement error to the rate error (per unit)."""
+    h = dt
+    ex = ev = nx = nv = 0.0
+    smallest = math.inf
+    l1 = 0.0
+    w = 1.0  # the impulse, at the first step only
+    for k in range(1_000_000):
+        exm = ex + h * ev + 0.5 * h * h * w
+        evm = ev + h * w
+        ex = (1.0 - alpha) * exm
+        ev = evm - (beta / h) * exm
+        smallest = min(smallest, ex, ev)
+        nxm = nx + h * nv
+        nx = (1.0 - alpha) * nxm - alpha * w
+        nv = nv - (beta / h) * (nxm + w)
+        l1 += abs(nv)
+        w = 0.0
+        if k > 10 and abs(nv) <= 1e-12 * l1 and abs(ev) <= 1e-12 * h:
+            break
+    return smallest, l1
+
+
+class ModelObserver:
+    """The observer of the module docstring, for θ and x_c together (plain floats; one
+    evaluation of (34) a step).
+
+    Args:
+        params: the nominal plant (34) (the controller's).
+        dt: sample period, s.
+        bandwidth: ω, rad/s, at most 2/dt.
+        delay: command-to-force delay δ, s, in [0, dt].
+        tolerance: the model's error bounds.
+        theta_quantum: the angle encoder's resolution, rad per count.
+        x_quantum: the cart encoder's resolution, m per count.
+
+    Attributes (after each step; rates in rad/s and m/s):
+        theta, theta_dot, x, x_dot: the estimates.
+        theta_dot_bound, x_dot_bound: guaranteed bounds on |rate error|.
+        theta_accel, x_accel: the nominal accelerations a of the last period (rad/s², m/s²).
+        theta_accel_tol, x_accel_tol: their error bounds g.
+
+    Raises:
+        ValueError: for a parameter out of range.
+    """
+
+    __slots__ = ("_alpha", "_beta_h", "_d_new", "_d_old", "_hh2", "_model", "_noise_th",
+                 "_noise_x", "_tol", "_u_prev", "dt", "ev_theta", "ev_x", "ex_theta", "ex_x",
+                 "theta", "theta_accel", "theta_accel_tol", "theta_dot", "theta_dot_bound",
+                 "x", "x_accel", "x_accel_tol", "x_dot", "x_dot_bound")
+
+    def __init__(self, params: CartPoleParams, dt: float, bandwidth: float, delay: float,
+                 tolerance: ModelTolerance, theta_quantum: float, x_quantum: float) -> None:
+        finite_positive("ModelObserver.dt", dt, unit="s")
+        finite_positive("ModelObserver.bandwidth", bandwidth, unit="rad/s")
+        if bandwidth * dt > 2.0:
+            raise ValueError(f"ModelObserver.bandwidth = {bandwidth!r} rad/s: at most 2/dt ="
+                             f" {2.0 / dt:g} rad/s (faster poles only pass the quantisation"
+                             " through)")
+        finite_positive("ModelObserver.delay", delay, allow_zero=True, unit="s")
+        if delay > dt:
+            raise ValueError(f"ModelObserver.delay = {delay!r} s: at most the period {dt} s")
+        finite_positive("ModelObserver.theta_quantum", theta_quantum, unit="rad")
+        finite_positive("ModelObserver.x_quantum", x_quantum, unit="m")
+        self.dt = dt
+        self._model = NominalModel(params)
+        self._tol = tolerance
+        alpha, beta = observer_gains(bandwidth, dt)
+        smallest, l1 = _responses(alpha, beta, dt)
+        # the bound rests on this (true for two real poles in (0, 1); asserted, not assumed)
+        assert smallest >= 0.0, smallest
+        self._alpha = alpha
+        self._beta_h = beta / dt
+        self._hh2 = 0.5 * dt * dt
+        self._d_old = delay / dt  # the share of the period the older command still acted
+        self._d_new = 1.0 - self._d_old
+        self._noise_th = 0.5 * theta_quantum * l1
+        self._noise_x = 0.5 * x_quantum * l1
+        self.reset(0.0, 0.0)
+
+    def reset(self, theta: float, x: float) -> None:
+        """Start at the measured positions (rad, m), at rest, with no force applied."""
+        self.theta, self.x = theta, x
+        self.theta_dot = self.x_dot = 0.0
+        self.theta_accel = self.x_accel = 0.0
+        self.theta_accel_tol = self.x_accel_tol = 0.0
+        self.ex_theta = self.ev_theta = self.ex_x = self.ev_x = 0.0
+        self.theta_dot_bound = self._noise_th
+        self.x_dot_bound = self._noise_x
+        self._u_prev = 0.0
+
+    def step(self, force: float, theta: float, x: float, valid: bool) -> None:
+        """One sample: predict over the period that ended with it, then correct with the
+        measured ``theta`` (rad) and ``x`` (m) if ``valid`` (otherwise predict only).
+
+        Args:
+            force: u_{k-1}, the force of the current sent after the previous sample, N.
+        """
+        h = self.dt
+        hh2 = self._hh2
+        tol = self._tol
+        u_prev = self._u_prev
+        F = self._d_old * u_prev + self._d_new * force
+        du = DELAY_TOLERANCE * abs(force - u_prev)
+        self._u_prev = force
+        f1, b1, f2, b2 = self._model.terms(self.theta, self.theta_dot)
+        bF1 = b1 * F
+        bF2 = b2 * F
+        a1 = self.theta_accel = f1 + bF1
+        a2 = self.x_accel = f2 + bF2
+        g1 = self.theta_accel_tol = (tol.rel_theta * (abs(f1) + abs(bF1)) + tol.abs_theta
+                                     + abs(b1) * du)
+        g2 = self.x_accel_tol = tol.rel_x * (abs(f2) + abs(bF2)) + tol.abs_x + abs(b2) * du
+        # predict: the estimates and their error bounds
+        pt = self.theta + h * self.theta_dot + hh2 * a1
+        vt = self.theta_dot + h * a1
+        px = self.x + h * self.x_dot + hh2 * a2
+        vx = self.x_dot + h * a2
+        et = self.ex_theta + h * self.ev_theta + hh2 * g1
+        evt = self.ev_theta + h * g1
+        ex = self.ex_x + h * self.ev_x + hh2 * g2
+        evx = self.ev_x + h * g2
+        if valid:
+            al, bh = self._alpha, self._beta_h
+            r = theta - pt
+            if r > math.pi or r < -math.pi:  # the measured angle wrapped at ±π
+                r = _remainder(r, _TWO_PI)
+            pt += al * r
+            vt += bh * r
+            r = x - px
+            px += al * r
+            vx += bh * r
+            evt -= bh * et
+            et -= al * et
+            evx -= bh * ex
+            ex -= al * ex
+        if pt > math.pi or pt < -math.pi:
+            pt = _remainder(pt, _TWO_PI)
+        self.theta, self.theta_dot, self.x, self.x_dot = pt, vt, px, vx
+        self.ex_theta, self.ev_theta, self.ex_x, self.ev_x = et, evt, ex, evx
+        self.theta_dot_bound = evt + self._noise_th
+        self.x_dot_bound = evx + self._noise_x
