@@ -33,7 +33,13 @@ from hil.loop import Bridge, BusLike, Peer, Recorder, TruthSource, TxTap
 from hil.loop_stats import LoopStats
 from hil.rtknobs import KnobReport, apply_knobs
 from hil.runlog.records import truth_disturbance, truth_state
-from hil.supervisor import Event, Supervisor, default_monitors
+from hil.supervisor import (
+    Event,
+    Supervisor,
+    default_monitors,
+    make_model_observer,
+    model_facts,
+)
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults import load_schedule
 from virtual_rig.rig import VirtualRig
@@ -143,12 +149,16 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
         return create_drive(protocol, tap, current_limit_A=limit,  # type: ignore[arg-type]
                             clock=clock.now)
 
+    # the model monitors judge what the frames say against the controller's nominal model,
+    # the calibration's resolutions and force constant (checked on load: hil.config)
+    facts = model_facts(cfg.supervisor, cfg.calibration, plant)
     return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
-                  Supervisor(cfg.supervisor, default_monitors(cfg.supervisor)),
+                  Supervisor(cfg.supervisor, default_monitors(cfg.supervisor, facts)),
                   CommandLimiter(cfg.limits.slew_rate, period),
                   log=log, peer=peer, truth=truth,
                   read_timeout=cfg.run.read_timeout or None,
-                  bitrate=cfg.bus.bitrate or BITRATE)  # unset: the DBC's, for the bus load
+                  bitrate=cfg.bus.bitrate or BITRATE,  # unset: the DBC's, for the bus load
+                  model_observer=make_model_observer(cfg.supervisor, cfg.calibration, plant))
 
 
 def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | None = None,

@@ -253,7 +253,8 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     """Lockstep full stack (bus, codecs, rig, controller, supervisor, logging hand-off),
     end to end on each in-process bus (:data:`BUSES`, runs interleaved), with the
     per-stage costs measured alone beside it."""
-    from hil.supervisor import Supervisor, SupervisorConfig, observation
+    from hil.monitors import ModelFacts
+    from hil.supervisor import Supervisor, SupervisorConfig, default_monitors, observation
 
     seconds = 3.0 if quick else 10.0
     pairs = 1 if quick else 5
@@ -310,13 +311,19 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     out.append(BenchResult("stages of an end-to-end cycle (virtual), timed in the stack", "us",
                            total, total, None, 0, 0))
     out.extend(BenchResult(f"    {name}", "us", v, v, None, 0, 0) for name, v in stages.items())
-    # the supervisor alone, on a running pendulum's observations
-    sup = Supervisor(SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
-                                      ramp_time=0.01, capture_window=0.3))
+    # the supervisor alone, on a running pendulum's observations, with every monitor the
+    # bridge runs (the model monitors with rig-sim's encoders and quick stop)
+    sup_cfg = SupervisorConfig(auto_arm=True, check_time=0.01, capture_hold=0.01,
+                               ramp_time=0.01, capture_window=0.3, model_holdoff=0.0)
+    facts = ModelFacts(theta_quantum=2 * math.pi / 10000, x_quantum=1e-6, brake_decel=46.0)
+    sup = Supervisor(sup_cfg, default_monitors(sup_cfg, facts))
     obs = [observation(t=k * 1e-3, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
                        theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
                        drive_seen=True, drive_enabled=k > 50, drive_fault=False,
-                       estop_frame=None, output_finite=True) for k in range(2000)]
+                       estop_frame=None, output_finite=True, theta_dot_model=0.0,
+                       x_dot_model=0.0, theta_dot_bound=0.01, x_dot_bound=0.001,
+                       theta_accel=0.0, x_accel=0.0, theta_accel_tol=1.0, x_accel_tol=1.0)
+           for k in range(2000)]
     for o in obs[:200]:
         sup.step(o)
 
@@ -326,7 +333,30 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
 
     samples = time_batches(run_sup, len(obs) - 200, 5 if quick else 15)
     out.append(_summary("  supervisor.step alone", samples, None, len(obs) - 200))
+    out.append(_model_observer_row(sup_cfg, quick))
     return out
+
+
+def _model_observer_row(sup_cfg: Any, quick: bool) -> BenchResult:
+    """The model observer the loop steps every cycle (its estimates feed the model
+    monitors), alone, on rig-sim's encoders."""
+    from hil.config import load_config
+    from hil.supervisor import make_model_observer
+
+    cal = load_config("rig-sim").calibration
+    assert cal is not None
+    observer = make_model_observer(sup_cfg, cal, CartPoleParams())
+    observer.reset(0.0, 0.0)
+    steps = [(5.0 * math.sin(0.01 * k), 0.01 * math.sin(0.013 * k), 0.05 * math.cos(0.007 * k))
+             for k in range(2000)]
+
+    def run_observer() -> None:
+        step = observer.step
+        for u, th, x in steps:
+            step(u, th, x, True)
+
+    samples = time_batches(run_observer, len(steps), 5 if quick else 15)
+    return _summary("  model observer step alone", samples, None, len(steps))
 
 
 def loop_bookkeeping(cycles: int, with_log: bool) -> float:

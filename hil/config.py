@@ -32,7 +32,7 @@ from controller.observer import TanhGains
 from drivers.adapters import DRIVE_ADAPTERS
 from drivers.calibration import RigCalibration
 from hil.clock import CLOCKS
-from hil.supervisor import SupervisorConfig
+from hil.supervisor import SupervisorConfig, model_facts
 
 
 class ConfigError(ValueError):
@@ -452,6 +452,13 @@ def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str =
         if built["supervisor"].period != built["run"].period:
             built["supervisor"] = replace(built["supervisor"], period=built["run"].period)
         _check_spin(built["realtime"], built["run"].period)
+        if calib is not None:  # the quick stop must guarantee a deceleration (the model's)
+            c = built["controller"]
+            try:
+                model_facts(built["supervisor"], calib,
+                            CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g))
+            except ValueError as exc:  # worded "supervisor.key = ..."
+                raise ValueError(f"[supervisor] {str(exc).removeprefix('supervisor.')}") from None
     except ValueError as exc:
         raise ConfigError(_blame(exc, source, origins or {})) from None
     return Config(**built, calibration=calib, source=source, text=text)

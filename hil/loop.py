@@ -9,7 +9,8 @@ One cycle is a row of named phases, each a method of :class:`Bridge`:
    (``on_frame``) until this cycle's sample is in, or the read times out; bad frames are
    counted there, never raised;
 3. **convert**: counts to SI (``drivers`` calibration), and the supervisor's own rate
-   estimates;
+   estimates (tracking differentiators) and its force-fed model observer (fed with the
+   force of the current really sent);
 4. **update**: the controller (only while the supervisor lets it run);
 5. **supervise** (:mod:`hil.supervisor`), which can trip in this very cycle;
 6. **limit** (:mod:`hil.limits`);
@@ -40,6 +41,7 @@ import can
 
 from controller.base import ControllerBase
 from controller.contract import Command, Measurement
+from controller.model_observer import ModelObserver
 from controller.observer import TanhGains, TanhTD
 from drivers.busload import frame_bits
 from drivers.calibration import RigCalibration
@@ -58,7 +60,15 @@ from hil.runlog.records import (
     supervisor_state,
     timing,
 )
-from hil.supervisor import Decision, Event, State, Supervisor, Trip, observation
+from hil.supervisor import (
+    Decision,
+    Event,
+    State,
+    Supervisor,
+    Trip,
+    make_model_observer,
+    observation,
+)
 
 _new_tuple = tuple.__new__
 _NAN = math.nan
@@ -205,6 +215,9 @@ class Bridge:
             half a period).
         rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
         bitrate: the bus's bit rate, bit/s, for the bus load (default the DBC's 1 Mbit/s).
+        model_observer: the force-fed observer of the nominal model whose estimates and
+            bounds the model monitors judge (default: from the supervisor's configuration,
+            the calibration and the controller's plant, :func:`make_model_observer`).
     """
 
     def __init__(
@@ -222,6 +235,7 @@ class Bridge:
         read_timeout: float | None = None,
         rate_gains: TanhGains | None = None,
         bitrate: int = BITRATE,
+        model_observer: ModelObserver | None = None,
     ) -> None:
         if abs(controller.dt - clock.period) > 1e-12:
             raise ValueError(f"controller dt = {controller.dt} s differs from the clock period"
@@ -245,12 +259,8 @@ class Bridge:
         self.period = clock.period
         self.read_timeout = 0.5 * clock.period if read_timeout is None else read_timeout
         self.bitrate = bitrate
-        gains = rate_gains if rate_gains is not None else controller.td_gains
-        # The supervisor's own rate estimates: they run from the first cycle (CHECKING,
-        # WAIT_CAPTURE need θ̇ and ẋ before any controller runs) and do not depend on the
-        # controller's internals; while it runs this repeats its two TD steps (~1.5 µs).
-        self._rate_th = TanhTD(gains, self.period)
-        self._rate_x = TanhTD(gains, self.period)
+        self._estimators(rate_gains if rate_gains is not None else controller.td_gains,
+                         model_observer)
         # bound once: used every cycle
         self._to_rad, self._to_m = calibration.angle.to_rad, calibration.cart.to_m
         self._current_for_force = calibration.drive.current_for_force
@@ -266,6 +276,17 @@ class Bridge:
         self._prev_state = supervisor.state
         #: the clock's time origin of the last run, s (deadline of cycle k = t0 + k·period)
         self.t0 = 0.0
+
+    def _estimators(self, gains: TanhGains, model_observer: ModelObserver | None) -> None:
+        """The supervisor's own rate estimates: they run from the first cycle (CHECKING,
+        WAIT_CAPTURE need θ̇ and ẋ before any controller runs) and do not depend on the
+        controller's internals; while it runs this repeats its two TD steps (~1.5 µs).
+        And the model observer: it knows the force, so a hard acceleration does not make
+        it lag (CART_SPEED, the stopping distance, the model consistency)."""
+        self._rate_th = TanhTD(gains, self.period)
+        self._rate_x = TanhTD(gains, self.period)
+        self._model = (model_observer if model_observer is not None else make_model_observer(
+            self.sup.config, self.cal, self.controller.plant))
 
     @property
     def health(self) -> LinkHealth:
@@ -452,11 +473,15 @@ class Bridge:
             if not c.have_meas:
                 self._rate_th.reset(theta)
                 self._rate_x.reset(x)
+                self._model.reset(theta, x)
                 c.have_meas = True
             c.theta_dot = self._rate_th.rate(theta)
             c.x_dot = self._rate_x.rate(x)
+            self._model.step(c.u_force, theta, x, True)  # u_force: the last cycle's
         else:
             c.theta_dot, c.x_dot = self._rate_th.x2, self._rate_x.x2
+            if c.have_meas:
+                self._model.step(c.u_force, c.theta, c.x, False)  # predicts only
         c.t_read = _perf()
         return 0 if c.frame_ok else 1
 
@@ -479,13 +504,17 @@ class Bridge:
         cycle's measurement (a non-finite first output trips at once)."""
         drive = self.drive
         sup = self.sup
+        mo = self._model
         d = c.d = sup.step(observation(
             t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
             theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
             link_errors=self._health.rejected,  # all refused frames (unknown ids too)
             overrun=overran, drive_seen=drive.fresh(), drive_enabled=drive.reported_enabled,
             drive_fault=drive.reported_fault, estop_frame=drive.estop_frame,
-            output_finite=c.finite))
+            output_finite=c.finite, theta_dot_model=mo.theta_dot, x_dot_model=mo.x_dot,
+            theta_dot_bound=mo.theta_dot_bound, x_dot_bound=mo.x_dot_bound,
+            theta_accel=mo.theta_accel, x_accel=mo.x_accel,
+            theta_accel_tol=mo.theta_accel_tol, x_accel_tol=mo.x_accel_tol))
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)
@@ -544,7 +573,8 @@ class Bridge:
             log.put("/measurement", t_ns, measurement(
                 theta=c.theta, theta_dot=c.theta_dot, x=c.x, x_dot=c.x_dot,
                 angle_counts=c.angle_counts, cart_counts=c.cart_counts, status=c.status,
-                counter=c.counter, cycle=c.cycle, e2e_ok=c.frame_ok, stale=not c.sample_ok))
+                counter=c.counter, cycle=c.cycle, e2e_ok=c.frame_ok, stale=not c.sample_ok,
+                theta_dot_model=self._model.theta_dot, x_dot_model=self._model.x_dot))
             if c.ran and c.cmd is not None:
                 log.put("/controller", t_ns, controller_record(c.cmd))
             limit_a = c.d.current_limit
@@ -637,7 +667,9 @@ class Bridge:
                     t=t, encoder_ok=False, encoder_status=0, theta=0.0, x=0.0, theta_dot=0.0,
                     x_dot=0.0, link_errors=0, overrun=False, drive_seen=False,
                     drive_enabled=False, drive_fault=False, estop_frame=None,
-                    output_finite=True))
+                    output_finite=True, theta_dot_model=0.0, x_dot_model=0.0,
+                    theta_dot_bound=0.0, x_dot_bound=0.0, theta_accel=0.0, x_accel=0.0,
+                    theta_accel_tol=0.0, x_accel_tol=0.0))
         except Exception:  # the drive must still be disabled below
             pass
         sent = False

@@ -16,9 +16,18 @@ Today's trips (DESIGN.md, "Safety"), in the order they are judged:
 * :class:`DriveHealth`: a drive fault, a stale drive status, the drive leaving operation
   enabled once it had reported it;
 * :class:`NonFiniteOutput`: the controller's output is not finite;
-* :class:`MotionLimits`: |θ|, |x| or |ẋ| beyond its limit (judged on a valid sample);
+* :class:`MotionLimits`: |θ|, |x| or |ẋ| beyond its limit (judged on a valid sample; ẋ
+  is the force-fed model observer's, which does not lag under hard acceleration);
 * :class:`Overruns`: an overrun streak, or too many overruns in a window (those in the
-  startup grace are forgiven).
+  startup grace are forgiven);
+
+and what the frames say against the nominal model (issue 12; in the list when the rig's
+resolutions and quick stop are known, :class:`ModelFacts`):
+
+* :class:`ModelConsistency`: an encoder that reads still where the model, for the force
+  that acted, says the pole or the cart must move (MODEL_MISMATCH);
+* :class:`StoppingDistance`: the cart could not stop inside its soft limit at the quick
+  stop's deceleration (STOPPING_DISTANCE).
 
 Monitors are pure logic: no bus, no clock (time is ``Observation.t``), no I/O. A monitor
 keeps the values it needs, never the observation object.
@@ -48,6 +57,9 @@ class Trip(Enum):
     DRIVE_FAULT = EstopReason.DRIVE_FAULT
     ESTOP_FRAME = EstopReason.BUTTON
     OPERATOR = EstopReason.OPERATOR
+    # what the frames say against the model (issue 12)
+    MODEL_MISMATCH = EstopReason.MODEL_MISMATCH
+    STOPPING_DISTANCE = EstopReason.STOPPING_DISTANCE
 
 
 class Observation(NamedTuple):
@@ -69,6 +81,13 @@ class Observation(NamedTuple):
         drive_fault: the drive reports a fault (state FAULT or fault bits).
         estop_frame: an ESTOP frame from another node arrived (its reason) or None.
         output_finite: the controller's output this cycle is finite (True if none ran).
+        theta_dot_model, x_dot_model: the force-fed model observer's rate estimates
+            (:class:`controller.model_observer.ModelObserver`; rad/s, m/s).
+        theta_dot_bound, x_dot_bound: guaranteed bounds on their errors (rad/s, m/s).
+        theta_accel, x_accel: the nominal model's accelerations over the last period for
+            the force that acted (rad/s², m/s²).
+        theta_accel_tol, x_accel_tol: bounds on how far the true accelerations can be
+            from them (rad/s², m/s²).
     """
 
     t: float
@@ -85,6 +104,14 @@ class Observation(NamedTuple):
     drive_fault: bool
     estop_frame: int | None
     output_finite: bool
+    theta_dot_model: float
+    x_dot_model: float
+    theta_dot_bound: float
+    x_dot_bound: float
+    theta_accel: float
+    x_accel: float
+    theta_accel_tol: float
+    x_accel_tol: float
 
 
 _new_tuple = tuple.__new__
@@ -93,14 +120,20 @@ _new_tuple = tuple.__new__
 def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float, x: float,
                 theta_dot: float, x_dot: float, link_errors: int, overrun: bool,
                 drive_seen: bool, drive_enabled: bool, drive_fault: bool,
-                estop_frame: int | None, output_finite: bool) -> Observation:
+                estop_frame: int | None, output_finite: bool, theta_dot_model: float,
+                x_dot_model: float, theta_dot_bound: float, x_dot_bound: float,
+                theta_accel: float, x_accel: float, theta_accel_tol: float,
+                x_accel_tol: float) -> Observation:
     """An :class:`Observation` from keywords, for the loop's hot path: calling the class
     itself costs 3-6 times more (a NamedTuple's generated ``__new__``), and a positional
     call would leave the five adjacent bools unnamed. Equal to ``Observation(...)`` of the
     same keywords (tested)."""
     return _new_tuple(Observation, (t, encoder_ok, encoder_status, theta, x, theta_dot,
                                     x_dot, link_errors, overrun, drive_seen, drive_enabled,
-                                    drive_fault, estop_frame, output_finite))
+                                    drive_fault, estop_frame, output_finite,
+                                    theta_dot_model, x_dot_model, theta_dot_bound,
+                                    x_dot_bound, theta_accel, x_accel, theta_accel_tol,
+                                    x_accel_tol))
 
 
 class Finding(NamedTuple):
@@ -211,7 +244,9 @@ class NonFiniteOutput(Monitor):
 class MotionLimits(Monitor):
     """|θ| beyond ``theta_balance`` (THETA_LIMIT), |x| beyond ``cart_soft_limit``
     (CART_LIMIT), |ẋ| beyond ``cart_speed_limit`` (CART_SPEED), judged only on a cycle
-    with a valid sample (otherwise the values are the last good ones, already judged)."""
+    with a valid sample (otherwise the values are the last good ones, already judged).
+    The speed is the force-fed model observer's (``x_dot_model``), which does not lag
+    under hard acceleration as the tracking differentiator's ``x_dot`` does."""
 
     def __init__(self, theta_balance: float, cart_soft_limit: float,
                  cart_speed_limit: float) -> None:
@@ -228,9 +263,9 @@ class MotionLimits(Monitor):
                            f"|theta| = {abs(o.theta):.3f} rad > {self.theta_balance}")
         if abs(o.x) > self.cart_soft_limit:
             return Finding(Trip.CART_LIMIT, f"|x| = {abs(o.x):.3f} m > {self.cart_soft_limit}")
-        if abs(o.x_dot) > self.cart_speed_limit:
+        if abs(o.x_dot_model) > self.cart_speed_limit:
             return Finding(Trip.CART_SPEED,
-                           f"|x_dot| = {abs(o.x_dot):.3f} m/s > {self.cart_speed_limit}")
+                           f"|x_dot| = {abs(o.x_dot_model):.3f} m/s > {self.cart_speed_limit}")
         return None
 
 
@@ -266,3 +301,230 @@ class Overruns(Monitor):
             return Finding(Trip.OVERRUN,
                            f"{self._count} overruns in the last {self.window} cycles")
         return None
+
+
+# -- what the frames say against the model (issue 12) ------------------------------------
+
+
+class ModelFacts(NamedTuple):
+    """What the model monitors know of the rig beyond the supervisor's configuration.
+
+    Attributes:
+        theta_quantum: the angle encoder's resolution, rad per count.
+        x_quantum: the cart encoder's resolution, m per count.
+        brake_decel: the deceleration the drive's quick stop guarantees, m/s²
+            (:func:`brake_deceleration`).
+    """
+
+    theta_quantum: float
+    x_quantum: float
+    brake_decel: float
+
+
+def brake_deceleration(brake_current: float, force_constant: float, total_mass: float,
+                       rel_tol_x: float, accel_tol_x: float) -> float:
+    """The deceleration a quick stop at ``brake_current`` (A) guarantees, m/s²: the force
+    ``brake_current · force_constant`` (N/A) over the nominal cart-and-pole mass (kg),
+    less the model's relative and absolute tolerances of ẍ (what an unmodelled force
+    may take away)."""
+    return (1.0 - rel_tol_x) * brake_current * force_constant / total_mass - accel_tol_x
+
+
+class _StillRun:
+    """One channel's run of samples that read still (within ``still_counts`` of the
+    run's first), judged over two windows.
+
+    A window starting at sample s predicts the displacement ``v_s·τ + ∬a`` (v_s the
+    observer's rate there, a the nominal accelerations since), wrong by at most
+    ``e_s·τ + ∬g`` (e_s the rate's error bound, g the accelerations'); still readings
+    allow a true displacement of at most ``band`` (the still counts plus one count of
+    quantisation), so a window whose least displacement exceeds it is no still motion.
+
+    Both windows start at the run's first sample; from then on each restarts (from the
+    observer's state at that sample) once it is ``every`` samples old, the second half a
+    window after the first. So the prediction is judged over at most ``every`` periods
+    (over longer ones its error bound, which grows as τ², would hide any evidence), and
+    always over one that began at most half a window before any instant.
+
+    The double integrals are kept once, since the first window's start (``P`` = ∬a,
+    ``V`` = ∫a, ``EX`` = ∬g, ``EV`` = ∫g); a window is four numbers and its start:
+    displacement ``d + c·τ + P``, error bound ``de + ce·τ + EX``.
+    """
+
+    __slots__ = ("EV", "EX", "P", "V", "band", "c1", "c2", "ce1", "ce2", "d1", "d2", "de1",
+                 "de2", "every", "found", "h", "half", "hh2", "n", "n1", "n2", "ref", "still")
+
+    def __init__(self, quantum: float, still_counts: int, window: int, period: float) -> None:
+        self.still = (still_counts + 1e-6) * quantum
+        self.band = (still_counts + 1) * quantum
+        self.every = max(2, window)
+        self.half = self.every // 2
+        self.h = period
+        self.hh2 = 0.5 * period * period
+        self.ref = math.nan
+        self.found = (0.0, 0.0, 0.0)  # (window length, predicted, least displacement)
+        self._restart(0.0, 0.0)
+
+    def _restart(self, v: float, e: float) -> None:
+        """A new run here (both windows from this sample, at rate v ± e)."""
+        self.n = self.n1 = self.n2 = 0
+        self.P = self.V = self.EX = self.EV = 0.0
+        self.d1 = self.d2 = self.de1 = self.de2 = 0.0
+        self.c1 = self.c2 = v
+        self.ce1 = self.ce2 = e
+
+    def margin(self, z: float, v: float, e: float, a: float, g: float) -> float:
+        """Judge a valid sample z (rate estimate v ± e; accelerations a ± g over the
+        period that ended with it); returns how far the model's least motion exceeds
+        what still readings allow (<= 0: consistent)."""
+        if not abs(z - self.ref) <= self.still:  # it moved (or a new run): start here
+            self.ref = z
+            self._restart(v, e)
+            return -1.0
+        h = self.h
+        hh2 = self.hh2
+        P = self.P = self.P + h * self.V + hh2 * a
+        self.V += h * a
+        EX = self.EX = self.EX + h * self.EV + hh2 * g
+        self.EV += h * g
+        n = self.n = self.n + 1
+        t1 = (n - self.n1) * h
+        m1 = abs(self.d1 + self.c1 * t1 + P) - (self.de1 + self.ce1 * t1 + EX)
+        t2 = (n - self.n2) * h
+        m2 = abs(self.d2 + self.c2 * t2 + P) - (self.de2 + self.ce2 * t2 + EX)
+        m = m1 if m1 >= m2 else m2
+        if m > self.band:  # a finding: say what the window saw, before it restarts
+            d, c, tau = (self.d1, self.c1, t1) if m1 >= m2 else (self.d2, self.c2, t2)
+            self.found = (tau, abs(d + c * tau + P), m)
+        k = n % self.every
+        if k == 0:
+            self._rebase_and_restart_first(v, e)
+        elif k == self.half:  # the second window starts here
+            self.n2 = n
+            self.d2, self.c2 = -P, v - self.V
+            self.de2, self.ce2 = -EX, e - self.EV
+        return m - self.band
+
+    def _rebase_and_restart_first(self, v: float, e: float) -> None:
+        """The first window starts again here, and so do the integrals (the second
+        window's numbers carried over), so that they never grow with the run's length."""
+        n, h = self.n, self.h
+        t2 = (n - self.n2) * h  # the second window's age
+        self.d2 += self.P - self.V * t2
+        self.c2 += self.V
+        self.de2 += self.EX - self.EV * t2
+        self.ce2 += self.EV
+        self.P = self.V = self.EX = self.EV = 0.0
+        self.n1 = n
+        self.d1 = self.de1 = 0.0
+        self.c1, self.ce1 = v, e
+
+    def explain(self, what: str, unit: str) -> str:
+        """The finding of the last :meth:`margin` > 0 in words."""
+        tau, moved, least = self.found
+        return (f"{what} reads still ({self.ref:.6g} {unit}, within {self.band:.3g}) for"
+                f" {self.n * self.h * 1e3:.0f} ms while the model moves it {moved:.3g} {unit}"
+                f" in {tau * 1e3:.0f} ms, at least {least:.3g}")
+
+
+class ModelConsistency(Monitor):
+    """A sensor that reads still where the nominal model says it must move:
+    MODEL_MISMATCH (a frozen, stuck or lying encoder that keeps sending valid frames).
+
+    Per channel (θ, x) a run of still samples (:class:`_StillRun`) starts at the last
+    sample that moved; over windows of it (at most ``window`` s long) the model
+    observer's rate at the window's start and the nominal accelerations of the force that
+    acted predict a displacement, and their error bounds bound how wrong that can be.
+    Only what the model guarantees is judged: a force within the tolerances (friction,
+    disturbances) guarantees nothing, so a cart that sticks under a small force is no
+    finding. A missing sample ends a run. Judged from ``holdoff`` s after each arming
+    (:meth:`reset`): while the current ramps, the operator's hand may still hold the
+    pole, a force the model does not know.
+    """
+
+    def __init__(self, facts: ModelFacts, still_counts: int, window: float, holdoff: float,
+                 period: float) -> None:
+        self.holdoff = holdoff
+        n = round(window / period)
+        self._theta = _StillRun(facts.theta_quantum, still_counts, n, period)
+        self._x = _StillRun(facts.x_quantum, still_counts, n, period)
+        self._t_armed = math.nan
+
+    def check(self, o: Observation) -> Finding | None:
+        """Extend or restart each channel's run; trip when one cannot be still."""
+        if self._t_armed != self._t_armed:  # NaN: the first cycle since reset()
+            self._t_armed = o.t
+        th, x = self._theta, self._x
+        if not o.encoder_ok:
+            th.ref = x.ref = math.nan
+            return None
+        m_th = th.margin(o.theta, o.theta_dot_model, o.theta_dot_bound, o.theta_accel,
+                         o.theta_accel_tol)
+        m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)
+        if m_th <= 0.0 and m_x <= 0.0:
+            return None
+        if o.t - self._t_armed < self.holdoff:
+            return None
+        if m_x > 0.0:
+            return Finding(Trip.MODEL_MISMATCH, x.explain("x", "m"))
+        return Finding(Trip.MODEL_MISMATCH, th.explain("theta", "rad"))
+
+    def reset(self) -> None:
+        """A new enable: the hold-off starts again, and so do both runs."""
+        self._t_armed = math.nan
+        self._theta.ref = self._x.ref = math.nan
+
+
+class StoppingDistance(Monitor):
+    """The cart could not stop inside ``cart_soft_limit``: STOPPING_DISTANCE, before x
+    itself gets there.
+
+    Towards each end, on a valid sample: the worst speed the model observer allows
+    (its estimate plus its error bound) and the worst acceleration of the force that is
+    acting (nominal plus tolerance) go on for the reaction ``latency`` (detection,
+    command, the drive starting its quick stop), then the drive brakes at
+    ``brake_decel``::
+
+        reach = |x| + v·T + ½·a·T² + (v + a·T)² / (2·a_brake)     (v, a >= 0 towards it)
+
+    and ``reach`` beyond the soft limit trips.
+    """
+
+    def __init__(self, cart_soft_limit: float, brake_decel: float, latency: float) -> None:
+        if not brake_decel > 0:
+            raise ValueError(f"brake_decel = {brake_decel!r} m/s²: must be > 0")
+        self.cart_soft_limit = cart_soft_limit
+        self.brake_decel = brake_decel
+        self.latency = latency
+        self._inv_2a = 0.5 / brake_decel
+
+    def reach(self, x: float, v: float, a: float) -> float:
+        """How far from the centre a cart at x (m) reaches, going at v (m/s) and
+        accelerating at a (m/s²) towards +x (both clipped at 0), when it brakes after the
+        latency."""
+        T = self.latency
+        if v < 0.0:
+            v = 0.0
+        if a < 0.0:
+            a = 0.0
+        v_T = v + a * T
+        return x + (v + 0.5 * a * T) * T + v_T * v_T * self._inv_2a
+
+    def check(self, o: Observation) -> Finding | None:
+        """Judge both directions (first both at once, with the larger speed and
+        acceleration: the usual cycle, far from the limits, ends there)."""
+        if not o.encoder_ok:
+            return None
+        v, e, a, g = o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol
+        if self.reach(abs(o.x), abs(v) + e, abs(a) + g) <= self.cart_soft_limit:
+            return None
+        up = self.reach(o.x, v + e, a + g)
+        down = self.reach(-o.x, e - v, g - a)
+        limit = self.cart_soft_limit
+        if up <= limit and down <= limit:
+            return None
+        side, r, vt = ("+", up, v + e) if up > limit else ("-", down, e - v)
+        return Finding(Trip.STOPPING_DISTANCE,
+                       f"the cart at x = {o.x:.3f} m, {vt:.2f} m/s towards {side}x, would stop"
+                       f" at |x| = {r:.3f} m > {limit} (quick stop {self.brake_decel:.3g}"
+                       f" m/s² after {self.latency * 1e3:.3g} ms)")

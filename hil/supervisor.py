@@ -32,7 +32,10 @@ the drive leaving operation enabled once it had reported it; a non-finite contro
 output; |θ| beyond ``theta_balance``, the cart beyond ``cart_soft_limit`` or faster than
 ``cart_speed_limit``; an overrun streak of ``overrun_streak`` cycles, or more than
 ``overrun_window_max`` overruns in the last ``overrun_window`` cycles (overruns in the
-first ``overrun_grace`` of the run are forgiven, not merely held back). An ESTOP frame
+first ``overrun_grace`` of the run are forgiven, not merely held back); with the rig's
+model known (:func:`model_facts`), an encoder that reads still where the nominal model
+says it must move (MODEL_MISMATCH), and a cart that could not stop inside its soft limit
+at the quick stop's deceleration (STOPPING_DISTANCE). An ESTOP frame
 from any node trips in every state. Before arming the drive is disabled, so a failed
 check only holds the startup in CHECKING, with the reason in the log.
 
@@ -52,23 +55,31 @@ from dataclasses import dataclass, fields
 from enum import Enum
 from typing import NamedTuple
 
+from controller.model import CartPoleParams
+from controller.model_observer import ModelObserver, ModelTolerance
+from drivers.calibration import RigCalibration
 from drivers.protocol import EstopReason, encoder_status_names
 from hil.monitors import (
     DriveHealth,
     Finding,
     LinkErrors,
+    ModelConsistency,
+    ModelFacts,
     Monitor,
     MotionLimits,
     NonFiniteOutput,
     Observation,
     Overruns,
     StaleEncoder,
+    StoppingDistance,
     Trip,
+    brake_deceleration,
     observation,
 )
 
-__all__ = ["ACTIVE", "Decision", "Event", "Finding", "Monitor", "Observation", "State",
-           "Supervisor", "SupervisorConfig", "Trip", "default_monitors", "observation"]
+__all__ = ["ACTIVE", "Decision", "Event", "Finding", "ModelFacts", "Monitor", "Observation",
+           "State", "Supervisor", "SupervisorConfig", "Trip", "default_monitors",
+           "make_model_observer", "model_facts", "observation"]
 
 
 class State(Enum):
@@ -114,6 +125,28 @@ class SupervisorConfig:
         ramp_start_fraction: the ramp's start, as a fraction of ``current_limit``.
         current_limit: full current limit, A.
         auto_arm: go from CHECKING to WAIT_CAPTURE without an operator request.
+
+    The model monitors (model consistency, the predictive cart limit; issue 12):
+
+    Attributes:
+        model_bandwidth: the force-fed model observer's poles, rad/s (at most 2/period).
+        model_delay: from the command to the force on the cart, s (at most a period):
+            the drive's reaction and its current loop.
+        model_rel_tol_theta, model_rel_tol_x: relative error of the nominal model's
+            terms of θ̈ and ẍ, in [0, 1) (parameters, force constant: ±20 % in the
+            pole's length and both masses make the θ̈ term up to 56 % larger).
+        model_accel_tol_theta: what the model leaves out of θ̈ (friction, disturbances,
+            their effect through the cart), rad/s².
+        model_accel_tol_x: ... of ẍ, m/s².
+        model_still_counts: a sample within this many counts of a run's first reads
+            still (1: a sensor that dithers by one count is still).
+        model_window: the longest window over which a still run is judged against the
+            model, s (at least 2 periods): longer windows see weaker forces, but the
+            model's error bound grows with the window's square.
+        model_holdoff: model consistency is judged from this long after arming (the
+            operator's hand may hold the pole while the current ramps), s.
+        brake_current: the current the drive's quick stop (SS1) brakes with, A.
+        stop_latency: from a trip to the drive braking at ``brake_current``, s.
     """
 
     period: float = 1e-3
@@ -139,6 +172,18 @@ class SupervisorConfig:
     ramp_start_fraction: float = 0.2
     current_limit: float = 2.4
     auto_arm: bool = False
+    # -- the model monitors (issue 12)
+    model_bandwidth: float = 200.0
+    model_delay: float = 0.0005
+    model_rel_tol_theta: float = 0.6
+    model_rel_tol_x: float = 0.3
+    model_accel_tol_theta: float = 1.0
+    model_accel_tol_x: float = 1.0
+    model_still_counts: int = 1
+    model_window: float = 0.1
+    model_holdoff: float = 0.5
+    brake_current: float = 1.5
+    stop_latency: float = 0.003
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -165,6 +210,7 @@ class SupervisorConfig:
                 f"supervisor.capture_window = {self.capture_window} rad is wider than"
                 f" theta_balance = {self.theta_balance} rad: arming would trip at once"
             )
+        self._check_model()
         for count, window in (("e2e_max_errors", "e2e_window"),
                               ("overrun_window_max", "overrun_window")):
             if getattr(self, count) > getattr(self, window):
@@ -174,8 +220,31 @@ class SupervisorConfig:
                     " within that window)")
 
 
+    def _check_model(self) -> None:
+        """The model monitors' keys, beyond the shared checks of __post_init__."""
+        if self.model_bandwidth * self.period > 2.0:
+            raise ValueError(
+                f"supervisor.model_bandwidth = {self.model_bandwidth!r} rad/s: at most"
+                f" 2/period = {2.0 / self.period:g} rad/s (faster poles only pass the"
+                " encoders' quantisation through)")
+        if self.model_delay > self.period:
+            raise ValueError(f"supervisor.model_delay = {self.model_delay!r} s: at most the"
+                             f" period ({self.period} s)")
+        for key in ("model_rel_tol_theta", "model_rel_tol_x"):
+            if not getattr(self, key) < 1.0:
+                raise ValueError(f"supervisor.{key} = {getattr(self, key)!r}: must be in"
+                                 " [0, 1) (a fraction of the model's terms)")
+        if not 2 * self.period <= self.model_window <= 10.0:
+            raise ValueError(f"supervisor.model_window = {self.model_window!r} s: must be"
+                             f" in [2 periods = {2 * self.period:g} s, 10 s]")
+        if self.stop_latency > 0.1:
+            raise ValueError(f"supervisor.stop_latency = {self.stop_latency!r} s: at most 0.1"
+                             " s (the reaction to a trip is a few periods)")
+
+
 _POSITIVE = frozenset({"period", "theta_balance", "capture_window", "cart_soft_limit",
-                       "cart_speed_limit", "current_limit", "fault_reset_interval"})
+                       "cart_speed_limit", "current_limit", "fault_reset_interval",
+                       "model_bandwidth", "brake_current"})
 
 
 class Decision(NamedTuple):
@@ -212,9 +281,14 @@ class Event(NamedTuple):
 INFO, WARNING, ERROR = 2, 3, 4
 
 
-def default_monitors(config: SupervisorConfig) -> list[Monitor]:
-    """Today's trips as monitors, in the order they are judged (see :mod:`hil.monitors`)."""
-    return [
+def default_monitors(config: SupervisorConfig,
+                     facts: ModelFacts | None = None) -> list[Monitor]:
+    """Today's trips as monitors, in the order they are judged (see :mod:`hil.monitors`).
+
+    The model monitors (:class:`ModelConsistency`, :class:`StoppingDistance`) need what
+    the rig's calibration and model say (``facts``, :func:`model_facts`); without it they
+    are left out (a supervisor judged on its own, as in the state machine's tests)."""
+    monitors: list[Monitor] = [
         StaleEncoder(config.stale_periods),
         LinkErrors(config.e2e_window, config.e2e_max_errors),
         DriveHealth(),
@@ -223,6 +297,45 @@ def default_monitors(config: SupervisorConfig) -> list[Monitor]:
         Overruns(config.overrun_grace, config.overrun_streak, config.overrun_window,
                  config.overrun_window_max),
     ]
+    if facts is not None:
+        monitors += [
+            ModelConsistency(facts, config.model_still_counts, config.model_window,
+                             config.model_holdoff, config.period),
+            StoppingDistance(config.cart_soft_limit, facts.brake_decel, config.stop_latency),
+        ]
+    return monitors
+
+
+def model_facts(config: SupervisorConfig, calibration: RigCalibration,
+                plant: CartPoleParams) -> ModelFacts:
+    """The encoders' resolutions and the quick stop's guaranteed deceleration.
+
+    Raises:
+        ValueError: when ``brake_current`` guarantees no deceleration under the model's
+            tolerances (worded as ``supervisor.brake_current = ...``).
+    """
+    decel = brake_deceleration(config.brake_current, calibration.drive.force_constant_N_per_A,
+                               plant.m_t, config.model_rel_tol_x, config.model_accel_tol_x)
+    if not decel > 0:
+        raise ValueError(
+            f"supervisor.brake_current = {config.brake_current!r} A: with the force constant"
+            f" {calibration.drive.force_constant_N_per_A} N/A and the nominal mass"
+            f" {plant.m_t} kg it guarantees no deceleration under the model's tolerances"
+            f" ((1 - model_rel_tol_x)·I·K_f/m - model_accel_tol_x = {decel:.3g} m/s²);"
+            " raise it to the drive's quick-stop current")
+    return ModelFacts(theta_quantum=calibration.angle.rad_per_count,
+                      x_quantum=1.0 / calibration.cart.counts_per_metre, brake_decel=decel)
+
+
+def make_model_observer(config: SupervisorConfig, calibration: RigCalibration,
+                        plant: CartPoleParams) -> ModelObserver:
+    """The force-fed observer whose estimates and bounds the model monitors judge."""
+    tol = ModelTolerance(rel_theta=config.model_rel_tol_theta, rel_x=config.model_rel_tol_x,
+                         abs_theta=config.model_accel_tol_theta,
+                         abs_x=config.model_accel_tol_x)
+    return ModelObserver(plant, config.period, config.model_bandwidth, config.model_delay, tol,
+                         theta_quantum=calibration.angle.rad_per_count,
+                         x_quantum=1.0 / calibration.cart.counts_per_metre)
 
 
 class Supervisor:

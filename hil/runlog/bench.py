@@ -54,7 +54,8 @@ def _bench_cycles(n: int, seed: int = 1) -> list[list[tuple[str, Any]]]:
             ("/measurement", measurement(
                 theta=g(0, 0.01), theta_dot=math.nan, x=g(0, 0.05), x_dot=math.nan,
                 angle_counts=k % 4096, cart_counts=-(k % 977), status=0, counter=k % 16,
-                cycle=k, e2e_ok=True, stale=False)),
+                cycle=k, e2e_ok=True, stale=False, theta_dot_model=g(0, 0.1),
+                x_dot_model=g(0, 0.1))),
             ("/controller", cmd),  # a NamedTuple: the shipper converts it
             ("/command", command(force_cmd=g(0, 5), force=g(0, 5), current_cmd=g(0, 1),
                                  current=g(0, 1), limited=False, force_limit=20.0,

@@ -295,6 +295,11 @@ CHANNELS: tuple[ChannelSpec, ...] = (
                   " checks passed"),
             Field("stale", _B, "no valid sample this cycle (no frame, or its status flags"
                   " the sample); the values are the last good ones"),
+            Field("theta_dot_model", _N, "pendulum rate, rad/s: the supervisor's force-fed"
+                  " model observer (predicts without a sample)"),
+            Field("x_dot_model", _N, "cart velocity, m/s: the supervisor's force-fed model"
+                  " observer, which does not lag under hard acceleration (CART_SPEED and the"
+                  " stopping distance judge it)"),
         ),
     ),
     ChannelSpec(

@@ -153,7 +153,9 @@ def test_theta_beyond_the_balance_window_trips(tmp_path: Path) -> None:
 
 
 def test_cart_beyond_its_soft_limit_trips() -> None:
-    s = session("sim", supervisor={"cart_soft_limit": 0.05})
+    # a quick stop made instant (the stopping distance ~0), so that x itself is what trips
+    s = session("sim", supervisor={"cart_soft_limit": 0.05, "brake_current": 1e9,
+                                   "stop_latency": 0.0})
     rec = run(s, 2.0)
     s.close()
     k = assert_tripped_safely(s, rec, Trip.CART_LIMIT)

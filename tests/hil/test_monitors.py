@@ -28,7 +28,10 @@ from hil.supervisor import State, Supervisor, SupervisorConfig
 BASE: dict[str, Any] = dict(t=1.0, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
                             theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
                             drive_seen=True, drive_enabled=True, drive_fault=False,
-                            estop_frame=None, output_finite=True)
+                            estop_frame=None, output_finite=True, theta_dot_model=0.0,
+                            x_dot_model=0.0, theta_dot_bound=0.01, x_dot_bound=0.001,
+                            theta_accel=0.0, x_accel=0.0, theta_accel_tol=1.0,
+                            x_accel_tol=1.0)
 
 
 def obs(**changes: Any) -> Observation:
@@ -81,7 +84,7 @@ def test_non_finite_output() -> None:
 
 @pytest.mark.parametrize(("change", "trip"), [({"theta": -0.4}, Trip.THETA_LIMIT),
                                                ({"x": 0.31}, Trip.CART_LIMIT),
-                                               ({"x_dot": -1.6}, Trip.CART_SPEED)])
+                                               ({"x_dot_model": -1.6}, Trip.CART_SPEED)])
 def test_motion_limits_are_judged_on_a_valid_sample_only(change: dict[str, float],
                                                          trip: Trip) -> None:
     m = MotionLimits(theta_balance=0.35, cart_soft_limit=0.3, cart_speed_limit=1.5)

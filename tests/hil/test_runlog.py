@@ -136,10 +136,10 @@ SAMPLES: list[tuple[str, Any, dict[str, Any]]] = [
     ("/can/tx", (0.5, 0x201, True, 2, bytearray(b"\x10\x20"), False, False),
      {"timestamp": 0.5, "arbitration_id": 0x201, "is_extended_id": True, "dlc": 2,
       "data": "1020", "is_error_frame": False, "is_remote_frame": False, "direction": "tx"}),
-    ("/measurement", (0.01, NAN, -0.2, NAN, 1234, -56, 0, 7, 42, True, False),
+    ("/measurement", (0.01, NAN, -0.2, NAN, 1234, -56, 0, 7, 42, True, False, 0.5, -0.25),
      {"theta": 0.01, "theta_dot": None, "x": -0.2, "x_dot": None, "angle_counts": 1234,
       "cart_counts": -56, "status": 0, "counter": 7, "cycle": 42, "e2e_ok": True,
-      "stale": False}),
+      "stale": False, "theta_dot_model": 0.5, "x_dot_model": -0.25}),
     ("/controller", CMD, CMD_JSON),
     ("/command", {"force_cmd": 30.0, "force": 20.0, "current_cmd": 3.0, "current": 2.0,
                   "limited": True, "force_limit": 20.0, "current_limit": 2.0},
@@ -538,7 +538,7 @@ def test_full_queue_drops_newest_and_never_blocks(tmp_path: Path) -> None:
             for k in range(n):
                 log.put("/timing" if k % 2 else "/measurement", k,
                         (k, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0) if k % 2 else
-                        (0.0, 0.0, 0.0, 0.0, k, 0, 0, 0, 0, True, False))
+                        (0.0, 0.0, 0.0, 0.0, k, 0, 0, 0, 0, True, False, 0.0, 0.0))
             done.set()
 
         th = threading.Thread(target=producer)

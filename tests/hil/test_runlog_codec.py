@@ -198,7 +198,7 @@ def test_controller_encoder_matches_the_reference(rec: tuple[Any, ...]) -> None:
 
 def test_plain_records_take_the_fast_path() -> None:
     codec = ChannelCodec(channel_table()["/measurement"])
-    rec = (0.01, NAN, -0.2, INF, 10, -20, 0, 1, 2, True, False)
+    rec = (0.01, NAN, -0.2, INF, 10, -20, 0, 1, 2, True, False, 0.5, -0.5)
     calls: list[object] = []
     fast, slow = codec.encoders()
 
@@ -210,7 +210,8 @@ def test_plain_records_take_the_fast_path() -> None:
     try:
         codec.encode_values(rec, 0)
         assert calls == [], "plain floats, ints and bools (and NaN) stay on the fast path"
-        codec.encode_values((0.01, NAN, -0.2, INF, 10.0, -20, 0, 1, 2, True, False), 0)
+        codec.encode_values((0.01, NAN, -0.2, INF, 10.0, -20, 0, 1, 2, True, False, 0.5,
+                             -0.5), 0)
         assert len(calls) == 1, "a float in an INTEGER field takes the slow path"
     finally:
         fast.__globals__["slow"] = slow

@@ -19,7 +19,9 @@ CFG = SupervisorConfig(period=DT, check_time=0.05, capture_hold=0.1, enable_time
 def obs(t: float, **kw: object) -> Observation:
     base = dict(t=t, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0, theta_dot=0.0,
                 x_dot=0.0, link_errors=0, overrun=False, drive_seen=True, drive_enabled=False,
-                drive_fault=False, estop_frame=None, output_finite=True)
+                drive_fault=False, estop_frame=None, output_finite=True,
+                theta_dot_model=0.0, x_dot_model=0.0, theta_dot_bound=0.01, x_dot_bound=0.001,
+                theta_accel=0.0, x_accel=0.0, theta_accel_tol=1.0, x_accel_tol=1.0)
     base.update(kw)
     return Observation(**base)  # type: ignore[arg-type]
 
@@ -122,7 +124,7 @@ def test_capture_must_be_held_for_the_hold_time() -> None:
 TRIPS = [
     ({"theta": 0.5}, Trip.THETA_LIMIT),
     ({"x": -0.31}, Trip.CART_LIMIT),
-    ({"x_dot": 2.0}, Trip.CART_SPEED),
+    ({"x_dot_model": 2.0}, Trip.CART_SPEED),
     ({"drive_fault": True}, Trip.DRIVE_FAULT),
     ({"drive_enabled": False}, Trip.DRIVE_FAULT),
     ({"drive_seen": False}, Trip.DRIVE_FAULT),

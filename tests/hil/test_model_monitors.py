@@ -1,0 +1,219 @@
+"""The model monitors one by one (issue 12): model consistency (a sensor that reads
+still where the nominal model says it must move) and the predictive cart limit (the
+stopping distance at the quick stop's deceleration), and CART_SPEED judged on the model
+observer's speed. Pure logic: observations in, findings out."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from controller.model import CartPoleParams
+from hil.config import load_config
+from hil.monitors import (
+    ModelConsistency,
+    ModelFacts,
+    MotionLimits,
+    Observation,
+    StoppingDistance,
+    Trip,
+    brake_deceleration,
+)
+from hil.supervisor import SupervisorConfig, default_monitors, model_facts
+
+DT = 1e-3
+Q_TH = 2 * math.pi / 10000
+FACTS = ModelFacts(theta_quantum=Q_TH, x_quantum=1e-6, brake_decel=40.0)
+
+#: a clean cycle with the drive enabled, the cart and pole still, no force
+BASE: dict[str, Any] = dict(t=0.0, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
+                            theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
+                            drive_seen=True, drive_enabled=True, drive_fault=False,
+                            estop_frame=None, output_finite=True, theta_dot_model=0.0,
+                            x_dot_model=0.0, theta_dot_bound=0.01, x_dot_bound=0.001,
+                            theta_accel=0.0, x_accel=0.0, theta_accel_tol=1.0,
+                            x_accel_tol=1.0)
+
+
+def obs(k: int, **changes: Any) -> Observation:
+    return Observation(**{**BASE, "t": k * DT, **changes})
+
+
+def consistency(holdoff: float = 0.0, window: float = 0.1) -> ModelConsistency:
+    m = ModelConsistency(FACTS, still_counts=1, window=window, holdoff=holdoff, period=DT)
+    m.reset()
+    return m
+
+
+def test_a_cart_that_stops_reading_while_it_moves_trips_at_the_first_still_sample() -> None:
+    m = consistency()
+    v = 0.08  # m/s: 80 counts a period
+    for k in range(20):
+        assert m.check(obs(k, x=v * k * DT, x_dot_model=v)) is None
+    frozen = v * 19 * DT
+    found = m.check(obs(20, x=frozen, x_dot_model=v))  # the count repeats
+    assert found is not None and found.trip is Trip.MODEL_MISMATCH
+    assert found.detail.startswith("x reads still")
+
+
+def test_a_cart_held_by_friction_under_a_force_within_the_tolerance_is_no_finding() -> None:
+    m = consistency()
+    for k in range(3000):  # 3 s still, 0.8 m/s² of force against 1 m/s² of tolerance
+        assert m.check(obs(k, x_accel=0.8, x_accel_tol=1.0, theta_accel=-0.9)) is None
+
+
+def test_a_still_pole_under_a_force_the_model_says_must_turn_it_trips() -> None:
+    # 3 rad/s² guaranteed (5 nominal, 2 tolerance): ½·3·τ² passes the 2-count band
+    # (1.26 mrad) plus the rate's uncertainty 0.01·τ after about 35 ms
+    m = consistency()
+    found = None
+    for k in range(200):
+        found = m.check(obs(k, theta_accel=5.0, theta_accel_tol=2.0))
+        if found is not None:
+            break
+    assert found is not None and found.trip is Trip.MODEL_MISMATCH
+    assert found.detail.startswith("theta reads still")
+    tau = math.sqrt(2 * 2 * Q_TH / 3.0)
+    assert tau * 1e3 < k < tau * 1e3 + 15
+
+
+def test_a_still_run_is_judged_over_windows_so_a_late_force_is_not_hidden_by_its_age() -> None:
+    # 20 s of honest stillness, then the force that must turn the pole: over the whole
+    # run the model's error bound (∝ τ²) would hide it; over windows it is found, as soon
+    # as after a short run
+    m = consistency(window=0.1)
+    for k in range(20_030):  # (not on a window boundary)
+        assert m.check(obs(k, theta_accel=0.5, theta_accel_tol=1.0)) is None
+    k_found = None
+    for k in range(20_030, 20_330):
+        if m.check(obs(k, theta_accel=5.0, theta_accel_tol=2.0)) is not None:
+            k_found = k
+            break
+    assert k_found is not None and k_found - 20_030 <= 100
+
+
+def test_nothing_is_judged_during_the_holdoff_after_arming() -> None:
+    m = consistency(holdoff=0.05)
+    v = 0.08
+    for k in range(10):
+        assert m.check(obs(k, x=v * k * DT, x_dot_model=v)) is None
+    found_at = None
+    for k in range(10, 100):  # frozen from cycle 10 on
+        if m.check(obs(k, x=v * 9 * DT, x_dot_model=v)) is not None:
+            found_at = k
+            break
+    assert found_at == 50  # the first cycle 50 ms after the first one since reset()
+
+
+def test_a_missing_sample_ends_the_run() -> None:
+    m = consistency()
+    v = 0.08
+    for k in range(10):
+        assert m.check(obs(k, x=v * k * DT, x_dot_model=v)) is None
+    assert m.check(obs(10, encoder_ok=False, x=v * 9 * DT, x_dot_model=v)) is None
+    # the next valid sample starts a new run (nothing to compare with), the one after trips
+    assert m.check(obs(11, x=v * 9 * DT, x_dot_model=v)) is None
+    found = m.check(obs(12, x=v * 9 * DT, x_dot_model=v))
+    assert found is not None and found.trip is Trip.MODEL_MISMATCH
+
+
+def test_a_sensor_that_dithers_by_one_count_reads_still() -> None:
+    m = consistency()
+    for k in range(2000):  # ±1 count around a still cart and pole, no force
+        d = (-1, 0, 1, 0)[k % 4]
+        assert m.check(obs(k, x=d * 1e-6, theta=0.01 + d * Q_TH)) is None
+
+
+def test_the_stopping_distance_is_the_latency_then_the_quick_stop() -> None:
+    sd = StoppingDistance(cart_soft_limit=0.3, brake_decel=40.0, latency=0.003)
+    v, a, T = 2.0, 10.0, 0.003
+    expected = 0.1 + v * T + 0.5 * a * T * T + (v + a * T) ** 2 / 80.0
+    assert sd.reach(0.1, v, a) == pytest.approx(expected)
+    assert sd.reach(0.1, -2.0, -10.0) == pytest.approx(0.1)  # moving away: only x
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_a_cart_that_could_not_stop_inside_the_soft_limit_trips_either_way(sign: float) -> None:
+    sd = StoppingDistance(cart_soft_limit=0.3, brake_decel=40.0, latency=0.003)
+    # 4 m/s at x = 0.05 needs 0.2 m to stop at 40 m/s²: 0.05 + 0.012 + 0.2 < 0.3 ...
+    assert sd.check(obs(0, x=sign * 0.05, x_dot_model=sign * 4.0)) is None
+    # ... at x = 0.1 it does not fit
+    found = sd.check(obs(1, x=sign * 0.1, x_dot_model=sign * 4.0))
+    assert found is not None and found.trip is Trip.STOPPING_DISTANCE
+    assert ("+x" if sign > 0 else "-x") in found.detail
+    # going the other way from there is fine, and a cycle without a sample is not judged
+    assert sd.check(obs(2, x=sign * 0.1, x_dot_model=-sign * 4.0)) is None
+    assert sd.check(obs(3, encoder_ok=False, x=sign * 0.29, x_dot_model=sign * 4.0)) is None
+
+
+def test_the_stopping_distance_takes_the_worst_speed_and_acceleration_the_bounds_allow() -> None:
+    sd = StoppingDistance(cart_soft_limit=0.3, brake_decel=40.0, latency=0.003)
+    assert sd.check(obs(0, x=0.05, x_dot_model=4.0, x_dot_bound=0.0)) is None
+    assert sd.check(obs(0, x=0.05, x_dot_model=4.0, x_dot_bound=0.5)) is not None
+    # 200 m/s² more for the 3 ms of latency: 0.6 m/s faster when the brake starts
+    assert sd.check(obs(0, x=0.05, x_dot_model=4.0, x_dot_bound=0.0, x_accel=200.0)) is not None
+
+
+def test_cart_speed_is_judged_on_the_model_observers_speed_not_the_lagging_td() -> None:
+    m = MotionLimits(theta_balance=0.35, cart_soft_limit=0.3, cart_speed_limit=1.5)
+    assert m.check(obs(0, x_dot=1.2, x_dot_model=1.6)) is not None  # the TD lags behind
+    assert m.check(obs(0, x_dot=1.6, x_dot_model=1.2)) is None
+
+
+def test_the_quick_stops_guaranteed_deceleration() -> None:
+    # 1.5 A · 47 N/A over 1.05 kg, less 30 % and 1 m/s² the model may be off by
+    assert brake_deceleration(1.5, 47.0, 1.05, 0.3, 1.0) == pytest.approx(
+        0.7 * 1.5 * 47.0 / 1.05 - 1.0)
+    cfg = load_config("rig-sim")
+    assert cfg.calibration is not None
+    facts = model_facts(cfg.supervisor, cfg.calibration, CartPoleParams())
+    assert facts.brake_decel == pytest.approx(46.0)
+    assert facts.x_quantum == 1e-6 and facts.theta_quantum == pytest.approx(Q_TH)
+
+
+def test_the_model_monitors_are_in_the_default_list_when_the_rig_is_known() -> None:
+    cfg = SupervisorConfig()
+    names = [type(m).__name__ for m in default_monitors(cfg, FACTS)]
+    assert names[-2:] == ["ModelConsistency", "StoppingDistance"]
+    assert "ModelConsistency" not in [type(m).__name__ for m in default_monitors(cfg)]
+
+
+@pytest.mark.parametrize(("key", "value", "needles"), [
+    ("model_bandwidth", 0.0, ["> 0"]),
+    ("model_bandwidth", 2500.0, ["at most 2/period = 2000 rad/s"]),
+    ("model_delay", 0.002, ["at most the period (0.001 s)"]),
+    ("model_delay", -1e-4, [">= 0"]),
+    ("model_rel_tol_theta", 1.0, ["must be in [0, 1)"]),
+    ("model_rel_tol_x", -0.1, [">= 0"]),
+    ("model_accel_tol_theta", -1.0, [">= 0"]),
+    ("model_accel_tol_x", -1.0, [">= 0"]),
+    ("model_still_counts", 0, ["an integer >= 1"]),
+    ("model_window", 0.001, ["[2 periods = 0.002 s, 10 s]"]),
+    ("model_window", 20.0, ["[2 periods = 0.002 s, 10 s]"]),
+    ("model_holdoff", -1.0, [">= 0"]),
+    ("brake_current", 0.0, ["> 0"]),
+    ("brake_current", 0.02, ["guarantees no deceleration", "47.0 N/A", "1.05 kg",
+                             "raise it to the drive's quick-stop current"]),
+    ("stop_latency", 0.5, ["at most 0.1 s"]),
+    ("stop_latency", -1e-3, [">= 0"]),
+])
+def test_every_model_key_is_validated_with_a_clear_error(key: str, value: float,
+                                                         needles: list[str]) -> None:
+    from hil.config import ConfigError
+
+    with pytest.raises(ConfigError) as exc:
+        load_config("rig-sim", {"supervisor": {key: value}})
+    msg = str(exc.value)
+    assert msg.startswith(f"command line: [supervisor] {key} = {value!r}"), msg
+    for n in needles:
+        assert n in msg, (n, msg)
+
+
+def test_the_shipped_profiles_set_the_model_keys_they_need() -> None:
+    sim, rig_sim, rig = load_config("sim"), load_config("rig-sim"), load_config("rig")
+    assert sim.supervisor.model_delay == 0.0  # the paper profile acts at the sample
+    assert sim.supervisor.model_accel_tol_x >= 5.5  # its scenario 2's 5 N interference
+    assert rig_sim.supervisor.model_delay == pytest.approx(0.00066)
+    assert rig.supervisor.model_holdoff >= rig.supervisor.ramp_time  # the hand on the pole
