@@ -151,14 +151,16 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
 
     # the model monitors judge what the frames say against the controller's nominal model,
     # the calibration's resolutions and force constant (checked on load: hil.config)
-    facts = model_facts(cfg.supervisor, cfg.calibration, plant)
+    sup = cfg.supervisor_for_run()
+    facts = model_facts(sup, cfg.calibration, plant)
     return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
-                  Supervisor(cfg.supervisor, default_monitors(cfg.supervisor, facts)),
+                  Supervisor(sup, default_monitors(sup, facts)),
                   CommandLimiter(cfg.limits.slew_rate, period),
                   log=log, peer=peer, truth=truth,
                   read_timeout=cfg.run.read_timeout or None,
                   bitrate=cfg.bus.bitrate or BITRATE,  # unset: the DBC's, for the bus load
-                  model_observer=make_model_observer(cfg.supervisor, cfg.calibration, plant))
+                  model_observer=make_model_observer(sup, cfg.calibration, plant))
+
 
 
 def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | None = None,

@@ -27,12 +27,13 @@ from pathlib import Path
 from typing import Any
 
 from controller import registry
-from controller.model import CartPoleParams
+from controller.model import CartPoleParams, NominalModel
 from controller.observer import TanhGains
 from drivers.adapters import DRIVE_ADAPTERS
 from drivers.calibration import RigCalibration
 from hil.clock import CLOCKS
 from hil.supervisor import SupervisorConfig, model_facts
+from virtual_rig.disturbance import PaperScenario
 
 
 class ConfigError(ValueError):
@@ -288,6 +289,29 @@ class Config:
     source: str = "<defaults>"
     text: str = ""
 
+    def plant(self) -> CartPoleParams:
+        """The nominal model (34) the controller assumes (``[controller]``)."""
+        c = self.controller
+        return CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g)
+
+    def supervisor_for_run(self) -> SupervisorConfig:
+        """``[supervisor]``, with the model's absolute tolerances widened by what an
+        in-process virtual rig's scenario adds on purpose: the tolerance is what the
+        model leaves out of θ̈ and ẍ, and a scenario's disturbances and cart force
+        (through (34)'s b at upright, with the relative tolerance) are left out by design.
+        A host on a real rig, or on a rig in another process, takes its tolerances from
+        the profile alone."""
+        sup = self.supervisor
+        if self.run.target != "virtual" or not self.rig.scenario:
+            return sup
+        n1, n2, force = PaperScenario.by_number(self.rig.scenario).bounds()
+        _, b1, _, b2 = NominalModel(self.plant()).terms(0.0, 0.0)
+        return replace(
+            sup, model_accel_tol_theta=sup.model_accel_tol_theta + n1
+            + (1 + sup.model_rel_tol_theta) * b1 * force,
+            model_accel_tol_x=sup.model_accel_tol_x + n2
+            + (1 + sup.model_rel_tol_x) * b2 * force)
+
     def to_mapping(self) -> dict[str, Any]:
         """Every section and key as plain TOML/JSON values: the effective configuration,
         CLI overrides included; :func:`from_mapping` of it gives this config back."""
@@ -452,16 +476,15 @@ def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str =
         if built["supervisor"].period != built["run"].period:
             built["supervisor"] = replace(built["supervisor"], period=built["run"].period)
         _check_spin(built["realtime"], built["run"].period)
+        cfg = Config(**built, calibration=calib, source=source, text=text)
         if calib is not None:  # the quick stop must guarantee a deceleration (the model's)
-            c = built["controller"]
             try:
-                model_facts(built["supervisor"], calib,
-                            CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g))
+                model_facts(cfg.supervisor_for_run(), calib, cfg.plant())
             except ValueError as exc:  # worded "supervisor.key = ..."
                 raise ValueError(f"[supervisor] {str(exc).removeprefix('supervisor.')}") from None
     except ValueError as exc:
         raise ConfigError(_blame(exc, source, origins or {})) from None
-    return Config(**built, calibration=calib, source=source, text=text)
+    return cfg
 
 
 def bundled_profiles() -> list[str]:

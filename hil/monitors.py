@@ -440,11 +440,23 @@ class ModelConsistency(Monitor):
     finding. A missing sample ends a run. Judged from ``holdoff`` s after each arming
     (:meth:`reset`): while the current ramps, the operator's hand may still hold the
     pole, a force the model does not know.
+
+    And one plausibility rule that is no guarantee of the model: both channels reading
+    still for ``still_timeout`` s (0: never). A frozen encoder of a pendulum caught
+    near rest leaves the controller a still world, which it holds with a constant small
+    force: the model cannot tell that from a perfect balance (the force is within the
+    tolerance, and on a rig with dry friction the cart truly sticks), while the real pole
+    falls. An inverted pendulum in closed loop is never that still: it balances through
+    the cart (``rig-sim`` and ``sim``: both still for at most 0.11 s in every balanced run
+    of the tests).
     """
 
     def __init__(self, facts: ModelFacts, still_counts: int, window: float, holdoff: float,
-                 period: float) -> None:
+                 period: float, still_timeout: float = 0.0) -> None:
         self.holdoff = holdoff
+        #: both channels still for this many samples is a finding (0: never)
+        self.still_limit = round(still_timeout / period) if still_timeout > 0 else 1 << 62
+        self.period = period
         n = round(window / period)
         self._theta = _StillRun(facts.theta_quantum, still_counts, n, period)
         self._x = _StillRun(facts.x_quantum, still_counts, n, period)
@@ -461,13 +473,19 @@ class ModelConsistency(Monitor):
         m_th = th.margin(o.theta, o.theta_dot_model, o.theta_dot_bound, o.theta_accel,
                          o.theta_accel_tol)
         m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)
-        if m_th <= 0.0 and m_x <= 0.0:
+        limit = self.still_limit
+        if m_th <= 0.0 and m_x <= 0.0 and (th.n < limit or x.n < limit):
             return None
         if o.t - self._t_armed < self.holdoff:
             return None
         if m_x > 0.0:
             return Finding(Trip.MODEL_MISMATCH, x.explain("x", "m"))
-        return Finding(Trip.MODEL_MISMATCH, th.explain("theta", "rad"))
+        if m_th > 0.0:
+            return Finding(Trip.MODEL_MISMATCH, th.explain("theta", "rad"))
+        return Finding(Trip.MODEL_MISMATCH,
+                       f"theta and x both read still for {min(th.n, x.n) * self.period:.2f} s"
+                       f" (theta {th.ref:.6g} rad, x {x.ref:.6g} m) while the pendulum is"
+                       " balanced: a pendulum in closed loop is never that still")
 
     def reset(self) -> None:
         """A new enable: the hold-off starts again, and so do both runs."""

@@ -145,6 +145,10 @@ class SupervisorConfig:
             model's error bound grows with the window's square.
         model_holdoff: model consistency is judged from this long after arming (the
             operator's hand may hold the pole while the current ramps), s.
+        model_still_timeout: both encoders reading still for this long trips
+            MODEL_MISMATCH, s (0: never). Plausibility, not the model's guarantee: a
+            pendulum in closed loop is never that still (rig-sim: 0.11 s at most). Measure
+            your rig's longest before you lower it.
         brake_current: the current the drive's quick stop (SS1) brakes with, A.
         stop_latency: from a trip to the drive braking at ``brake_current``, s.
     """
@@ -182,6 +186,7 @@ class SupervisorConfig:
     model_still_counts: int = 1
     model_window: float = 0.1
     model_holdoff: float = 0.5
+    model_still_timeout: float = 0.5
     brake_current: float = 1.5
     stop_latency: float = 0.003
 
@@ -300,7 +305,8 @@ def default_monitors(config: SupervisorConfig,
     if facts is not None:
         monitors += [
             ModelConsistency(facts, config.model_still_counts, config.model_window,
-                             config.model_holdoff, config.period),
+                             config.model_holdoff, config.period,
+                             config.model_still_timeout),
             StoppingDistance(config.cart_soft_limit, facts.brake_decel, config.stop_latency),
         ]
     return monitors

@@ -76,6 +76,13 @@ class PaperScenario:
         return cls("scenario 2", d1_amp=0.1, d2_amp=0.1, df1_sin=0.0, df1_cos=0.1,
                    df2_sin=0.5, force_amp=5.0, force_until=5.0)  # fmt: skip
 
+    def bounds(self) -> tuple[float, float, float]:
+        """``(|n1|, |n2|, |F|)`` at most: the largest generalised accelerations the
+        scenario adds to θ̈ (rad/s²) and ẍ_c (m/s²), and its largest cart force (N), which
+        a host that knows its in-process rig's scenario adds to its model's tolerance."""
+        return (self.d1_amp + abs(self.df1_sin) + abs(self.df1_cos),
+                self.d2_amp + abs(self.df2_sin), abs(self.force_amp))
+
     @classmethod
     def by_number(cls, number: int) -> PaperScenario:
         """The paper's scenario 1 or 2.

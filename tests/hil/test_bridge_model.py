@@ -137,6 +137,21 @@ def test_a_frozen_angle_alone_is_caught_once_the_force_must_turn_the_pole(
     assert abs(log.by_topic["/truth/state"][k][T_THETA]) < 0.1  # before: 0.148 rad
 
 
+def test_a_frozen_encoder_of_a_pendulum_at_rest_is_caught_by_its_stillness(
+        tmp_path: Path) -> None:
+    # From 3.0 s on rig-sim the pendulum is nearly at rest when both counts freeze: the
+    # controller holds the still world with -0.09 N, under the cart's dry friction (the
+    # cart truly sticks), and the model cannot tell it from a perfect balance while the
+    # pole falls. Before, nothing tripped at all: the run ended "controlled stop" with
+    # the pole down. Both encoders still for model_still_timeout (0.5 s) trips.
+    s = session("rig-sim", tmp_path, frozen("both").replace(f"{ONSET}", "3.0"))
+    log = run(s, 4.0)
+    k = trip_cycle(s, log, Trip.MODEL_MISMATCH)
+    assert s.bridge.sup.trip_detail.startswith("theta and x both read still for 0.50 s")
+    assert 3000 < k <= 3500
+    assert abs(log.by_topic["/truth/state"][k][T_THETA]) < 0.01  # still upright
+
+
 # -- no false trip -----------------------------------------------------------------------
 
 @pytest.mark.slow
@@ -299,4 +314,4 @@ def test_the_predictive_limit_trips_while_the_cart_can_still_brake_inside_the_so
     # braking room: the latency at this speed, then the quick stop, ends inside the limit
     a_brake = stopping.brake_decel
     assert x + v * sup.stop_latency + v * v / (2 * a_brake) <= sup.cart_soft_limit
-    assert math.isclose(a_brake, 46.0)
+    assert math.isclose(a_brake, 0.7 * 1.5 * 47.0 / 1.05 - (0.5 + 0.1873))  # + scenario 1

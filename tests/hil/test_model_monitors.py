@@ -41,8 +41,10 @@ def obs(k: int, **changes: Any) -> Observation:
     return Observation(**{**BASE, "t": k * DT, **changes})
 
 
-def consistency(holdoff: float = 0.0, window: float = 0.1) -> ModelConsistency:
-    m = ModelConsistency(FACTS, still_counts=1, window=window, holdoff=holdoff, period=DT)
+def consistency(holdoff: float = 0.0, window: float = 0.1,
+                still_timeout: float = 0.0) -> ModelConsistency:
+    m = ModelConsistency(FACTS, still_counts=1, window=window, holdoff=holdoff, period=DT,
+                         still_timeout=still_timeout)
     m.reset()
     return m
 
@@ -126,6 +128,23 @@ def test_a_sensor_that_dithers_by_one_count_reads_still() -> None:
         assert m.check(obs(k, x=d * 1e-6, theta=0.01 + d * Q_TH)) is None
 
 
+def test_both_encoders_reading_still_too_long_is_a_finding_though_the_model_allows_it() -> None:
+    # a pendulum at rest under no force: the model allows it, the plausibility rule not
+    m = consistency(still_timeout=0.5)
+    for k in range(500):
+        assert m.check(obs(k)) is None
+    found = m.check(obs(500))
+    assert found is not None and found.trip is Trip.MODEL_MISMATCH
+    assert found.detail.startswith("theta and x both read still for 0.50 s")
+    # one channel that moves is no finding, nor is anything with the rule off
+    m = consistency(still_timeout=0.5)
+    for k in range(2000):
+        assert m.check(obs(k, x=(k % 2) * 2e-6)) is None  # the cart moves two counts
+    m = consistency(still_timeout=0.0)
+    for k in range(2000):
+        assert m.check(obs(k)) is None
+
+
 def test_the_stopping_distance_is_the_latency_then_the_quick_stop() -> None:
     sd = StoppingDistance(cart_soft_limit=0.3, brake_decel=40.0, latency=0.003)
     v, a, T = 2.0, 10.0, 0.003
@@ -169,7 +188,7 @@ def test_the_quick_stops_guaranteed_deceleration() -> None:
     cfg = load_config("rig-sim")
     assert cfg.calibration is not None
     facts = model_facts(cfg.supervisor, cfg.calibration, CartPoleParams())
-    assert facts.brake_decel == pytest.approx(46.0)
+    assert facts.brake_decel == pytest.approx(47.0 - 0.5)  # rig-sim's 0.5 m/s²
     assert facts.x_quantum == 1e-6 and facts.theta_quantum == pytest.approx(Q_TH)
 
 
@@ -197,6 +216,7 @@ def test_the_model_monitors_are_in_the_default_list_when_the_rig_is_known() -> N
     ("brake_current", 0.02, ["guarantees no deceleration", "47.0 N/A", "1.05 kg",
                              "raise it to the drive's quick-stop current"]),
     ("stop_latency", 0.5, ["at most 0.1 s"]),
+    ("model_still_timeout", -0.5, [">= 0"]),
     ("stop_latency", -1e-3, [">= 0"]),
 ])
 def test_every_model_key_is_validated_with_a_clear_error(key: str, value: float,
@@ -214,6 +234,21 @@ def test_every_model_key_is_validated_with_a_clear_error(key: str, value: float,
 def test_the_shipped_profiles_set_the_model_keys_they_need() -> None:
     sim, rig_sim, rig = load_config("sim"), load_config("rig-sim"), load_config("rig")
     assert sim.supervisor.model_delay == 0.0  # the paper profile acts at the sample
-    assert sim.supervisor.model_accel_tol_x >= 5.5  # its scenario 2's 5 N interference
     assert rig_sim.supervisor.model_delay == pytest.approx(0.00066)
     assert rig.supervisor.model_holdoff >= rig.supervisor.ramp_time  # the hand on the pole
+
+
+def test_an_in_process_rigs_scenario_widens_the_models_tolerance_by_its_bound() -> None:
+    # scenario 1 adds 0.0873 + 0.1 to each; scenario 2 a 5 N force besides (b1·5 = 7.4,
+    # b2·5 = 4.9 at upright, with the relative tolerance on top)
+    s1 = load_config("sim").supervisor_for_run()
+    assert s1.model_accel_tol_x == pytest.approx(0.3 + 0.1873)
+    assert s1.model_accel_tol_theta == pytest.approx(0.3 + 0.1873)
+    s2 = load_config("sim", {"rig": {"scenario": 2}}).supervisor_for_run()
+    assert s2.model_accel_tol_x == pytest.approx(0.3 + 0.6 + 1.3 * 5 * 4 / (3 * 1.35))
+    assert s2.model_accel_tol_theta == pytest.approx(0.3 + 0.2 + 1.6 * 5 / (0.5 * 1.35))
+    assert load_config("sim", {"rig": {"scenario": 0}}).supervisor_for_run() == \
+        load_config("sim").supervisor
+    # a rig the host does not run (another process, a real one) says nothing of it
+    ext = load_config("rig")
+    assert ext.supervisor_for_run() is ext.supervisor
