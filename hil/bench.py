@@ -373,7 +373,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
     from hil.config import load_config
     from hil.limits import CommandLimiter
     from hil.loop import Bridge
-    from hil.supervisor import Decision, State
+    from hil.supervisor import Decision, State, SupervisorConfig
 
     cal = load_config("sim").calibration
     assert cal is not None
@@ -413,6 +413,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
     class Controller:
         dt = 1e-3
         td_gains = TanhGains()
+        plant = CartPoleParams()
         cmd = command(u=0.1, s1=0.0, s2=0.0, S_sosl1=0.0, S_sosl2=0.0, S=0.0, u_eq1=0.0,
                       u_eq2=0.0, u_sw=0.0, n1_hat=0.0, n2_hat=0.0, x2=0.0, x4=0.0,
                       denom=0.5, singular=False)
@@ -427,6 +428,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
             return None
 
     class Supervisor:
+        config = SupervisorConfig()  # (the model observer's tolerances)
         state = State.RUNNING
         events: ClassVar[list[Any]] = []
         trip = None

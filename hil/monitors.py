@@ -447,8 +447,8 @@ class ModelConsistency(Monitor):
     force: the model cannot tell that from a perfect balance (the force is within the
     tolerance, and on a rig with dry friction the cart truly sticks), while the real pole
     falls. An inverted pendulum in closed loop is never that still: it balances through
-    the cart (``rig-sim`` and ``sim``: both still for at most 0.11 s in every balanced run
-    of the tests).
+    the cart (``rig-sim`` and ``sim``, scenarios 0-2, ±20 % plants, every controller: both
+    still for at most 0.11 s in every balanced run measured).
     """
 
     def __init__(self, facts: ModelFacts, still_counts: int, window: float, holdoff: float,

@@ -200,16 +200,17 @@ def test_a_plant_20_percent_off_the_nominal_model_never_trips(tmp_path: Path,
 def test_the_papers_scenarios_never_trip_the_model_monitors(scenario: str) -> None:
     """Every controller through the paper's scenario (controller/simulate.py: the nominal
     plant with the scenario's disturbances, sampled at 1 kHz, the encoders' counts and
-    the drive's milliamps), judged by the sim profile's model monitors from the start."""
+    the drive's milliamps), judged from the start by the model monitors of the sim
+    profile running that scenario (its tolerances widened by the scenario's bound)."""
     from controller.registry import make_controller, names
     from controller.scenarios import SCENARIOS
     from controller.simulate import simulate
     from hil.monitors import Observation
     from hil.supervisor import default_monitors, make_model_observer, model_facts
 
-    cfg = load_config("sim")
+    cfg = load_config("sim", {"rig": {"scenario": int(scenario[1])}})
     assert cfg.calibration is not None
-    sup = cfg.supervisor
+    sup = cfg.supervisor_for_run()
     plant = CartPoleParams()
     q_th, q_x = cfg.calibration.angle.rad_per_count, 1.0 / cfg.calibration.cart.counts_per_metre
     k_f = cfg.calibration.drive.force_constant_N_per_A
@@ -283,7 +284,7 @@ def test_under_80_N_steps_the_model_observer_does_not_lag_and_the_td_does() -> N
     err_model = max(abs(meas[k][X_DOT_MODEL] - v) for k, v in zip(ks, v_true, strict=True))
     err_td = max(abs(meas[k][X_DOT] - v) for k, v in zip(ks, v_true, strict=True))
     assert max(abs(v) for v in v_true) > 3.0  # the steps did drive the cart hard
-    assert err_model <= 0.05  # m/s (measured: 0.019)
+    assert err_model <= 0.05  # m/s (measured: 0.006)
     assert err_td > 1.0  # (measured: 2.6)
 
 
