@@ -170,21 +170,22 @@ def _bench_put(d: Path, cycles: list[list[tuple[str, Any]]], calls: int, batches
 
 
 def _bench_builders(calls: int, batches: int) -> dict[str, float]:
-    """Building one /measurement record (11 fields) by name with its builder, against
+    """Building one /measurement record (13 fields) by name with its builder, against
     the tuple display it returns, in a loop over local values as the bridge's is."""
     build = measurement
-    th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale = (
-        0.1, 0.2, 0.3, 0.4, 1234, -567, 0, 7, 42, True, False)
+    th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale, thm, xm = (
+        0.1, 0.2, 0.3, 0.4, 1234, -567, 0, 7, 42, True, False, 0.21, 0.41)
     kw, lit = [], []
     for _ in range(batches):
         t0 = time.perf_counter_ns()
         for _ in range(calls):
             build(theta=th, theta_dot=thd, x=x, x_dot=xd, angle_counts=ac, cart_counts=cc,
-                  status=st, counter=ctr, cycle=cyc, e2e_ok=ok, stale=stale)
+                  status=st, counter=ctr, cycle=cyc, e2e_ok=ok, stale=stale,
+                  theta_dot_model=thm, x_dot_model=xm)
         kw.append((time.perf_counter_ns() - t0) / calls / 1000.0)
         t0 = time.perf_counter_ns()
         for _ in range(calls):
-            (th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale)  # noqa: B018 - the cost
+            (th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale, thm, xm)  # noqa: B018 - the cost
         lit.append((time.perf_counter_ns() - t0) / calls / 1000.0)
     return {"record_builder_us": statistics.median(kw),
             "record_tuple_us": statistics.median(lit)}

@@ -17,8 +17,9 @@ imported, so the channel table stays the one place that names and orders the fie
 
 A missing, extra or misspelt keyword is a ``TypeError`` at the call (and
 ``tests/hil/test_log_records.py`` checks every ``put`` of the product against the table).
-A keyword costs ~25 ns more than a position: a call of :func:`measurement` (11 fields)
-takes ~0.4 µs on this project's 2-core VM against ~0.1 µs for the tuple literal.
+A keyword costs ~25 ns more than a position: a call of :func:`measurement` (11 fields when
+measured, 13 now) takes ~0.4 µs on this project's 2-core VM against ~0.1 µs for the tuple
+literal.
 
 The builders: :func:`can_frame` (``/can/rx`` and ``/can/tx``, the same fields) and
 :data:`can_frame_of` (from a python-can ``Message``, whose attribute names the channel's
