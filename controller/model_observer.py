@@ -32,10 +32,16 @@ friction and disturbances, rad/s² or m/s²; the last term: the delay known to w
 half a period). The estimation error obeys the same linear recursion driven by ``w``,
 and its impulse responses from ``w`` to both errors are non-negative (checked at
 construction), so the recursion driven by ``g`` instead bounds |error| componentwise.
-A measurement error of at most half a count adds a constant (the l1 norm of the
-response from the measurement to the rate error, times q/2). The bound holds once the
-start-up transient has passed (about 5/ω after :meth:`ModelObserver.reset`); it is what
-the supervisor's model monitors judge against (``hil.monitors``).
+
+A measurement error adds the l1 norm of the response from the measurement to the rate
+error, times the error's bound: half a count, and, for a sample taken up to ``late`` s
+off its instant (a real-time loop's wake jitter; a cycle after an overrun), the distance
+the channel moves meanwhile, ``late·(|v̂| + bound)``. That bound varies, so it is held at
+its peak with a slow decay ρ (0.2 s) and the l1 norm weighted by ρ^-i (a few % more).
+A period without a sample (a lost frame, or periods the loop skipped) is a prediction
+without correction. The bound holds once the start-up transient has passed (about 5/ω
+after :meth:`ModelObserver.reset`); it is what the supervisor's model monitors judge
+against (``hil.monitors``).
 """
 
 from __future__ import annotations
@@ -84,14 +90,21 @@ def observer_gains(bandwidth: float, dt: float) -> tuple[float, float]:
     return 1.0 - p * p, (1.0 - p) ** 2
 
 
-def _responses(alpha: float, beta: float, dt: float) -> tuple[float, float]:
+#: the decay time of the held peak of the measurement error's bound, s
+NOISE_HOLD = 0.2
+
+
+def _responses(alpha: float, beta: float, dt: float,
+               rho: float = 1.0) -> tuple[float, float]:
     """The error recursion's impulse responses: the smallest value of the responses from
     the model error ``w`` to either error (it must be >= 0 for the bound to hold), and the
-    l1 norm of the response from a measurement error to the rate error (per unit)."""
+    l1 norm of the response from a measurement error to the rate error (per unit), its
+    i-th term weighted by ``rho**-i``."""
     h = dt
     ex = ev = nx = nv = 0.0
     smallest = math.inf
     l1 = 0.0
+    weight = 1.0
     w = 1.0  # the impulse, at the first step only
     for k in range(1_000_000):
         exm = ex + h * ev + 0.5 * h * h * w
@@ -102,9 +115,10 @@ def _responses(alpha: float, beta: float, dt: float) -> tuple[float, float]:
         nxm = nx + h * nv
         nx = (1.0 - alpha) * nxm - alpha * w
         nv = nv - (beta / h) * (nxm + w)
-        l1 += abs(nv)
+        l1 += abs(nv) * weight
+        weight /= rho
         w = 0.0
-        if k > 10 and abs(nv) <= 1e-12 * l1 and abs(ev) <= 1e-12 * h:
+        if k > 10 and abs(nv) * weight <= 1e-12 * l1 and abs(ev) <= 1e-12 * h:
             break
     return smallest, l1
 
@@ -121,6 +135,8 @@ class ModelObserver:
         tolerance: the model's error bounds.
         theta_quantum: the angle encoder's resolution, rad per count.
         x_quantum: the cart encoder's resolution, m per count.
+        jitter: how far, s, a regular sample may be off its instant (a real-time loop's
+            wake jitter; 0 in lockstep): what the loop passes as ``late`` for it.
 
     Attributes (after each step; rates in rad/s and m/s):
         theta, theta_dot, x, x_dot: the estimates.
@@ -132,13 +148,15 @@ class ModelObserver:
         ValueError: for a parameter out of range.
     """
 
-    __slots__ = ("_alpha", "_beta_h", "_d_new", "_d_old", "_hh2", "_model", "_noise_th",
-                 "_noise_x", "_tol", "_u_prev", "dt", "ev_theta", "ev_x", "ex_theta", "ex_x",
-                 "theta", "theta_accel", "theta_accel_tol", "theta_dot", "theta_dot_bound",
-                 "x", "x_accel", "x_accel_tol", "x_dot", "x_dot_bound")
+    __slots__ = ("_alpha", "_beta_h", "_d_new", "_d_old", "_hh2", "_l1", "_model", "_nb_th",
+                 "_nb_x", "_q2_th", "_q2_x", "_rho", "_tol", "_u_prev", "dt", "ev_theta",
+                 "ev_x", "ex_theta", "ex_x", "jitter", "theta", "theta_accel", "theta_accel_tol",
+                 "theta_dot", "theta_dot_bound", "x", "x_accel", "x_accel_tol", "x_dot",
+                 "x_dot_bound")
 
     def __init__(self, params: CartPoleParams, dt: float, bandwidth: float, delay: float,
-                 tolerance: ModelTolerance, theta_quantum: float, x_quantum: float) -> None:
+                 tolerance: ModelTolerance, theta_quantum: float, x_quantum: float,
+                 jitter: float = 0.0) -> None:
         finite_positive("ModelObserver.dt", dt, unit="s")
         finite_positive("ModelObserver.bandwidth", bandwidth, unit="rad/s")
         if bandwidth * dt > 2.0:
@@ -150,11 +168,14 @@ class ModelObserver:
             raise ValueError(f"ModelObserver.delay = {delay!r} s: at most the period {dt} s")
         finite_positive("ModelObserver.theta_quantum", theta_quantum, unit="rad")
         finite_positive("ModelObserver.x_quantum", x_quantum, unit="m")
+        finite_positive("ModelObserver.jitter", jitter, allow_zero=True, unit="s")
         self.dt = dt
+        self.jitter = jitter
         self._model = NominalModel(params)
         self._tol = tolerance
         alpha, beta = observer_gains(bandwidth, dt)
-        smallest, l1 = _responses(alpha, beta, dt)
+        self._rho = math.exp(-dt / NOISE_HOLD)
+        smallest, l1 = _responses(alpha, beta, dt, self._rho)
         # the bound rests on this (true for two real poles in (0, 1); asserted, not assumed)
         assert smallest >= 0.0, smallest
         self._alpha = alpha
@@ -162,8 +183,9 @@ class ModelObserver:
         self._hh2 = 0.5 * dt * dt
         self._d_old = delay / dt  # the share of the period the older command still acted
         self._d_new = 1.0 - self._d_old
-        self._noise_th = 0.5 * theta_quantum * l1
-        self._noise_x = 0.5 * x_quantum * l1
+        self._l1 = l1
+        self._q2_th = 0.5 * theta_quantum  # half a count
+        self._q2_x = 0.5 * x_quantum
         self.reset(0.0, 0.0)
 
     def reset(self, theta: float, x: float) -> None:
@@ -173,16 +195,28 @@ class ModelObserver:
         self.theta_accel = self.x_accel = 0.0
         self.theta_accel_tol = self.x_accel_tol = 0.0
         self.ex_theta = self.ev_theta = self.ex_x = self.ev_x = 0.0
-        self.theta_dot_bound = self._noise_th
-        self.x_dot_bound = self._noise_x
+        self._nb_th, self._nb_x = self._q2_th, self._q2_x  # the held measurement errors
+        self.theta_dot_bound = self._l1 * self._nb_th
+        self.x_dot_bound = self._l1 * self._nb_x
         self._u_prev = 0.0
 
-    def step(self, force: float, theta: float, x: float, valid: bool) -> None:
+    def advance(self, periods: int, force: float, theta: float, x: float, valid: bool,
+                late: float = 0.0) -> None:
+        """A sample ``periods`` periods after the last one (a loop that skipped periods):
+        the skipped ones are predicted without a sample (the force held), then
+        :meth:`step`."""
+        for _ in range(periods - 1):
+            self.step(force, theta, x, False)
+        self.step(force, theta, x, valid, late)
+
+    def step(self, force: float, theta: float, x: float, valid: bool,
+             late: float = 0.0) -> None:
         """One sample: predict over the period that ended with it, then correct with the
         measured ``theta`` (rad) and ``x`` (m) if ``valid`` (otherwise predict only).
 
         Args:
             force: u_{k-1}, the force of the current sent after the previous sample, N.
+            late: how far, s, the sample may be off its instant (0 in lockstep).
         """
         h = self.dt
         hh2 = self._hh2
@@ -208,6 +242,20 @@ class ModelObserver:
         evt = self.ev_theta + h * g1
         ex = self.ex_x + h * self.ev_x + hh2 * g2
         evx = self.ev_x + h * g2
+        rho = self._rho
+        nb_th, nb_x = self._nb_th * rho, self._nb_x * rho
+        if late:  # the distance the channels move while the sample is off its instant
+            n = self._q2_th + late * (abs(self.theta_dot) + self.theta_dot_bound)
+            if n > nb_th:
+                nb_th = n
+            n = self._q2_x + late * (abs(self.x_dot) + self.x_dot_bound)
+            if n > nb_x:
+                nb_x = n
+        if nb_th < self._q2_th:
+            nb_th = self._q2_th
+        if nb_x < self._q2_x:
+            nb_x = self._q2_x
+        self._nb_th, self._nb_x = nb_th, nb_x
         if valid:
             al, bh = self._alpha, self._beta_h
             r = theta - pt
@@ -226,5 +274,5 @@ class ModelObserver:
             pt = _remainder(pt, _TWO_PI)
         self.theta, self.theta_dot, self.x, self.x_dot = pt, vt, px, vx
         self.ex_theta, self.ev_theta, self.ex_x, self.ev_x = et, evt, ex, evx
-        self.theta_dot_bound = evt + self._noise_th
-        self.x_dot_bound = evx + self._noise_x
+        self.theta_dot_bound = evt + self._l1 * nb_th
+        self.x_dot_bound = evx + self._l1 * nb_x

@@ -26,7 +26,7 @@ from controller.registry import make_controller
 from drivers.adapters import create_drive, drive_protocol
 from drivers.drive import DriveAdapter
 from drivers.protocol import BITRATE, dbc_path
-from hil.clock import Clock, make_clock
+from hil.clock import CLOCKS, Clock, make_clock
 from hil.config import Config
 from hil.limits import CommandLimiter
 from hil.loop import Bridge, BusLike, Peer, Recorder, TruthSource, TxTap
@@ -152,14 +152,16 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
     # the model monitors judge what the frames say against the controller's nominal model,
     # the calibration's resolutions and force constant (checked on load: hil.config)
     sup = cfg.supervisor_for_run()
-    facts = model_facts(sup, cfg.calibration, plant)
+    # the run's clock as its configuration says (a replay of it rebuilds the same)
+    realtime = CLOCKS[cfg.run.clock].realtime
+    facts = model_facts(sup, cfg.calibration, plant, realtime)
     return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
                   Supervisor(sup, default_monitors(sup, facts)),
                   CommandLimiter(cfg.limits.slew_rate, period),
                   log=log, peer=peer, truth=truth,
                   read_timeout=cfg.run.read_timeout or None,
                   bitrate=cfg.bus.bitrate or BITRATE,  # unset: the DBC's, for the bus load
-                  model_observer=make_model_observer(sup, cfg.calibration, plant))
+                  model_observer=make_model_observer(sup, cfg.calibration, plant, realtime))
 
 
 

@@ -286,7 +286,9 @@ class Bridge:
         self._rate_th = TanhTD(gains, self.period)
         self._rate_x = TanhTD(gains, self.period)
         self._model = (model_observer if model_observer is not None else make_model_observer(
-            self.sup.config, self.cal, self.controller.plant))
+            self.sup.config, self.cal, self.controller.plant, self.clock.realtime))
+        self._k_model = 0  # the cycle of the observer's last step
+        self._overran = False  # the last cycle ended after the next deadline
 
     @property
     def health(self) -> LinkHealth:
@@ -474,16 +476,29 @@ class Bridge:
                 self._rate_th.reset(theta)
                 self._rate_x.reset(x)
                 self._model.reset(theta, x)
+                self._k_model = c.k - 1
                 c.have_meas = True
             c.theta_dot = self._rate_th.rate(theta)
             c.x_dot = self._rate_x.rate(x)
-            self._model.step(c.u_force, theta, x, True)  # u_force: the last cycle's
         else:
             c.theta_dot, c.x_dot = self._rate_th.x2, self._rate_x.x2
-            if c.have_meas:
-                self._model.step(c.u_force, c.theta, c.x, False)  # predicts only
+        if c.have_meas:
+            self._observe(c, ok)
         c.t_read = _perf()
         return 0 if c.frame_ok else 1
+
+    def _observe(self, c: _Cycle, ok: bool) -> None:
+        """The model observer's step: the periods the loop skipped are predicted without
+        a sample; after an overrun, or skipped periods, this sample may be as far off its
+        instant as the gap is long, otherwise by the wake jitter. The force is the last
+        cycle's, really sent (held over a gap)."""
+        mo = self._model
+        gap = c.k - self._k_model
+        self._k_model = c.k
+        if gap > 1 or self._overran:
+            mo.advance(gap, c.u_force, c.theta, c.x, ok, gap * self.period)
+        else:
+            mo.step(c.u_force, c.theta, c.x, ok, mo.jitter)
 
     def _update(self, c: _Cycle) -> None:
         """The controller, on a valid sample while the supervisor lets it run; otherwise
@@ -635,7 +650,7 @@ class Bridge:
         supervisor hears of it in the next cycle.)"""
         tick = c.tick
         assert tick is not None
-        late = self.clock.overran(tick)
+        late = self._overran = self.clock.overran(tick)
         if self.log is not None:
             self.log.put("/timing", c.t_ns, timing(
                 cycle=c.k, period_us=c.period_us, jitter_us=c.jitter_us,

@@ -314,11 +314,14 @@ class ModelFacts(NamedTuple):
         x_quantum: the cart encoder's resolution, m per count.
         brake_decel: the deceleration the drive's quick stop guarantees, m/s²
             (:func:`brake_deceleration`).
+        jitter: how far a sample may be off its instant, s (a real-time loop's wake
+            jitter; 0 in lockstep).
     """
 
     theta_quantum: float
     x_quantum: float
     brake_decel: float
+    jitter: float = 0.0
 
 
 def brake_deceleration(brake_current: float, force_constant: float, total_mass: float,
@@ -348,13 +351,19 @@ class _StillRun:
 
     The double integrals are kept once, since the first window's start (``P`` = ∬a,
     ``V`` = ∫a, ``EX`` = ∬g, ``EV`` = ∫g); a window is four numbers and its start:
-    displacement ``d + c·τ + P``, error bound ``de + ce·τ + EX``.
+    displacement ``d + c·τ + P``, error bound ``de + ce·τ + EX``. In real time a sample
+    may be off its instant by up to ``jitter`` s: a window's two ends then allow the
+    distance moved meanwhile too (its speed at the start and the prediction's now, each
+    with its bound), weighed only when a window would find something.
     """
 
     __slots__ = ("EV", "EX", "P", "V", "band", "c1", "c2", "ce1", "ce2", "d1", "d2", "de1",
-                 "de2", "every", "found", "h", "half", "hh2", "n", "n1", "n2", "ref", "still")
+                 "de2", "every", "found", "h", "half", "hh2", "jitter", "n", "n1", "n2", "r1",
+                 "r2", "ref", "still")
 
-    def __init__(self, quantum: float, still_counts: int, window: int, period: float) -> None:
+    def __init__(self, quantum: float, still_counts: int, window: int, period: float,
+                 jitter: float = 0.0) -> None:
+        self.jitter = jitter
         self.still = (still_counts + 1e-6) * quantum
         self.band = (still_counts + 1) * quantum
         self.every = max(2, window)
@@ -372,6 +381,7 @@ class _StillRun:
         self.d1 = self.d2 = self.de1 = self.de2 = 0.0
         self.c1 = self.c2 = v
         self.ce1 = self.ce2 = e
+        self.r1 = self.r2 = abs(v) + e  # the speed at each window's start, at most
 
     def margin(self, z: float, v: float, e: float, a: float, g: float) -> float:
         """Judge a valid sample z (rate estimate v ± e; accelerations a ± g over the
@@ -393,8 +403,11 @@ class _StillRun:
         t2 = (n - self.n2) * h
         m2 = abs(self.d2 + self.c2 * t2 + P) - (self.de2 + self.ce2 * t2 + EX)
         m = m1 if m1 >= m2 else m2
-        if m > self.band:  # a finding: say what the window saw, before it restarts
-            d, c, tau = (self.d1, self.c1, t1) if m1 >= m2 else (self.d2, self.c2, t2)
+        if m > self.band:  # a finding, unless the jitter allows it; say what it saw
+            first = m1 >= m2
+            d, c, ce, r, tau = ((self.d1, self.c1, self.ce1, self.r1, t1) if first else
+                                (self.d2, self.c2, self.ce2, self.r2, t2))
+            m -= self.jitter * (r + abs(c + self.V) + ce + self.EV)
             self.found = (tau, abs(d + c * tau + P), m)
         k = n % self.every
         if k == 0:
@@ -403,6 +416,7 @@ class _StillRun:
             self.n2 = n
             self.d2, self.c2 = -P, v - self.V
             self.de2, self.ce2 = -EX, e - self.EV
+            self.r2 = abs(v) + e
         return m - self.band
 
     def _rebase_and_restart_first(self, v: float, e: float) -> None:
@@ -418,6 +432,7 @@ class _StillRun:
         self.n1 = n
         self.d1 = self.de1 = 0.0
         self.c1, self.ce1 = v, e
+        self.r1 = abs(v) + e
 
     def explain(self, what: str, unit: str) -> str:
         """The finding of the last :meth:`margin` > 0 in words."""
@@ -437,7 +452,10 @@ class ModelConsistency(Monitor):
     acted predict a displacement, and their error bounds bound how wrong that can be.
     Only what the model guarantees is judged: a force within the tolerances (friction,
     disturbances) guarantees nothing, so a cart that sticks under a small force is no
-    finding. A missing sample ends a run. Judged from ``holdoff`` s after each arming
+    finding. A missing sample ends a run, and so does a cycle after irregular timing (the
+    last one overran, or the loop skipped periods: the samples' instants are not the
+    grid's); a sample may be ``facts.jitter`` s off its instant besides. Judged from
+    ``holdoff`` s after each arming
     (:meth:`reset`): while the current ramps, the operator's hand may still hold the
     pole, a force the model does not know.
 
@@ -458,8 +476,10 @@ class ModelConsistency(Monitor):
         self.still_limit = round(still_timeout / period) if still_timeout > 0 else 1 << 62
         self.period = period
         n = round(window / period)
-        self._theta = _StillRun(facts.theta_quantum, still_counts, n, period)
-        self._x = _StillRun(facts.x_quantum, still_counts, n, period)
+        self._theta = _StillRun(facts.theta_quantum, still_counts, n, period, facts.jitter)
+        self._x = _StillRun(facts.x_quantum, still_counts, n, period, facts.jitter)
+        self._t_prev = -math.inf
+        self._gap = 1.5 * period  # a longer step between observations skipped periods
         self._t_armed = math.nan
 
     def check(self, o: Observation) -> Finding | None:
@@ -467,9 +487,14 @@ class ModelConsistency(Monitor):
         if self._t_armed != self._t_armed:  # NaN: the first cycle since reset()
             self._t_armed = o.t
         th, x = self._theta, self._x
+        t = o.t
+        irregular = o.overrun or t - self._t_prev > self._gap
+        self._t_prev = t
         if not o.encoder_ok:
             th.ref = x.ref = math.nan
             return None
+        if irregular:  # the runs start again at this sample
+            th.ref = x.ref = math.nan
         m_th = th.margin(o.theta, o.theta_dot_model, o.theta_dot_bound, o.theta_accel,
                          o.theta_accel_tol)
         m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)

@@ -145,6 +145,8 @@ class SupervisorConfig:
             model's error bound grows with the window's square.
         model_holdoff: model consistency is judged from this long after arming (the
             operator's hand may hold the pole while the current ramps), s.
+        model_jitter: how far a sample may be off its instant in real time (the loop's
+            wake jitter), s, at most a period; a lockstep run's samples are exact (0).
         model_still_timeout: both encoders reading still for this long trips
             MODEL_MISMATCH, s (0: never). Plausibility, not the model's guarantee: a
             pendulum in closed loop is never that still (rig-sim: 0.11 s at most). Measure
@@ -186,6 +188,7 @@ class SupervisorConfig:
     model_still_counts: int = 1
     model_window: float = 0.1
     model_holdoff: float = 0.5
+    model_jitter: float = 0.0002
     model_still_timeout: float = 0.5
     brake_current: float = 1.5
     stop_latency: float = 0.003
@@ -232,9 +235,10 @@ class SupervisorConfig:
                 f"supervisor.model_bandwidth = {self.model_bandwidth!r} rad/s: at most"
                 f" 2/period = {2.0 / self.period:g} rad/s (faster poles only pass the"
                 " encoders' quantisation through)")
-        if self.model_delay > self.period:
-            raise ValueError(f"supervisor.model_delay = {self.model_delay!r} s: at most the"
-                             f" period ({self.period} s)")
+        for key in ("model_delay", "model_jitter"):
+            if getattr(self, key) > self.period:
+                raise ValueError(f"supervisor.{key} = {getattr(self, key)!r} s: at most the"
+                                 f" period ({self.period} s)")
         for key in ("model_rel_tol_theta", "model_rel_tol_x"):
             if not getattr(self, key) < 1.0:
                 raise ValueError(f"supervisor.{key} = {getattr(self, key)!r}: must be in"
@@ -313,8 +317,9 @@ def default_monitors(config: SupervisorConfig,
 
 
 def model_facts(config: SupervisorConfig, calibration: RigCalibration,
-                plant: CartPoleParams) -> ModelFacts:
-    """The encoders' resolutions and the quick stop's guaranteed deceleration.
+                plant: CartPoleParams, realtime: bool = False) -> ModelFacts:
+    """The encoders' resolutions, the quick stop's guaranteed deceleration, and how far a
+    sample may be off its instant (``model_jitter`` in real time, 0 in lockstep).
 
     Raises:
         ValueError: when ``brake_current`` guarantees no deceleration under the model's
@@ -330,18 +335,21 @@ def model_facts(config: SupervisorConfig, calibration: RigCalibration,
             f" ((1 - model_rel_tol_x)·I·K_f/m - model_accel_tol_x = {decel:.3g} m/s²);"
             " raise it to the drive's quick-stop current")
     return ModelFacts(theta_quantum=calibration.angle.rad_per_count,
-                      x_quantum=1.0 / calibration.cart.counts_per_metre, brake_decel=decel)
+                      x_quantum=1.0 / calibration.cart.counts_per_metre, brake_decel=decel,
+                      jitter=config.model_jitter if realtime else 0.0)
 
 
 def make_model_observer(config: SupervisorConfig, calibration: RigCalibration,
-                        plant: CartPoleParams) -> ModelObserver:
-    """The force-fed observer whose estimates and bounds the model monitors judge."""
+                        plant: CartPoleParams, realtime: bool = False) -> ModelObserver:
+    """The force-fed observer whose estimates and bounds the model monitors judge (its
+    samples' jitter ``model_jitter`` in real time, 0 in lockstep)."""
     tol = ModelTolerance(rel_theta=config.model_rel_tol_theta, rel_x=config.model_rel_tol_x,
                          abs_theta=config.model_accel_tol_theta,
                          abs_x=config.model_accel_tol_x)
     return ModelObserver(plant, config.period, config.model_bandwidth, config.model_delay, tol,
                          theta_quantum=calibration.angle.rad_per_count,
-                         x_quantum=1.0 / calibration.cart.counts_per_metre)
+                         x_quantum=1.0 / calibration.cart.counts_per_metre,
+                         jitter=config.model_jitter if realtime else 0.0)
 
 
 class Supervisor:

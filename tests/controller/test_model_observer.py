@@ -26,8 +26,9 @@ PLANT = CartPoleParams.paper()
 
 
 def make(bandwidth: float = 200.0, delay: float = 0.0,
-         tol: ModelTolerance | None = None) -> ModelObserver:
-    return ModelObserver(PLANT, DT, bandwidth, delay, tol or ModelTolerance(), Q_TH, Q_X)
+         tol: ModelTolerance | None = None, jitter: float = 0.0) -> ModelObserver:
+    return ModelObserver(PLANT, DT, bandwidth, delay, tol or ModelTolerance(), Q_TH, Q_X,
+                         jitter)
 
 
 @pytest.mark.parametrize("bandwidth", [20.0, 200.0, 1000.0, 2000.0])
@@ -48,13 +49,14 @@ def test_the_responses_to_a_model_error_never_go_negative(omega_dt: float) -> No
 
 
 def _true_run(seed: int, tol: ModelTolerance, bandwidth: float,
-              gaps: float) -> tuple[float, float]:
+              gaps: float, jitter: float = 0.0) -> tuple[float, float]:
     """A plant that is the nominal model plus a model error as large as the tolerance
     allows (worst case in sign, or random), fed with forces that jump, measured to the
-    count with some samples missing. Returns the largest |rate error| / bound of each
-    channel after the start-up transient."""
+    count with some samples missing, and each sample taken up to ``jitter`` s late.
+    Returns the largest |rate error| / bound of each channel after the start-up
+    transient."""
     rng = random.Random(seed)
-    ob = make(bandwidth, tol=tol)
+    ob = make(bandwidth, tol=tol, jitter=jitter)
     model = NominalModel(PLANT)
     th, om, x, v = 0.05, 0.0, 0.0, 0.0
     ob.reset(round(th / Q_TH) * Q_TH, 0.0)
@@ -71,7 +73,11 @@ def _true_run(seed: int, tol: ModelTolerance, bandwidth: float,
         a1, a2 = f1 + b1 * u + w1, f2 + b2 * u + w2
         th, om = th + DT * om + 0.5 * DT * DT * a1, om + DT * a1
         x, v = x + DT * v + 0.5 * DT * DT * a2, v + DT * a2
-        ob.step(u, round(th / Q_TH) * Q_TH, round(x / Q_X) * Q_X, rng.random() >= gaps)
+        j = rng.choice((0.0, jitter, rng.uniform(0.0, jitter)))  # the sample's lateness
+        zt = th + j * om + 0.5 * j * j * a1
+        zx = x + j * v + 0.5 * j * j * a2
+        ob.step(u, round(zt / Q_TH) * Q_TH, round(zx / Q_X) * Q_X, rng.random() >= gaps,
+                ob.jitter)
         assert ob.theta_accel == pytest.approx(a1 - w1, abs=1e-9)
         if k > 200:
             worst_th = max(worst_th, abs(om - ob.theta_dot) / ob.theta_dot_bound)
@@ -83,11 +89,12 @@ def _true_run(seed: int, tol: ModelTolerance, bandwidth: float,
     return worst_th, worst_x
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(8))
 def test_the_rate_bound_holds_under_any_model_error_within_the_tolerance(seed: int) -> None:
     tol = ModelTolerance(rel_theta=0.6, rel_x=0.3, abs_theta=1.0, abs_x=1.0)
     worst_th, worst_x = _true_run(seed, tol, (50.0, 200.0, 500.0)[seed % 3],
-                                  gaps=0.05 if seed % 2 else 0.0)
+                                  gaps=0.05 if seed % 2 else 0.0,
+                                  jitter=0.0005 if seed >= 6 else 0.0)
     assert worst_th <= 1.0 and worst_x <= 1.0
     assert worst_th > 0.2 and worst_x > 0.2  # the bound is not vacuous either
 
@@ -116,6 +123,24 @@ def test_a_force_step_the_model_knows_causes_no_lag_unlike_the_tracking_differen
     assert v > 6.0  # 80 ms at ~78 m/s²
     assert err_ob < 0.02  # the pole's own motion, one period of discretisation
     assert err_td > 1.0
+
+
+def test_skipped_periods_are_predicted_so_the_rate_does_not_jump() -> None:
+    # a cart at 0.5 m/s, sampled every period, then once after four periods: advance()
+    # predicts the three skipped ones; a plain step would read 2 mm in one period
+    ob, naive = make(), make()
+    v = 0.5
+    for o in (ob, naive):
+        o.reset(0.0, 0.0)
+    for k in range(1, 100):
+        for o in (ob, naive):
+            o.step(0.0, 0.0, round(v * k * DT / Q_X) * Q_X, True)
+    z = round(v * 103 * DT / Q_X) * Q_X
+    ob.advance(4, 0.0, 0.0, z, True, 4 * DT)
+    naive.step(0.0, 0.0, z, True)
+    assert ob.x_dot == pytest.approx(v, abs=0.01)
+    assert naive.x_dot > v + 0.03  # β/h · 1.5 mm
+    assert ob.x_dot_bound > 0.05  # and it says that the sample may be off its instant
 
 
 def test_the_angle_estimate_follows_the_measurement_through_its_wrap_at_pi() -> None:

@@ -21,7 +21,7 @@ from hil.monitors import (
     Trip,
     brake_deceleration,
 )
-from hil.supervisor import SupervisorConfig, default_monitors, model_facts
+from hil.supervisor import SupervisorConfig, default_monitors, make_model_observer, model_facts
 
 DT = 1e-3
 Q_TH = 2 * math.pi / 10000
@@ -192,6 +192,16 @@ def test_the_quick_stops_guaranteed_deceleration() -> None:
     assert facts.x_quantum == 1e-6 and facts.theta_quantum == pytest.approx(Q_TH)
 
 
+def test_a_samples_jitter_counts_in_real_time_only() -> None:
+    cfg = load_config("rig-sim")
+    assert cfg.calibration is not None
+    plant = CartPoleParams()
+    sup = cfg.supervisor
+    assert model_facts(sup, cfg.calibration, plant).jitter == 0.0
+    assert model_facts(sup, cfg.calibration, plant, realtime=True).jitter == sup.model_jitter
+    assert make_model_observer(sup, cfg.calibration, plant, realtime=True).jitter == 0.0002
+
+
 def test_the_model_monitors_are_in_the_default_list_when_the_rig_is_known() -> None:
     cfg = SupervisorConfig()
     names = [type(m).__name__ for m in default_monitors(cfg, FACTS)]
@@ -217,6 +227,7 @@ def test_the_model_monitors_are_in_the_default_list_when_the_rig_is_known() -> N
                              "raise it to the drive's quick-stop current"]),
     ("stop_latency", 0.5, ["at most 0.1 s"]),
     ("model_still_timeout", -0.5, [">= 0"]),
+    ("model_jitter", 0.002, ["at most the period (0.001 s)"]),
     ("stop_latency", -1e-3, [">= 0"]),
 ])
 def test_every_model_key_is_validated_with_a_clear_error(key: str, value: float,
@@ -252,3 +263,76 @@ def test_an_in_process_rigs_scenario_widens_the_models_tolerance_by_its_bound() 
     # a rig the host does not run (another process, a real one) says nothing of it
     ext = load_config("rig")
     assert ext.supervisor_for_run() is ext.supervisor
+
+
+def _irregular_real_time_run(handled: bool) -> Any:
+    """A real-time loop on a loaded machine, replayed deterministically: every 8th cycle
+    wakes 3.9 ms late and the clock skips the 3 deadlines that passed meanwhile (the
+    next cycle reports the overrun); every other sample is taken up to 0.2 ms late. A
+    pole held up by a PD force swings fast, the cart runs. The truth is (34) itself.
+    ``handled``: as the bridge feeds the observer and the monitor (the periods skipped
+    predicted, the sample's lateness given, irregular cycles seen by the monitor);
+    otherwise as if every sample were one period after the last, on time. Returns the
+    first finding, or None."""
+    import random
+
+    from controller.model import NominalModel
+    from controller.model_observer import ModelObserver, ModelTolerance
+
+    jitter = 0.0002
+    params = CartPoleParams()
+    model = NominalModel(params)
+    ob = ModelObserver(params, DT, 200.0, 0.0, ModelTolerance(), Q_TH, 1e-6,
+                       jitter=jitter if handled else 0.0)
+    mon = ModelConsistency(FACTS._replace(jitter=jitter if handled else 0.0), still_counts=1,
+                           window=0.1, holdoff=0.0, period=DT)
+    mon.reset()
+    rng = random.Random(11)
+    th, om, x, v = 0.2, 0.0, 0.0, 0.5
+    t, u = 0.0, 0.0
+    k = k_prev = n = 0
+    overran = False
+
+    def advance_truth(t_end: float) -> None:
+        nonlocal th, om, x, v, t
+        while t < t_end - 1e-12:
+            h = min(1e-4, t_end - t)
+            f1, b1, f2, b2 = model.terms(th, om)
+            a1, a2 = f1 + b1 * u, f2 + b2 * u
+            th, om, x, v = th + h * om + 0.5 * h * h * a1, om + h * a1, \
+                x + h * v + 0.5 * h * h * a2, v + h * a2
+            t += h
+
+    ob.reset(round(th / Q_TH) * Q_TH, 0.0)
+    ob.theta_dot, ob.x_dot = om, v
+    while k < 3000:
+        stall = k % 8 == 7
+        advance_truth(k * DT + (0.0039 if stall else rng.uniform(0.0, jitter)))
+        zt, zx = round(th / Q_TH) * Q_TH, round(x * 1e6) * 1e-6
+        gap = k - k_prev if handled else 1
+        if handled and (gap > 1 or overran):
+            ob.advance(gap, u, zt, zx, True, gap * DT)
+        else:
+            ob.step(u, zt, zx, True, ob.jitter)
+        t_obs = k * DT if handled else n * DT
+        found = mon.check(obs(0, t=t_obs, theta=zt, x=zx, overrun=overran and handled,
+                              theta_dot_model=ob.theta_dot, x_dot_model=ob.x_dot,
+                              theta_dot_bound=ob.theta_dot_bound, x_dot_bound=ob.x_dot_bound,
+                              theta_accel=ob.theta_accel, x_accel=ob.x_accel,
+                              theta_accel_tol=ob.theta_accel_tol,
+                              x_accel_tol=ob.x_accel_tol))
+        if found is not None:
+            return found
+        u = -(60.0 * zt + 8.0 * ob.theta_dot) - 2.0 * (zx - 0.2 * math.sin(3 * t))
+        k_prev, n = k, n + 1
+        overran = stall
+        k += 4 if stall else 1  # the late cycle ends after the next deadlines: skipped
+    return None
+
+
+def test_irregular_real_time_sampling_is_no_finding() -> None:
+    # `hil sim` in real time on a loaded machine tripped MODEL_MISMATCH before the
+    # observer predicted the skipped periods and the runs restarted after irregular
+    # cycles: "theta reads still ... while the model moves it 4.8 mrad"
+    assert _irregular_real_time_run(handled=False) is not None
+    assert _irregular_real_time_run(handled=True) is None
