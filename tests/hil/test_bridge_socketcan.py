@@ -51,13 +51,16 @@ def relaxed_profile(tmp_path: Path) -> Path:
     """rig-sim for the VM: under user-mode Linux every system call (the clock read
     included: there is no vDSO) costs tens of µs and both processes share one CPU, so the
     loop runs at 100 Hz (10 ms, with 8 ms to wait for each answer; the controller
-    balances the rig at that rate too) and overrun and staleness trips are out of reach.
+    balances the rig at that rate too), overrun and staleness trips are out of reach, and
+    the model monitors allow a sample to be half a period off its instant.
     On a real Linux host with vcan the shipped profile runs at 1 kHz."""
     text = re.sub(r"(?m)^(overrun_(streak|window_max)|period) = .*$", "",
                   profile_path("rig-sim").read_text())
     text = re.sub(r"(?m)^stale_periods = .*$", "", text)
+    # (and a sample may be far off its instant: model_jitter half a period)
     text = text.replace("[supervisor]\n", "[supervisor]\noverrun_streak = 100000\n"
-                        "overrun_window_max = 1000\nstale_periods = 10\n")
+                        "overrun_window_max = 1000\nstale_periods = 10\n"
+                        f"model_jitter = {0.5 * PERIOD}\n")
     text = text.replace("[run]\n", f"[run]\nperiod = {PERIOD}\nread_timeout = {0.8 * PERIOD}\n")
     p = tmp_path / "rig-sim-vm.toml"
     p.write_text(text)
