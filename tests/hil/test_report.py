@@ -67,7 +67,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     saturates while RUNNING), and a run that trips on the cart's soft limit."""
     tmp = tmp_path_factory.mktemp("runs")
     sat = _profile(tmp, "sat", current_limit=2.5)
-    trip = _profile(tmp, "trip", cart_soft_limit=0.3)
+    # (the quick stop made instant: the predictive limit would trip before x itself)
+    trip = _profile(tmp, "trip", cart_soft_limit=0.3, brake_current=1e9, stop_latency=0.0)
     return {
         "doshftsm": _sim(tmp / "doshftsm.mcap", sat),
         "hsm": _sim(tmp / "hsm.mcap", sat, "--controller", "hsm"),
