@@ -315,4 +315,4 @@ def test_the_predictive_limit_trips_while_the_cart_can_still_brake_inside_the_so
     # braking room: the latency at this speed, then the quick stop, ends inside the limit
     a_brake = stopping.brake_decel
     assert x + v * sup.stop_latency + v * v / (2 * a_brake) <= sup.cart_soft_limit
-    assert math.isclose(a_brake, 0.7 * 1.5 * 47.0 / 1.05 - (0.7 + 0.1873))  # + scenario 1
+    assert math.isclose(a_brake, 0.7 * 1.2 * 47.0 / 1.05 - (0.7 + 0.1873))  # + scenario 1

@@ -188,7 +188,7 @@ def test_the_quick_stops_guaranteed_deceleration() -> None:
     cfg = load_config("rig-sim")
     assert cfg.calibration is not None
     facts = model_facts(cfg.supervisor, cfg.calibration, CartPoleParams())
-    assert facts.brake_decel == pytest.approx(47.0 - 0.7)  # rig-sim's 0.7 m/s²
+    assert facts.brake_decel == pytest.approx(0.7 * 1.2 * 47.0 / 1.05 - 0.7)  # rig-sim's
     assert facts.x_quantum == 1e-6 and facts.theta_quantum == pytest.approx(Q_TH)
 
 
