@@ -251,13 +251,13 @@ def test_the_shipped_profiles_set_the_model_keys_they_need() -> None:
 
 def test_an_in_process_rigs_scenario_widens_the_models_tolerance_by_its_bound() -> None:
     # scenario 1 adds 0.0873 + 0.1 to each; scenario 2 a 5 N force besides (b1·5 = 7.4,
-    # b2·5 = 4.9 at upright, with the relative tolerance on top)
+    # b2·5 = 4.9 at upright, with sim's relative tolerance, 0.1, on top)
     s1 = load_config("sim").supervisor_for_run()
     assert s1.model_accel_tol_x == pytest.approx(0.3 + 0.1873)
     assert s1.model_accel_tol_theta == pytest.approx(0.3 + 0.1873)
     s2 = load_config("sim", {"rig": {"scenario": 2}}).supervisor_for_run()
-    assert s2.model_accel_tol_x == pytest.approx(0.3 + 0.6 + 1.3 * 5 * 4 / (3 * 1.35))
-    assert s2.model_accel_tol_theta == pytest.approx(0.3 + 0.2 + 1.6 * 5 / (0.5 * 1.35))
+    assert s2.model_accel_tol_x == pytest.approx(0.3 + 0.6 + 1.1 * 5 * 4 / (3 * 1.35))
+    assert s2.model_accel_tol_theta == pytest.approx(0.3 + 0.2 + 1.1 * 5 / (0.5 * 1.35))
     assert load_config("sim", {"rig": {"scenario": 0}}).supervisor_for_run() == \
         load_config("sim").supervisor
     # a rig the host does not run (another process, a real one) says nothing of it
