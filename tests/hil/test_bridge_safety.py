@@ -140,8 +140,10 @@ def assert_tripped_safely(s: app.Session, rec: Recorder, trip: Trip) -> int:
 
 
 def test_theta_beyond_the_balance_window_trips(tmp_path: Path) -> None:
-    # the cart limits are opened wide so that the angle is what trips
-    s = session("rig-sim", supervisor={"cart_speed_limit": 20.0, "cart_soft_limit": 0.39})
+    # the cart limits are opened wide so that the angle is what trips (the quick stop made
+    # instant: the stopping distance is x itself)
+    s = session("rig-sim", supervisor={"cart_speed_limit": 20.0, "cart_soft_limit": 0.39,
+                                       "brake_current": 1e9, "stop_latency": 0.0})
     assert s.rig is not None
     rec = run(s, 3.0, {1.5: lambda: s.rig.plant.set_pole_torque(3.0)})  # type: ignore[union-attr]
     s.close()
