@@ -27,14 +27,20 @@ from drivers.adapters import create_drive, drive_protocol
 from drivers.drive import DriveAdapter
 from drivers.protocol import BITRATE, dbc_path
 from drivers.secoc import HostAuth, KeyFileError, read_key
-from hil.clock import Clock, make_clock
+from hil.clock import CLOCKS, Clock, make_clock
 from hil.config import Config
 from hil.limits import CommandLimiter
 from hil.loop import Bridge, BusLike, Peer, Recorder, TruthSource, TxTap
 from hil.loop_stats import LoopStats
 from hil.rtknobs import KnobReport, apply_knobs
 from hil.runlog.records import truth_disturbance, truth_state
-from hil.supervisor import Event, Supervisor, default_monitors
+from hil.supervisor import (
+    Event,
+    Supervisor,
+    default_monitors,
+    make_model_observer,
+    model_facts,
+)
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults import load_schedule
 from virtual_rig.rig import VirtualRig
@@ -165,13 +171,21 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
         return create_drive(protocol, tap, current_limit_A=limit,  # type: ignore[arg-type]
                             clock=clock.now, **options)
 
+    # the model monitors judge what the frames say against the controller's nominal model,
+    # the calibration's resolutions and force constant (checked on load: hil.config)
+    sup = cfg.supervisor_for_run()
+    # the run's clock as its configuration says (a replay of it rebuilds the same)
+    realtime = CLOCKS[cfg.run.clock].realtime
+    facts = model_facts(sup, cfg.calibration, plant, realtime)
     return Bridge(bus, clock, controller, cfg.calibration, drive_factory,
-                  Supervisor(cfg.supervisor, default_monitors(cfg.supervisor)),
+                  Supervisor(sup, default_monitors(sup, facts)),
                   CommandLimiter(cfg.limits.slew_rate, period),
                   log=log, peer=peer, truth=truth,
                   read_timeout=cfg.run.read_timeout or None,
                   bitrate=cfg.bus.bitrate or BITRATE,  # unset: the DBC's, for the bus load
-                  received_times=received_times)
+                  received_times=received_times,
+                  model_observer=make_model_observer(sup, cfg.calibration, plant, realtime))
+
 
 
 def build(cfg: Config, *, with_rig: bool | None = None, log_path: str | Path | None = None,

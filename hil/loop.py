@@ -9,7 +9,8 @@ One cycle is a row of named phases, each a method of :class:`Bridge`:
    (``on_frame``) until this cycle's sample is in, or the read times out; bad frames are
    counted there, never raised;
 3. **convert**: counts to SI (``drivers`` calibration), and the supervisor's own rate
-   estimates;
+   estimates (tracking differentiators) and its force-fed model observer (fed with the
+   force of the current really sent);
 4. **update**: the controller (only while the supervisor lets it run);
 5. **supervise** (:mod:`hil.supervisor`), which can trip in this very cycle;
 6. **limit** (:mod:`hil.limits`);
@@ -40,6 +41,7 @@ import can
 
 from controller.base import ControllerBase
 from controller.contract import Command, Measurement
+from controller.model_observer import ModelObserver
 from controller.observer import TanhGains, TanhTD
 from drivers.busload import frame_bits
 from drivers.calibration import RigCalibration
@@ -66,6 +68,7 @@ from hil.supervisor import (
     Supervisor,
     SupervisorConfig,
     Trip,
+    make_model_observer,
     observation,
 )
 
@@ -231,6 +234,9 @@ class Bridge:
             beside its cycle's deadline (True; real time, where a late cycle samples late)
             or at its deadline alone (False; lockstep, where the rig samples exactly
             then); default by the clock. A replay passes the recorded run's.
+        model_observer: the force-fed observer of the nominal model whose estimates and
+            bounds the model monitors judge (default: from the supervisor's configuration,
+            the calibration and the controller's plant, :func:`make_model_observer`).
     """
 
     def __init__(
@@ -249,6 +255,7 @@ class Bridge:
         rate_gains: TanhGains | None = None,
         bitrate: int = BITRATE,
         received_times: bool | None = None,
+        model_observer: ModelObserver | None = None,
     ) -> None:
         if abs(controller.dt - clock.period) > 1e-12:
             raise ValueError(f"controller dt = {controller.dt} s differs from the clock period"
@@ -270,12 +277,8 @@ class Bridge:
         self.period = clock.period
         self.read_timeout = 0.5 * clock.period if read_timeout is None else read_timeout
         self.bitrate = bitrate
-        gains = rate_gains if rate_gains is not None else controller.td_gains
-        # The supervisor's own rate estimates: they run from the first cycle (CHECKING,
-        # WAIT_CAPTURE need θ̇ and ẋ before any controller runs) and do not depend on the
-        # controller's internals; while it runs this repeats its two TD steps (~1.5 µs).
-        self._rate_th = TanhTD(gains, self.period)
-        self._rate_x = TanhTD(gains, self.period)
+        self._estimators(rate_gains if rate_gains is not None else controller.td_gains,
+                         model_observer)
         rt = self._received_times = clock.realtime if received_times is None else received_times
         self.plausibility = _plausibility(supervisor.config, calibration, self.period, rt)
         # bound once: used every cycle
@@ -292,6 +295,19 @@ class Bridge:
         self._prev_state = supervisor.state
         #: the clock's time origin of the last run, s (deadline of cycle k = t0 + k·period)
         self.t0 = 0.0
+
+    def _estimators(self, gains: TanhGains, model_observer: ModelObserver | None) -> None:
+        """The supervisor's own rate estimates: they run from the first cycle (CHECKING,
+        WAIT_CAPTURE need θ̇ and ẋ before any controller runs) and do not depend on the
+        controller's internals; while it runs this repeats its two TD steps (~1.5 µs).
+        And the model observer: it knows the force, so a hard acceleration does not make
+        it lag (CART_SPEED, the stopping distance, the model consistency)."""
+        self._rate_th = TanhTD(gains, self.period)
+        self._rate_x = TanhTD(gains, self.period)
+        self._model = (model_observer if model_observer is not None else make_model_observer(
+            self.sup.config, self.cal, self.controller.plant, self.clock.realtime))
+        self._k_model = 0  # the cycle of the observer's last step
+        self._overran = False  # the last cycle ended after the next deadline
 
     @property
     def health(self) -> LinkHealth:
@@ -491,13 +507,30 @@ class Bridge:
             if not c.have_meas:
                 self._rate_th.reset(theta)
                 self._rate_x.reset(x)
+                self._model.reset(theta, x)
+                self._k_model = c.k - 1
                 c.have_meas = True
             c.theta_dot = self._rate_th.rate(theta)
             c.x_dot = self._rate_x.rate(x)
         else:
             c.theta_dot, c.x_dot = self._rate_th.x2, self._rate_x.x2
+        if c.have_meas:
+            self._observe(c, ok)
         c.t_read = _perf()
         return 0 if c.frame_ok else 1
+
+    def _observe(self, c: _Cycle, ok: bool) -> None:
+        """The model observer's step: the periods the loop skipped are predicted without
+        a sample; after an overrun, or skipped periods, this sample may be as far off its
+        instant as the gap is long, otherwise by the wake jitter. The force is the last
+        cycle's, really sent (held over a gap)."""
+        mo = self._model
+        gap = c.k - self._k_model
+        self._k_model = c.k
+        if gap > 1 or self._overran:
+            mo.advance(gap, c.u_force, c.theta, c.x, ok, gap * self.period)
+        else:
+            mo.step(c.u_force, c.theta, c.x, ok, mo.jitter)
 
     def _update(self, c: _Cycle) -> None:
         """The controller, on a valid sample while the supervisor lets it run; otherwise
@@ -518,6 +551,7 @@ class Bridge:
         cycle's measurement (a non-finite first output trips at once)."""
         drive = self.drive
         sup = self.sup
+        mo = self._model
         d = c.d = sup.step(observation(
             t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
             theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
@@ -527,7 +561,11 @@ class Bridge:
             output_finite=c.finite, foreign_frames=drive.foreign_frames,
             drive_current=drive.reported_current_A, drive_reports=drive.reports,
             current_sent=c.i_out,  # the last cycle's command (this one's is not out yet)
-            sensor_rejects=self.plausibility.rejects, drive_braking=drive.reported_braking))
+            sensor_rejects=self.plausibility.rejects, drive_braking=drive.reported_braking,
+            theta_dot_model=mo.theta_dot, x_dot_model=mo.x_dot,
+            theta_dot_bound=mo.theta_dot_bound, x_dot_bound=mo.x_dot_bound,
+            theta_accel=mo.theta_accel, x_accel=mo.x_accel,
+            theta_accel_tol=mo.theta_accel_tol, x_accel_tol=mo.x_accel_tol))
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)
@@ -586,7 +624,8 @@ class Bridge:
             log.put("/measurement", t_ns, measurement(
                 theta=c.theta, theta_dot=c.theta_dot, x=c.x, x_dot=c.x_dot,
                 angle_counts=c.angle_counts, cart_counts=c.cart_counts, status=c.status,
-                counter=c.counter, cycle=c.cycle, e2e_ok=c.frame_ok, stale=not c.sample_ok))
+                counter=c.counter, cycle=c.cycle, e2e_ok=c.frame_ok, stale=not c.sample_ok,
+                theta_dot_model=self._model.theta_dot, x_dot_model=self._model.x_dot))
             if c.ran and c.cmd is not None:
                 log.put("/controller", t_ns, controller_record(c.cmd))
             limit_a = c.d.current_limit
@@ -647,7 +686,7 @@ class Bridge:
         supervisor hears of it in the next cycle.)"""
         tick = c.tick
         assert tick is not None
-        late = self.clock.overran(tick)
+        late = self._overran = self.clock.overran(tick)
         if self.log is not None:
             self.log.put("/timing", c.t_ns, timing(
                 cycle=c.k, period_us=c.period_us, jitter_us=c.jitter_us,

@@ -54,7 +54,8 @@ def _bench_cycles(n: int, seed: int = 1) -> list[list[tuple[str, Any]]]:
             ("/measurement", measurement(
                 theta=g(0, 0.01), theta_dot=math.nan, x=g(0, 0.05), x_dot=math.nan,
                 angle_counts=k % 4096, cart_counts=-(k % 977), status=0, counter=k % 16,
-                cycle=k, e2e_ok=True, stale=False)),
+                cycle=k, e2e_ok=True, stale=False, theta_dot_model=g(0, 0.1),
+                x_dot_model=g(0, 0.1))),
             ("/controller", cmd),  # a NamedTuple: the shipper converts it
             ("/command", command(force_cmd=g(0, 5), force=g(0, 5), current_cmd=g(0, 1),
                                  current=g(0, 1), limited=False, force_limit=20.0,
@@ -169,21 +170,22 @@ def _bench_put(d: Path, cycles: list[list[tuple[str, Any]]], calls: int, batches
 
 
 def _bench_builders(calls: int, batches: int) -> dict[str, float]:
-    """Building one /measurement record (11 fields) by name with its builder, against
+    """Building one /measurement record (13 fields) by name with its builder, against
     the tuple display it returns, in a loop over local values as the bridge's is."""
     build = measurement
-    th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale = (
-        0.1, 0.2, 0.3, 0.4, 1234, -567, 0, 7, 42, True, False)
+    th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale, thm, xm = (
+        0.1, 0.2, 0.3, 0.4, 1234, -567, 0, 7, 42, True, False, 0.21, 0.41)
     kw, lit = [], []
     for _ in range(batches):
         t0 = time.perf_counter_ns()
         for _ in range(calls):
             build(theta=th, theta_dot=thd, x=x, x_dot=xd, angle_counts=ac, cart_counts=cc,
-                  status=st, counter=ctr, cycle=cyc, e2e_ok=ok, stale=stale)
+                  status=st, counter=ctr, cycle=cyc, e2e_ok=ok, stale=stale,
+                  theta_dot_model=thm, x_dot_model=xm)
         kw.append((time.perf_counter_ns() - t0) / calls / 1000.0)
         t0 = time.perf_counter_ns()
         for _ in range(calls):
-            (th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale)  # noqa: B018 - the cost
+            (th, thd, x, xd, ac, cc, st, ctr, cyc, ok, stale, thm, xm)  # noqa: B018 - the cost
         lit.append((time.perf_counter_ns() - t0) / calls / 1000.0)
     return {"record_builder_us": statistics.median(kw),
             "record_tuple_us": statistics.median(lit)}

@@ -295,7 +295,9 @@ def test_a_run_that_ends_while_the_drive_brakes_ends_with_sto() -> None:
         s.close()
     log = rec.log()
     k = next(c for c, m in log if m.startswith("ESTOP: trip CART_SPEED"))
-    assert 1580 <= k < 1589 and "SS1" in next(m for c, m in log if c == k)
+    # (the model observer's speed trips it ~40 cycles before the TD's did; it still brakes
+    # at 1.59 s)
+    assert 1500 <= k < 1589 and "SS1" in next(m for c, m in log if c == k)
     # the loop's end cut the braking short: ESTOP_HOST, then the disabled command
     assert any("SS1 braking over" in m and "the loop ended; STO" in m for _, m in log), log
     tx = [r[1] for _, r in rec.by_topic["/can/tx"]]

@@ -153,8 +153,10 @@ def assert_tripped_safely(s: app.Session, rec: Recorder, trip: Trip) -> int:
 
 
 def test_theta_beyond_the_balance_window_trips(tmp_path: Path) -> None:
-    # the cart limits are opened wide so that the angle is what trips
-    s = session("rig-sim", supervisor={"cart_speed_limit": 20.0, "cart_soft_limit": 0.39})
+    # the cart limits are opened wide so that the angle is what trips (the quick stop made
+    # instant: the stopping distance is x itself)
+    s = session("rig-sim", supervisor={"cart_speed_limit": 20.0, "cart_soft_limit": 0.39,
+                                       "brake_current": 1e9, "stop_latency": 0.0})
     assert s.rig is not None
     rec = run(s, 3.0, {1.5: lambda: s.rig.plant.set_pole_torque(3.0)})  # type: ignore[union-attr]
     s.close()
@@ -166,7 +168,9 @@ def test_theta_beyond_the_balance_window_trips(tmp_path: Path) -> None:
 
 
 def test_cart_beyond_its_soft_limit_trips() -> None:
-    s = session("sim", supervisor={"cart_soft_limit": 0.05})
+    # a quick stop made instant (the stopping distance ~0), so that x itself is what trips
+    s = session("sim", supervisor={"cart_soft_limit": 0.05, "brake_current": 1e9,
+                                   "stop_latency": 0.0})
     rec = run(s, 2.0)
     s.close()
     k = assert_tripped_safely(s, rec, Trip.CART_LIMIT)

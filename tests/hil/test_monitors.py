@@ -32,7 +32,11 @@ from hil.supervisor import State, Supervisor, SupervisorConfig
 BASE: dict[str, Any] = dict(t=1.0, encoder_ok=True, encoder_status=0, theta=0.01, x=0.0,
                             theta_dot=0.0, x_dot=0.0, link_errors=0, overrun=False,
                             drive_seen=True, drive_enabled=True, drive_fault=False,
-                            estop_frame=None, output_finite=True, drive_braking=False)
+                            estop_frame=None, output_finite=True, drive_braking=False,
+                            theta_dot_model=0.0,
+                            x_dot_model=0.0, theta_dot_bound=0.01, x_dot_bound=0.001,
+                            theta_accel=0.0, x_accel=0.0, theta_accel_tol=1.0,
+                            x_accel_tol=1.0)
 
 
 def obs(**changes: Any) -> Observation:
@@ -43,13 +47,16 @@ def test_the_fast_builder_equals_the_class() -> None:
     assert observation(**BASE) == Observation(**BASE)
     assert type(observation(**BASE)) is Observation
     assert observation(**BASE).drive_enabled is True and observation(**BASE).estop_frame is None
-    # the content monitors' inputs, in their order at the end (then drive_braking), and
-    # their defaults
+    # the content monitors' inputs, in their order after the base fields (then
+    # drive_braking, then the model monitors' eight), and their defaults
     extra = dict(foreign_frames=2, drive_current=-0.5, drive_reports=7, current_sent=0.25,
                  sensor_rejects=1)
     assert observation(**BASE, **extra) == Observation(**BASE, **extra)
-    assert Observation._fields[-6:] == (*extra, "drive_braking")
-    assert observation(**BASE)[-6:] == (0, 0.0, 0, 0.0, 0, False)
+    assert Observation._fields[-14:-8] == (*extra, "drive_braking")
+    assert observation(**BASE)[-14:-8] == (0, 0.0, 0, 0.0, 0, False)
+    assert Observation._fields[-8:] == ("theta_dot_model", "x_dot_model", "theta_dot_bound",
+                                        "x_dot_bound", "theta_accel", "x_accel",
+                                        "theta_accel_tol", "x_accel_tol")
 
 
 def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:
@@ -92,7 +99,7 @@ def test_non_finite_output() -> None:
 
 @pytest.mark.parametrize(("change", "trip"), [({"theta": -0.4}, Trip.THETA_LIMIT),
                                                ({"x": 0.31}, Trip.CART_LIMIT),
-                                               ({"x_dot": -1.6}, Trip.CART_SPEED)])
+                                               ({"x_dot_model": -1.6}, Trip.CART_SPEED)])
 def test_motion_limits_are_judged_on_a_valid_sample_only(change: dict[str, float],
                                                          trip: Trip) -> None:
     m = MotionLimits(theta_balance=0.35, cart_soft_limit=0.3, cart_speed_limit=1.5)
