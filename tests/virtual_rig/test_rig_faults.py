@@ -59,6 +59,46 @@ def test_burst_drops_lose_whole_bursts() -> None:
         assert 1 <= enc.counter_jumps <= dropped // 5
 
 
+@pytest.mark.parametrize("window", [{"start_cycle": 50, "duration": 1},
+                                    {"start_s": 0.05, "duration": 0.001}])
+def test_a_burst_runs_to_its_end_after_its_window_closes(window: dict[str, Any]) -> None:
+    # a window one period long starts one burst; the burst drops 8 frames in all
+    entry = {"fault": "drop", "message": "ENCODER", "burst": 8, **window}
+    with _session([entry]) as s:
+        s.run(100)
+        assert _affected(s) == 8
+        enc = s.probe.health.stream("ENCODER")
+        assert enc.lost_frames == 8
+        assert enc.good == 100 - 8 - enc.counter_jumps
+        # and only one burst: none starts once the window has closed
+        s.run(100)
+        assert _affected(s) == 8
+
+
+def test_a_burst_left_running_by_its_window_does_not_touch_other_entries() -> None:
+    entries = [
+        {"fault": "drop", "message": "ENCODER", "start_cycle": 10, "duration": 1, "burst": 4},
+        {"fault": "corrupt_crc", "message": "ENCODER", "start_cycle": 11, "duration": 2},
+    ]
+    with _session(entries) as s:
+        s.run(30)
+        # cycles 10-13 are dropped; the CRC entry's window (11, 12) falls inside the burst,
+        # so it sees no frame at all
+        assert _affected(s, 1) == 4 and _affected(s, 2) == 0
+        assert s.probe.health.stream("ENCODER").bad_crc == 0
+
+
+def test_the_campaigns_burst_of_8_drops_8_samples() -> None:
+    schedule = load_schedule(Path(__file__).resolve().parents[2] / "virtual_rig" / "faults"
+                             / "campaign.toml")
+    burst = [e for e in schedule.entries if e.fault == "drop" and e.params["burst"] == 8]
+    assert len(burst) == 1
+    with LockstepSession("rig", faults=schedule, initial=(0.5, 0.0, 0.0, 0.0)) as s:
+        s.run(1000)
+        assert s.rig.stage is not None
+        assert s.rig.stage.affected[burst[0].index] == 8
+
+
 def test_delayed_encoder_frames_answer_the_wrong_cycle() -> None:
     entry = {"fault": "delay", "message": "ENCODER", "start_cycle": 50, "duration": 10,
              "periods": 2}  # fmt: skip

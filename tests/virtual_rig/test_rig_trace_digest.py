@@ -71,7 +71,7 @@ CASES: dict[str, tuple[Callable[[], LockstepSession], Commands]] = {
 DIGESTS = {
     "paper": "4f8e3c8338a820956ff09048e9875967a08dfb8a1056d5955b7a2776441d8986",
     "rig": "5a5a95d2b2eeabcd4d3712f149f2386ac21c072e1bfbd22241507621d23df25c",
-    "rig_campaign": "b3709e942fb6b5c5feaf5485221dcda5ac0f55094f63beb0bec095773df16db5",
+    "rig_campaign": "05f913cec3e988749537b63450656e0de7ac418d82d31cf831d6a18c36b0ee15",
 }
 
 

@@ -27,7 +27,8 @@ ESTOP_BUTTON, ESTOP_DRIVE) are faulted on their way to the bus, frames the host 
 fault                   parameters (default)
 ======================  ===========================================================
 ``drop``                ``probability`` (1.0) that a frame starts a drop burst of
-                        ``burst`` (1) frames
+                        ``burst`` (1) frames; a burst started inside the window
+                        runs to its end after the window has closed
 ``delay``               ``periods`` (1) or ``seconds``: hold each frame back that long
 ``duplicate``           ``copies`` (1) extra copies, same bytes (a repeated counter)
 ``corrupt_crc``         ``xor`` (0xFF) into the CRC byte; E2E-protected messages only

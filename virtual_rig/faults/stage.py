@@ -63,6 +63,9 @@ class _FrameFault:
     """Base of the frame faults: the probability draw and the affected-frame count."""
 
     observes = False
+    #: frames this fault still owes after its entry's window closed (a drop burst started
+    #: inside the window runs to its end): while > 0 it is applied outside the window too
+    remaining = 0
 
     def __init__(self, entry: FaultEntry, rng: random.Random) -> None:
         self.entry = entry
@@ -91,10 +94,12 @@ class _FrameFault:
 
 
 class _Drop(_FrameFault):
+    """A burst of ``burst`` frames dropped, started by a hit inside the entry's window;
+    the frames after the first are dropped whether the window is still open or not."""
+
     def __init__(self, entry: FaultEntry, rng: random.Random) -> None:
         super().__init__(entry, rng)
         self.burst = int(entry.params["burst"])
-        self.remaining = 0
 
     def apply(self, msg: can.Message, k: int, t: float, stage: FaultStage) -> list[can.Message]:
         if self.remaining > 0:
@@ -225,14 +230,17 @@ class _Envelope:
 
 
 class _Chain:
-    """The frame faults on one identifier and direction, in schedule order."""
+    """The frame faults on one identifier and direction, in schedule order; ``owing``
+    counts those that still owe frames after their window (:attr:`_FrameFault.remaining`),
+    so that the envelope's short cut is not taken while one does."""
 
-    __slots__ = ("envelope", "faults", "observers")
+    __slots__ = ("envelope", "faults", "observers", "owing")
 
     def __init__(self) -> None:
         self.faults: list[_FrameFault] = []
         self.observers: list[_FrameFault] = []
         self.envelope = _Envelope(())
+        self.owing = 0
 
     def add(self, fault: _FrameFault) -> None:
         self.faults.append(fault)
@@ -314,17 +322,19 @@ class FaultStage:
         return False
 
     def _run(self, chain: _Chain, msg: can.Message, k: int, t: float) -> Sequence[can.Message]:
-        if not chain.envelope.covers(k, t):  # every fault inactive: only observers see it
-            for fault in chain.observers:
+        if not chain.owing and not chain.envelope.covers(k, t):
+            for fault in chain.observers:  # every fault inactive: only observers see it
                 fault.observe(msg)
             return (msg,)
         frames: list[can.Message] = [msg]
         for fault in chain.faults:
-            if fault.entry.active(k, t):
+            owed = fault.remaining
+            if owed or fault.entry.active(k, t):
                 out: list[can.Message] = []
                 for frame in frames:
                     out.extend(fault.apply(frame, k, t, self))
                 frames = out
+                chain.owing += (fault.remaining > 0) - (owed > 0)
                 if not frames:
                     break
             elif fault.observes:
