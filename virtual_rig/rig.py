@@ -51,6 +51,7 @@ from collections.abc import Callable, Iterable
 import can
 
 from drivers.e2e import LinkHealth
+from drivers.frames import FrameReceiver
 from drivers.protocol import CONTROL_PERIOD_S, MESSAGES_BY_ID, MESSAGES_BY_NAME, SYNC_ID, DriveFault
 from virtual_rig.clocks import RigClock, make_rig_clock
 from virtual_rig.disturbance import PaperScenario
@@ -169,7 +170,10 @@ class VirtualRig:
             a schedule's babble entries get their own ``babbler#N`` nodes).
         nodes: every node by name.
         health: rig-level receive counts: unknown identifiers, bad frame types, frames
-            of known messages no rig node listens to, failed sends.
+            of known messages no rig node listens to, failed sends, and the SYNC frames
+            as the rig's clock judged them (``SYNC.good``, ``SYNC.wrong_dlc``; a frame
+            with SYNC's id that is no valid SYNC neither starts a period nor reaches a
+            node).
 
     Raises:
         ValueError: if the profile's ``command_delay`` is not below ``period``, or a
@@ -235,6 +239,11 @@ class VirtualRig:
         self.plant.set_scenario(scenario)
         self.plant.reset(*initial)
         self.health = LinkHealth(names=())
+        # The rig's time follows the host's SYNC as it is on the wire (before the fault
+        # stage, which may keep a SYNC from the encoder, never from time), judged as the
+        # encoder node judges it: the drivers' FrameReceiver (classic base data frame,
+        # id 0x080, DLC 1). Anything else with that id is counted here and ignored.
+        self._sync_rx = FrameReceiver(["SYNC"], health=self.health)
         self._link = _Link(self)
         self._k = -1
         self._t = 0.0
@@ -531,6 +540,8 @@ class VirtualRig:
         self._drain_local(self._t)
 
     def _on_bus_frame(self, msg: can.Message) -> None:
+        if msg.arbitration_id == SYNC_ID and self._sync_rx.receive(msg) is None:
+            return  # SYNC's id, but no valid SYNC: counted (rig health), no period begins
         if self._realtime:
             self._advance_realtime()
             if msg.arbitration_id == SYNC_ID:

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 import can
 import pytest
 
 from drivers.codec import decode_encoder
 from drivers.frames import FrameTransmitter
-from drivers.protocol import ENCODER_ID
+from drivers.protocol import ENCODER_ID, SYNC_ID
 from virtual_rig.faults import FaultSchedule
 from virtual_rig.plant import CartPolePlant
 from virtual_rig.probe import LockstepSession
@@ -74,6 +75,72 @@ def test_the_physics_advances_one_period_per_sync_and_only_then() -> None:
         assert s.rig.cycle == 49
         assert s.rig.truth().t == pytest.approx(49 * T, abs=1e-15)
         assert s.rig.health.unknown_id == 20
+
+
+#: frames with SYNC's identifier that are no SYNC: (kind, can.Message keywords besides
+#: an 11-bit id 0x080)
+_NOT_SYNC: list[tuple[str, dict[str, Any]]] = [
+    ("bad_frame_type", {"is_extended_id": True, "data": b"\x05"}),  # 29-bit, id 0x080
+    ("bad_frame_type", {"is_remote_frame": True, "dlc": 1, "data": b""}),
+    ("bad_frame_type", {"is_error_frame": True, "data": b"\x05"}),
+    ("bad_frame_type", {"is_fd": True, "data": b"\x05"}),
+    ("wrong_dlc", {"data": b""}),
+    ("wrong_dlc", {"data": b"\x05\x00"}),
+]
+
+
+def _forge(bus: can.BusABC) -> None:
+    for _, fields in _NOT_SYNC:
+        bus.send(can.Message(arbitration_id=SYNC_ID, **{"is_extended_id": False, **fields}))
+
+
+def _lockstep_trace(forge: bool) -> tuple[LockstepSession, list[tuple[float, ...]],
+                                          list[tuple[int, bytes]]]:
+    with LockstepSession("rig", initial=(0.3, 0.0, 0.0, 0.0)) as s:
+        s.probe.received = []
+        truth = s.rig.record_truth()
+        for k in range(60):
+            if forge and k % 10 == 5:  # between the command of k-1 and SYNC(k)
+                _forge(s.host_bus)
+                s.rig.service()
+            current, enable = _commands(k)
+            s.cycle(current, enable=enable)
+        frames = [(m.arbitration_id, bytes(m.data)) for _, m in s.probe.received]
+        return s, [tuple(st) for st in truth.states], frames
+
+
+def test_only_a_valid_sync_advances_lockstep_time() -> None:
+    clean, clean_truth, clean_frames = _lockstep_trace(forge=False)
+    forged, forged_truth, forged_frames = _lockstep_trace(forge=True)
+    # 6 × 6 frames with SYNC's id that are no SYNC: no period, no sample, no answer
+    assert forged.rig.cycle == clean.rig.cycle == 59
+    assert forged.rig.time == clean.rig.time
+    assert forged_truth == clean_truth  # bit for bit
+    assert forged_frames == clean_frames
+    assert forged.rig.encoder.samples == 60
+    # each counted as a bad frame where the rig judged it, none as a good SYNC
+    h = forged.rig.health
+    assert h.bad_frame_type == 6 * sum(kind == "bad_frame_type" for kind, _ in _NOT_SYNC)
+    assert h.stream("SYNC").wrong_dlc == 6 * sum(kind == "wrong_dlc" for kind, _ in _NOT_SYNC)
+    assert forged.rig.encoder.health.stream("SYNC").good == 60
+
+
+def test_only_a_valid_sync_starts_a_real_time_period() -> None:
+    channel = f"test_rig_lockstep-rt-sync-{id(object())}"
+    host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    rig = VirtualRig(can.Bus(interface="virtual", channel=channel, ignore_config=True), "rig",
+                     clock="realtime", own_bus=True)
+    tx = FrameTransmitter()
+    try:
+        for k in range(3):
+            _forge(host)
+            host.send(tx.sync(k))
+            rig.service()
+        assert rig.cycle == 2  # three SYNCs, 18 forged frames between them
+        assert rig.encoder.samples == 3
+    finally:
+        rig.close()
+        host.shutdown()
 
 
 @pytest.mark.parametrize("profile_name", ["rig", "paper"])
