@@ -24,7 +24,9 @@ def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
     p.add_argument("--profile", default=default_profile,
                    help="run profile: sim, rig-sim, rig, or a TOML path"
                         f" (default: {default_profile})")
-    p.add_argument("--duration", type=float, help="run length in s (0: until stopped)")
+    p.add_argument("--duration", type=float,
+                   help="run length in s of the run's clock: wall time in real time (however"
+                        " many cycles ran), simulated time in lockstep (0: until stopped)")
     p.add_argument("--controller", choices=registry.names(),
                    help="controller (default: the profile's)")
     p.add_argument("--interface", help="python-can interface (virtual, socketcan, pcan, ...)")
@@ -107,14 +109,17 @@ class StatusLine:
 
 def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
     """The end-of-run table and the log's path."""
+    realtime = session.bridge.clock.realtime
+    periods = stats.cycles + stats.missed_cycles  # in real time: the clock's periods
     rows = [
-        ("cycles", f"{stats.cycles}", f"{stats.cycles_per_s:,.0f} cycles/s of wall time"),
+        ("cycles", f"{stats.cycles}", f"{stats.cycles_per_s:,.0f} cycles/s of wall time"
+         + (f", of {periods} periods of the clock" if realtime else "")),
         ("final state", stats.final_state,
          stats.trip and f"trip {stats.trip}: {stats.trip_detail}"),
         ("period mean / std", f"{stats.period_mean_us:.1f} / {stats.period_std_us:.1f} µs", ""),
         ("wake jitter p50 / p99 / max",
          f"{stats.jitter_p50_us:.1f} / {stats.jitter_p99_us:.1f} / {stats.jitter_max_us:.1f} µs",
-         "" if session.bridge.clock.realtime else "lockstep: no wall-clock deadlines"),
+         "" if realtime else "lockstep: no wall-clock deadlines"),
         ("ENCODER → CURRENT_CMD p50 / p99",
          f"{stats.enc_to_cmd_p50_us:.1f} / {stats.enc_to_cmd_p99_us:.1f} µs", ""),
         ("read/compute/write/log p50",

@@ -61,7 +61,8 @@ class RunSection:
             virtual rig in another process, on the bus).
         clock: ``realtime`` or ``lockstep`` (lockstep needs ``target = virtual``).
         period: control period, s.
-        duration: run length, s; 0 runs until stopped.
+        duration: run length, s of the run's clock (wall time in real time, simulated
+            time in lockstep); 0 runs until stopped.
         read_timeout: how long a cycle waits for the ENCODER frame in real time, s
             (0: half a period).
     """

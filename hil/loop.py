@@ -321,13 +321,19 @@ class Bridge:
             on_status: Callable[[dict[str, Any]], None] | None = None,
             status_every: int = 100,
             on_event: Callable[[Event], None] | None = None) -> LoopStats:
-        """Run until ``duration`` s have passed (0: until stopped), ``stop_event`` is set,
-        or an exception; always end safe. Returns the statistics.
+        """Run until ``duration`` s of the run's clock have passed (0: until stopped),
+        ``stop_event`` is set, or an exception; always end safe. Returns the statistics.
+
+        In lockstep (a clock that does not pass time by itself, a replay's too) that is
+        simulated time, ``duration / period`` cycles; in real time the clock's time since
+        the start: the run ends at the first deadline at or past ``t0 + duration``, however
+        many cycles ran (skipped periods are missed: cycles + missed = duration / period).
 
         Raises:
             Whatever ended the run abnormally, after the safe stop.
         """
-        n_cycles = round(duration / self.period) if duration > 0 else None
+        n = round(duration / self.period) if duration > 0 else None
+        n_cycles, end_k = (None, n) if self.clock.realtime else (n, None)
         c = _Cycle(Decision(state=self.sup.state, enable=False, use_controller=False,
                             current_limit=0.0, estop=None, fault_reset=False,
                             reset_controller=False))
@@ -344,7 +350,10 @@ class Bridge:
                     overruns += overran
                 if n_cycles is not None and cycles >= n_cycles:
                     break
-                self._wait(c)
+                skipped = self._wait(c, end_k)
+                if skipped is not None:  # real time: the clock reached the run's end
+                    missed += skipped
+                    break
                 self._read(c)
                 timeouts += self._convert(c)
                 self._update(c)
@@ -387,15 +396,22 @@ class Bridge:
         self._tx_failures = 0
 
     # -- the phases of one cycle ----------------------------------------------------------
-    def _wait(self, c: _Cycle) -> None:
-        """Wait for the deadline; then the operator's commands reach the supervisor."""
-        tick = c.tick = self.clock.wait()
+    def _wait(self, c: _Cycle, end_k: int | None) -> int | None:
+        """Wait for the deadline; then the operator's commands reach the supervisor.
+        Returns None, or, for a tick at or past ``end_k`` (real time: the clock's time
+        since the start reached the duration), which is no cycle and of which nothing is
+        done, the periods before the end that were skipped to reach it."""
+        tick = self.clock.wait()
+        if end_k is not None and tick.k >= end_k:
+            return end_k - (tick.k - tick.missed)
+        c.tick = tick
         c.t_wake = _perf()
         c.k = tick.k
         c.t = tick.deadline - self._t_clock0
         c.t_ns = self._t_ns_cycle = int(tick.deadline * 1e9)
         if not self.commands.empty():  # the usual cycle has none: no call
             self._operator(c.t_ns)
+        return None
 
     def _read(self, c: _Cycle) -> None:
         """SYNC, then every received frame to the adapter until this cycle's sample is in.

@@ -1,0 +1,110 @@
+"""``--duration`` is seconds of the run's clock: in lockstep simulated seconds (cycles ·
+period), in real time the clock's time since the start, however many cycles ran in it.
+
+The real-time runs here use a :class:`~hil.clock.RealTimeClock` on an injected time
+source and an in-process lockstep rig, so that they are deterministic on any machine:
+the clock's time passes only when the loop sleeps or spins, and when the slow rig works.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import can
+import pytest
+
+from drivers.protocol import DriveState
+from hil import app
+from hil.clock import RealTimeClock
+from hil.config import Config, load_config
+from virtual_rig.rig import VirtualRig
+
+_channels = itertools.count()
+
+
+class FakeTime:
+    """The clock's time source: it moves only when told to."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += max(0.0, s)
+
+    def spin(self) -> None:
+        self.t += 1e-6
+
+
+class SlowRig:
+    """The in-process rig, each of whose ``service`` calls takes ``cost`` s of the clock
+    (the loop calls it twice a cycle in real time: after SYNC and after the command)."""
+
+    def __init__(self, rig: VirtualRig, time: FakeTime, cost: float) -> None:
+        self.rig, self.time, self.cost = rig, time, cost
+
+    def service(self) -> object:
+        self.time.t += self.cost
+        return self.rig.service()
+
+
+def _config() -> Config:
+    return load_config("sim", {
+        "run": {"clock": "realtime", "duration": 0.0},
+        "bus": {"channel": f"test-duration-{next(_channels)}", "ignore_config": True},
+        "log": {"enabled": False}})
+
+
+def _real_time_run(duration: float, cost: float) -> tuple[Any, float, VirtualRig]:
+    """A real-time run of ``duration`` s on the fake clock, the rig's service taking
+    ``cost`` s; returns the statistics, the clock's time since the start when the loop
+    had stopped, and the rig."""
+    cfg = _config()
+    fake = FakeTime()
+    clock = RealTimeClock(cfg.run.period, spin=cfg.realtime.spin, now=fake.now,
+                          sleep=fake.sleep, yield_=fake.spin)
+    host = can.Bus(interface="virtual", channel=cfg.bus.channel, ignore_config=True)
+    rig = VirtualRig(can.Bus(interface="virtual", channel=cfg.bus.channel,
+                             ignore_config=True),
+                     cfg.rig.profile, clock="lockstep", period=cfg.run.period,
+                     initial=(0.1, 0.0, 0.0, 0.0), own_bus=True)
+    try:
+        bridge = app.make_bridge(cfg, host, clock, peer=SlowRig(rig, fake, cost))
+        stats = bridge.run(duration=duration)
+        return stats, fake.t - bridge.t0, rig
+    finally:
+        rig.close()
+        host.shutdown()
+
+
+def test_a_real_time_run_that_misses_cycles_ends_at_its_duration_of_wall_time() -> None:
+    period = 1e-3
+    # every cycle takes 2.6 periods: it overruns, and the clock skips what passed
+    stats, elapsed, rig = _real_time_run(0.2, cost=1.3 * period)
+    assert elapsed >= 0.2  # the clock's time reached the duration ...
+    assert elapsed < 0.2 + 4 * period  # ... and the run stopped then, not 200 cycles later
+    assert stats.cycles < 100  # ~77 cycles ran in it (200 did, before: ~0.52 s)
+    # the counts are honest: every period of the 0.2 s was run or counted as missed
+    assert stats.cycles + stats.missed_cycles == 200
+    assert stats.overruns >= stats.cycles - 1 and stats.missed_cycles > 100
+    # and it ended safe: the drive disabled
+    assert rig.drive.state is not DriveState.OPERATION_ENABLED
+
+
+def test_a_real_time_run_that_keeps_up_runs_every_period_of_its_duration() -> None:
+    stats, elapsed, _ = _real_time_run(0.2, cost=0.0)
+    assert stats.cycles == 200 and stats.missed_cycles == 0 and stats.overruns == 0
+    # cycle 199 began at 0.199 s; the run ended at the next deadline, 0.2 s
+    assert elapsed == pytest.approx(0.2, abs=1e-5)
+
+
+def test_a_lockstep_run_lasts_its_duration_of_simulated_time() -> None:
+    cfg = load_config("sim", {
+        "run": {"clock": "lockstep", "duration": 0.25},
+        "bus": {"channel": f"test-duration-{next(_channels)}", "ignore_config": True},
+        "log": {"enabled": False}})
+    stats = app.run(app.build(cfg))
+    assert stats.cycles == 250 and stats.missed_cycles == 0
