@@ -130,6 +130,9 @@ def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
         ("bus load", f"{100 * stats.bus_load:.1f} %",
          f"worst-case stuffing, {stats.bus_bitrate / 1e6:g} Mbit/s"),
     ]
+    if 0 < stats.quantile_cycles < stats.cycles:  # a long run: the quantiles are sampled
+        rows.append(("p50/p99 above", f"of {stats.quantile_cycles} of the {stats.cycles} cycles",
+                     "a uniform sample (maxima exact; hil/loop_stats.py states the error)"))
     bad = {k: v for k, v in stats.link.items() if v and not k.endswith("good") and k != "good"}
     rows.append(("link errors", f"{sum(bad.values())}",
                  ", ".join(f"{k} {v}" for k, v in bad.items())))

@@ -207,6 +207,10 @@ class Bridge:
         bitrate: the bus's bit rate, bit/s, for the bus load (default the DBC's 1 Mbit/s).
     """
 
+    #: the last run's per-cycle timings (bounded: a sample of at most
+    #: :data:`~hil.loop_stats.SAMPLE_CYCLES` cycles, and a few exact numbers)
+    timings: CycleTimings | None = None
+
     def __init__(
         self,
         bus: BusLike,
@@ -337,7 +341,7 @@ class Bridge:
         c = _Cycle(Decision(state=self.sup.state, enable=False, use_controller=False,
                             current_limit=0.0, estop=None, fault_reset=False,
                             reset_controller=False))
-        tm = CycleTimings()
+        tm = self.timings = CycleTimings(self.clock.realtime, self.period)
         cycles = overruns = missed = timeouts = 0
         overran = False
         error: BaseException | None = None
@@ -361,12 +365,12 @@ class Bridge:
                 self._limit(c)
                 self._write(c)
                 self._log(c, cycles, on_event)
-                self._account(c, tm)
+                self._account(c, tm, cycles)
                 missed += c.tick.missed  # type: ignore[union-attr]
                 c.pending = True
                 cycles += 1
                 if on_status is not None and cycles % status_every == 0:
-                    on_status(self._status(c, tm, overruns))
+                    on_status(self._status(c, overruns))
         except BaseException as exc:
             error = exc
             raise
@@ -374,7 +378,7 @@ class Bridge:
             if c.pending:
                 overruns += self._end_cycle(c)
             self._safe_stop(error, on_event)
-            self.stats = self._finish_stats(cycles, time.perf_counter() - t_run0, tm,
+            self.stats = self._finish_stats(cycles, time.perf_counter() - t_run0, c,
                                             overruns, missed, timeouts)
         return self.stats
 
@@ -599,21 +603,46 @@ class Bridge:
                     on_event(ev)
             sup.events.clear()
 
-    def _account(self, c: _Cycle, tm: CycleTimings) -> None:
-        """The cycle's timings, for the end-of-run statistics."""
-        tick = c.tick
-        assert tick is not None
-        if self.clock.realtime:
-            tm.jitter.append(c.t_wake - tick.deadline)
+    def _account(self, c: _Cycle, tm: CycleTimings, i: int) -> None:
+        """The cycle's timings, for the end-of-run statistics, in memory that does not
+        grow with the run: :meth:`CycleTimings.add <hil.loop_stats.CycleTimings.add>`
+        inlined (the values of the cycles its sample keeps: every one up to its size;
+        after that, a cycle it passes over costs a decrement, and its maxima)."""
+        wake = c.t_wake
+        tm.n = i + 1  # CycleTimings.slot: i is the cycle's count before it
+        if i >= tm.size:
+            if tm.skip:
+                tm.skip -= 1
+                i = -1
+            else:
+                i = tm.draw()
+        realtime = self.clock.realtime
+        if realtime:
+            jitter = wake - c.tick.deadline  # type: ignore[union-attr]
+            enc = _NAN
             if c.sample_ok:  # to the instant the command had left (not its log)
                 sent = self._tap.sent_at
-                tm.enc_cmd.append((sent if sent > c.t_enc else c.t_write) - c.t_enc)
-        tm.wakes.append(c.t_wake)
-        tm.reads.append(c.t_read - c.t_wake)
-        tm.computes.append(c.t_compute - c.t_read)
-        tm.writes.append(c.t_write - c.t_compute)
-        tm.logs.append(c.t_logged - c.t_log)
-        c.t_prev_wake = c.t_wake
+                enc = (sent if sent > c.t_enc else c.t_write) - c.t_enc
+        if i >= 0:  # kept (the maxima count what is in the sample at the end)
+            tm.reads[i] = c.t_read - wake
+            tm.computes[i] = c.t_compute - c.t_read
+            tm.writes[i] = c.t_write - c.t_compute
+            tm.logs[i] = c.t_logged - c.t_log
+            if realtime:
+                tm.jitter[i] = jitter
+                tm.enc_cmd[i] = enc
+                prev = c.t_prev_wake
+                if prev is None:
+                    tm.wake0 = wake
+                    tm.periods[i] = _NAN
+                else:
+                    tm.periods[i] = wake - prev
+        elif realtime:  # a cycle the sample passes over: its maxima now
+            if jitter > tm.jitter_max:
+                tm.jitter_max = jitter
+            if enc > tm.enc_max:
+                tm.enc_max = enc
+        c.t_prev_wake = wake
 
     def _end_cycle(self, c: _Cycle) -> bool:
         """The cycle of ``c.tick`` is done: did it overrun (all its work, logging
@@ -630,10 +659,11 @@ class Bridge:
         c.pending = False
         return late
 
-    def _status(self, c: _Cycle, tm: CycleTimings, overruns: int) -> dict[str, Any]:
+    def _status(self, c: _Cycle, overruns: int) -> dict[str, Any]:
+        tick = c.tick
+        jitter = (c.t_wake - tick.deadline) if self.clock.realtime and tick else 0.0
         return {"state": c.d.state.value, "theta": c.theta, "x": c.x, "current": c.i_out,
-                "jitter_us": tm.jitter[-1] * 1e6 if tm.jitter else 0.0,
-                "overruns": overruns, "t": c.t}
+                "jitter_us": jitter * 1e6, "overruns": overruns, "t": c.t}
 
     # -- the end --------------------------------------------------------------------------
     def _safe_stop(self, error: BaseException | None,
@@ -683,11 +713,12 @@ class Bridge:
                     on_event(ev)
         sup.events.clear()
 
-    def _finish_stats(self, cycles: int, elapsed: float, tm: CycleTimings, overruns: int,
+    def _finish_stats(self, cycles: int, elapsed: float, c: _Cycle, overruns: int,
                       missed: int, timeouts: int) -> LoopStats:
-        sup = self.sup
-        return tm.stats(cycles=cycles, elapsed=elapsed, period=self.period,
-                        realtime=self.clock.realtime, overruns=overruns, missed=missed,
-                        timeouts=timeouts, bits=self._bits, bitrate=self.bitrate,
-                        final_state=sup.state.value, trip=sup.trip.name if sup.trip else "",
-                        trip_detail=sup.trip_detail, link=self.health.as_dict())
+        sup, tm = self.sup, self.timings
+        assert tm is not None  # run() made it
+        return tm.stats(
+            cycles=cycles, elapsed=elapsed, last_wake=c.t_prev_wake, overruns=overruns,
+            missed=missed, timeouts=timeouts, bits=self._bits, bitrate=self.bitrate,
+            final_state=sup.state.value, trip=sup.trip.name if sup.trip else "",
+            trip_detail=sup.trip_detail, link=self.health.as_dict())
