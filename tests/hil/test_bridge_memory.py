@@ -5,7 +5,8 @@ log's bounds are tested with the run log, and measured by ``hil bench --only mem
 
 The timing sample (:data:`hil.loop_stats.SAMPLE_CYCLES`) is made small here, so that
 the runs go well past it in a few seconds; at its full size it would take 10·33 000
-cycles to show the same.
+cycles to show the same. The cyclic garbage collector is off, as in a run
+(``[realtime] gc_freeze``), so that garbage in reference cycles would count too.
 """
 
 from __future__ import annotations
@@ -76,18 +77,24 @@ def test_the_loop_holds_as_much_after_10_n_cycles_as_after_n(
 
     def status(_: dict[str, Any]) -> None:
         n = len(traced) + 1
-        gc.collect()
         traced[n * N] = tracemalloc.get_traced_memory()[0]
         timings = getattr(bridge, "timings", None)
         sizes[n * N] = timings.footprint() if timings is not None else -1
         if n * N >= 10 * N:
             bridge.stop_event.set()
 
+    # as a run does (``[realtime] gc_freeze``, the default): the cyclic collector off, so
+    # that cyclic garbage made every cycle would pile up here too
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     tracemalloc.start()
     try:
         stats = bridge.run(duration=0.0, on_status=status, status_every=N)
     finally:
         tracemalloc.stop()
+        gc.enable()
+        gc.unfreeze()
         for close in closers:
             close()
     assert stats.cycles == 10 * N
