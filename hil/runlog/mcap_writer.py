@@ -20,6 +20,15 @@ library's:
   statistics, chunk, attachment and metadata indexes, summary offsets) and the footer
   with the summary CRC.
 
+**Memory that does not grow with the file.** A chunk's index record is needed only for
+the summary: it is serialised when the chunk closes and kept in a spill file (a
+``tempfile.SpooledTemporaryFile``: in memory up to :data:`SPILL_IN_MEMORY` bytes, ~1500
+chunks, then on disk, next to the log if ``spill_dir`` says so, a file without a name
+that goes with the process), and the summary is
+written from it in blocks at the end, its CRC computed as it goes. A run of any length
+holds the same (a chunk every 50 ms for an hour is ~72 000 index records, ~12 MB, which
+the writer held before).
+
 Publish time is the log time. The data section CRC is not computed (0, as
 ``mcap.writer.Writer`` does by default).
 """
@@ -28,6 +37,7 @@ from __future__ import annotations
 
 import struct
 import sys
+import tempfile
 import zlib
 from array import array
 from collections.abc import Callable, Mapping
@@ -66,6 +76,9 @@ _U64 = struct.Struct("<Q").pack
 # opcode, record length, channel id, byte length of the (time, offset) pairs.
 _INDEX_HEAD = struct.Struct("<BQHI").pack
 _LITTLE = sys.byteorder == "little"
+#: Bytes of chunk index records the spill file keeps in memory before it goes to disk.
+SPILL_IN_MEMORY = 256 * 1024
+_COPY_BLOCK = 1 << 16
 
 
 def _compressor(name: str, zstd_level: int) -> Callable[[bytes], bytes] | None:
@@ -100,13 +113,16 @@ class McapLogWriter:
             (besides the caller's :meth:`flush`).
         compression: ``"zstd"``, ``"lz4"`` or ``""`` (none).
         zstd_level: the zstd level (1: as fast as lz4 here, and a third of lz4's size).
+        spill_dir: where the chunk index spill file goes once it leaves memory (default
+            the system's temporary directory).
 
     Raises:
         ValueError: for an unknown compression.
     """
 
     def __init__(self, stream: IO[bytes], *, chunk_size: int = 256 * 1024,
-                 compression: str = "zstd", zstd_level: int = 1) -> None:
+                 compression: str = "zstd", zstd_level: int = 1,
+                 spill_dir: str | None = None) -> None:
         self._stream = stream
         self._compress = _compressor(compression, zstd_level)
         self._compression = compression
@@ -116,7 +132,10 @@ class McapLogWriter:
         self._index: dict[int, array[int]] = {}  # channel id → (log time, offset) pairs
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        # the chunk index records, serialised, for the summary (see the module docstring)
+        self._chunk_index_spill: IO[bytes] = tempfile.SpooledTemporaryFile(  # noqa: SIM115
+            max_size=SPILL_IN_MEMORY, dir=spill_dir, prefix=".mcap-chunk-index-")  # finish()
+        self._chunk_index_bytes = 0
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = {}  # channel id → messages in closed chunks
@@ -242,11 +261,13 @@ class McapLogWriter:
             self._write(_INDEX_HEAD(Opcode.MESSAGE_INDEX, 2 + 4 + len(pairs), cid, len(pairs))
                         + pairs)
             del idx[:]
-        self._chunk_indexes.append(ChunkIndex(
+        rec = _record_bytes(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
             chunk_length=chunk_len, message_index_offsets=offsets,
             message_index_length=self._pos - index_start, compression=self._compression,
             compressed_size=len(data), uncompressed_size=len(records)))
+        self._chunk_index_spill.write(rec)
+        self._chunk_index_bytes += len(rec)
         if self._start_time is None or start < self._start_time:
             self._start_time = start
         self._end_time = max(self._end_time, end)
@@ -267,17 +288,20 @@ class McapLogWriter:
         self._close_chunk()
         self._write(_record_bytes(DataEnd(data_section_crc=0)))
         summary_start = self._pos
-        summary = bytearray()
+        crc = 0
         offsets: list[SummaryOffset] = []
 
+        def out(data: bytes) -> None:
+            nonlocal crc
+            self._write(data)
+            crc = zlib.crc32(data, crc)
+
         def group(opcode: Opcode, records: list[McapRecord]) -> None:
-            if not records:
-                return
-            begin = len(summary)
-            for r in records:
-                summary.extend(_record_bytes(r))
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin,
-                                         group_length=len(summary) - begin))
+            if records:
+                begin = self._pos
+                out(b"".join(_record_bytes(r) for r in records))
+                offsets.append(SummaryOffset(group_opcode=opcode, group_start=begin,
+                                             group_length=self._pos - begin))
 
         group(Opcode.SCHEMA, list(self._schemas))
         group(Opcode.CHANNEL, list(self._channels))
@@ -292,19 +316,25 @@ class McapLogWriter:
             message_end_time=self._end_time,
             channel_message_counts={c: n for c, n in self._counts.items() if n},
         )])
-        group(Opcode.CHUNK_INDEX, list(self._chunk_indexes))
+        if self._chunk_index_bytes:  # from the spill file, a block at a time
+            begin = self._pos
+            spill = self._chunk_index_spill
+            spill.seek(0)
+            while block := spill.read(_COPY_BLOCK):
+                out(block)
+            offsets.append(SummaryOffset(group_opcode=Opcode.CHUNK_INDEX, group_start=begin,
+                                         group_length=self._pos - begin))
         group(Opcode.ATTACHMENT_INDEX, list(self._attachment_indexes))
         group(Opcode.METADATA_INDEX, list(self._metadata_indexes))
-        summary_offset_start = summary_start + len(summary)
-        for o in offsets:
-            summary.extend(_record_bytes(o))
+        summary_offset_start = self._pos
+        out(b"".join(_record_bytes(o) for o in offsets))
         footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
                                   summary_offset_start)
-        crc = zlib.crc32(footer_head, zlib.crc32(summary))
-        self._write(bytes(summary))
+        crc = zlib.crc32(footer_head, crc)
         self._write(_record_bytes(Footer(summary_start=summary_start,
                                          summary_offset_start=summary_offset_start,
                                          summary_crc=crc)))
         self._write(MCAP_MAGIC)
         self._stream.flush()
+        self._chunk_index_spill.close()
         self._finished = True

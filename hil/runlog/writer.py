@@ -11,8 +11,11 @@ encoding), keeps the pickled batches in memory (~70 B a record, so that little o
 backlog is lost with the loop's process), and encodes them in slices of
 :attr:`~hil.runlog.wire.WriterConfig.slice_items`, by the channel table's generated
 encoders (:mod:`hil.runlog.encode`), into MCAP (:mod:`hil.runlog.mcap_writer`). It sustains
-~150-200 k messages/s here; a lockstep run produces records faster, so the writer lags
-and drains at close.
+~150-200 k messages/s here; a lockstep run can produce records faster, and then waits
+for it once it has ``max_backlog`` records to write (:class:`hil.runlog.RunLog`), so
+that the backlog here stays bounded. Its chunk index goes to a spill file
+(:mod:`hil.runlog.mcap_writer`): the writer holds the same memory after an hour as after
+a minute.
 
 * **Chunks closed by time.** Every ``flush_interval_s`` (50 ms) with new data the writer
   closes the open chunk and flushes the file, so it stays readable with
@@ -124,7 +127,8 @@ class _Writer:
             if self.stream.seek(0, os.SEEK_END) != 0:
                 raise OSError(f"{cfg.path}: not empty; the writer never overwrites a file")
             self.w = McapLogWriter(self.stream, chunk_size=cfg.chunk_size,
-                                   compression=cfg.compression, zstd_level=cfg.zstd_level)
+                                   compression=cfg.compression, zstd_level=cfg.zstd_level,
+                                   spill_dir=os.path.dirname(os.path.abspath(cfg.path)))
             self._preamble()
         except BaseException:
             self.stream.close()
@@ -274,6 +278,7 @@ class _Writer:
             end=end,
             shipper_hold_p99_us=p.shipper_hold_us[0],
             shipper_hold_max_us=p.shipper_hold_us[1],
+            held_back_s=p.held_back_s,
         )
         self.w.add_metadata("runlog", result.as_metadata())
         self.w.finish()

@@ -179,3 +179,42 @@ def test_bad_arguments() -> None:
         w.add_message(cid, -1, b"{}", 0)
     w.finish()
     w.finish()  # a second finish does nothing
+
+
+def _chunks(w: McapLogWriter, cid: int, n: int, start: int) -> None:
+    for i in range(start, start + n):
+        w.add_message(cid, i, b'{"i":%d}' % i, i)
+        w.flush()  # one chunk per message: the run log's 50 ms flushes, many times over
+
+
+def test_the_chunk_index_does_not_grow_in_memory_with_the_file(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import tracemalloc
+
+    import hil.runlog.mcap_writer as mw
+
+    monkeypatch.setattr(mw, "SPILL_IN_MEMORY", 4096)
+    path = tmp_path / "long.mcap"
+    with path.open("wb") as f:
+        tracemalloc.start()
+        try:
+            w = McapLogWriter(f, spill_dir=str(tmp_path))
+            w.start()
+            cid = w.register_channel("/a", "json", w.register_schema("a", "jsonschema", b"{}"))
+            _chunks(w, cid, 300, 0)
+            after_n = tracemalloc.get_traced_memory()[0]
+            _chunks(w, cid, 2700, 300)
+            after_10n = tracemalloc.get_traced_memory()[0]
+        finally:
+            tracemalloc.stop()
+        w.finish()
+    # ~1 kB a chunk before (its ChunkIndex kept for the summary): 2.7 MB here
+    assert after_10n - after_n < 64 * 1024, after_10n - after_n
+    assert list(tmp_path.iterdir()) == [path]  # the spill file went with the writer
+    r = SeekingReader(io.BytesIO(path.read_bytes()), validate_crcs=True)
+    summary = r.get_summary()
+    assert summary is not None and len(summary.chunk_indexes) == 3000
+    assert [m.log_time for _, _, m in r.iter_messages(log_time_order=True)] == list(range(3000))
+    data = path.read_bytes()  # the summary CRC, computed block by block, is the whole's
+    _, _, summary_start, _, crc = struct.unpack_from("<BQQQI", data, len(data) - 8 - 29)
+    assert crc == zlib.crc32(data[summary_start:len(data) - 8 - 4])
