@@ -28,12 +28,17 @@ Why it is shaped like this:
 * **Bounded queue, newest dropped.** ``put`` never blocks: when ``max_queue`` records are
   queued (waiting in the deque plus shipped and not yet written by the writer, known from
   a shared counter) it drops the record and counts it per topic (:attr:`RunStats.dropped`).
-  The bound is generous (2 M) because a lockstep run produces records faster than one
-  core encodes them (the writer sustains ~150-200 k messages/s here, i.e. 15-20 k cycles/s
-  of 10 messages): the writer lags and drains at close. Dropping the newest keeps what is
+  The bound is generous (2 M): it is what a real-time writer may fall behind by (a few
+  minutes of records) before the loop loses any. Dropping the newest keeps what is
   logged contiguous up to the overload and costs the loop nothing. The shipper records
   the high-water mark at every wake-up. It may block on a full pipe; the control thread
   never does. The writer reads the pipe eagerly and keeps the backlog in its own memory.
+* **Lockstep goes no faster than its log.** A lockstep run can produce records faster
+  than one core encodes them (the writer sustains ~75-200 k messages/s here, 7-20 k
+  cycles/s of 10 messages). A blocking ship (lockstep) that leaves the writer more than
+  ``max_backlog`` records (64 Ki, ~4 MB of its memory) waits until it has worked off
+  half (:attr:`RunStats.held_back_s`), so that a run of any length holds a bounded
+  backlog in both processes instead of one that grows until ``max_queue`` drops records.
 
 Time: every message's ``log_time`` and ``publish_time`` are Unix epoch ns, computed as
 ``t_ns + epoch_offset_ns`` where ``t_ns`` is the time the caller passes, on the loop's
@@ -175,6 +180,11 @@ class RunLog:
             GIL from the loop in the middle of a cycle (with the thread, wake jitter p99
             was ~350 µs in ``hil sim`` on a 2-core VM; with the loop shipping after each
             cycle's command, ~20 µs).
+        max_backlog: records the writer process may have to write when a blocking
+            :meth:`ship` (lockstep) returns: beyond it the ship waits until the writer
+            has worked off half (:attr:`RunStats.held_back_s` says how long), so that a
+            long lockstep run holds a bounded backlog (~4 MB in the writer by default)
+            instead of one that grows with the run until ``max_queue`` drops records.
 
     Raises:
         RunLogError: if the file cannot be created or the writer process cannot start.
@@ -206,9 +216,12 @@ class RunLog:
         ship_batch: int = 32,
         shipper: str = "thread",
         lift_after_s: float | None = 0.1,
+        max_backlog: int = 1 << 16,
     ) -> None:
         comp = _check_settings(flush_interval_s, poll_interval_s, startup_timeout_s,
                                max_queue, lift_after_s, ship_batch, shipper, compression)
+        if max_backlog < 1:
+            raise ValueError(f"RunLog max_backlog = {max_backlog!r}: must be >= 1")
         self._specs = channel_table(tuple(channels))
         self._now_ns = now_ns
         self.epoch_offset_ns = (
@@ -260,7 +273,7 @@ class RunLog:
         self._shipper = Shipper(self._q, self._dropped, self._feed, self._proc, self._watch,
                                 capacity=max_queue, poll_s=poll_interval_s,
                                 caller=shipper == "caller", name=self.path.name,
-                                set_bound=self._set_bound)
+                                set_bound=self._set_bound, max_backlog=max_backlog)
         # A run that forgets close() still ends with a footer at interpreter exit (atexit
         # runs before daemon threads are stopped).
         atexit.register(self.close)
@@ -386,7 +399,9 @@ class RunLog:
 
         Args:
             block: a full pipe (the writer behind: no CPU for it, stopped, a slow disk)
-                makes the write wait (lockstep: the loop goes no faster than its log).
+                makes the write wait, and so does a writer with more than
+                ``max_backlog`` records to write (lockstep: the loop goes no faster than
+                its log).
                 With False (real time) it never waits: a batch the pipe has no room for
                 is kept, in order, and goes out at a later call with room (or at close);
                 while batches wait, what they hold counts against ``max_queue``, so a
@@ -430,6 +445,7 @@ class RunLog:
             shipper_hold_p99_us=hold_p99,
             shipper_hold_max_us=hold_max,
             writer_priority=self._watch.priority,
+            held_back_s=shipper.held_back_s,
         )
 
     # --- closing ------------------------------------------------------------------------
@@ -481,7 +497,7 @@ class RunLog:
                 ``stats`` metadata record, written before the summary.
             timeout_s: the longest wait for the writer to drain and finish, s. The
                 default, None, waits as long as the writer makes progress (a lockstep run
-                may leave a backlog of many seconds: ~3-5 µs per record) and gives up after
+                leaves at most ``max_backlog`` records: ~3-5 µs each) and gives up after
                 :data:`CLOSE_STALL_S` (30 s) without any. A writer given up on is killed and
                 the file is left without a footer.
 

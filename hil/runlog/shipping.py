@@ -67,6 +67,10 @@ _REALTIME_MAX = 1024
 _CONTENDED_S = 0.5e-3
 #: Room a non-blocking ship leaves unused in the pipe (its pages are partly filled).
 _PIPE_MARGIN = 1 << 16
+#: How often a blocking ship held back by the writer's backlog looks again, s.
+_HOLD_POLL_S = 0.001
+#: A writer that consumed nothing for this long is no longer waited for, s.
+_STALL_S = 30.0
 
 try:  # for pipe_room (imported here: not in the first real-time cycle)
     import fcntl as _fcntl
@@ -311,13 +315,18 @@ class Shipper:
         caller: the owner ships (no thread runs until close).
         name: the run's file name (the thread's name).
         set_bound: sets how many records ``put`` may queue (what the bound leaves).
+        max_backlog: a blocking :meth:`ship` (lockstep) that leaves the writer more than
+            this many records to write waits until it has worked off half of them.
     """
 
     def __init__(self, q: collections.deque[Item], dropped: dict[str, int], feed: PipeFeed,
                  proc: WriterProcess, watch: SchedulingWatch, *, capacity: int,
                  poll_s: float, caller: bool, name: str,
-                 set_bound: Callable[[int], None]) -> None:
+                 set_bound: Callable[[int], None], max_backlog: int = 1 << 16) -> None:
         self._q = q
+        self._max_backlog = max_backlog
+        #: how long blocking ships waited for the writer's backlog, s
+        self.held_back_s = 0.0
         self._dropped = dropped
         self._feed = feed
         self._proc = proc
@@ -357,10 +366,42 @@ class Shipper:
             try:
                 self._proc.poll_status()
                 self.step()
+                if block:
+                    self._hold_back()
             finally:
                 self._feed.block = True
                 self.in_ship = None
                 self._caller_ns += time.perf_counter_ns() - t0
+
+    def _hold_back(self) -> None:
+        """A blocking ship (lockstep) that left the writer more than ``max_backlog``
+        records to write waits until it has worked off half of them: the loop goes no
+        faster than its log (the writer reads its pipe eagerly, so a full pipe never
+        says so), and neither process holds a backlog that grows with the run. While it
+        waits, a SCHED_IDLE writer that starves is raised as in :meth:`step`. It gives up
+        when the writer is dead, or has made no progress for :data:`_STALL_S` (then the
+        queue's bound, ``max_queue``, drops what does not fit)."""
+        feed, proc, watch = self._feed, self._proc, self._watch
+        consumed = proc.counter(SLOT_CONSUMED)
+        if feed.shipped - consumed <= self._max_backlog:
+            return
+        low = feed.shipped - self._max_backlog // 2  # consumed once this far
+        start = last = time.monotonic()
+        while consumed < low and proc.dead is None:
+            time.sleep(_HOLD_POLL_S)
+            now = time.monotonic()
+            seen, consumed = consumed, proc.counter(SLOT_CONSUMED)
+            if consumed != seen:
+                last = now
+            elif now - last > _STALL_S:
+                _log.warning("run log %s: the writer made no progress for %.0f s with %d "
+                             "records to write; the loop goes on without waiting",
+                             self.thread.name, _STALL_S, feed.shipped - consumed)
+                break
+            proc.poll_status()
+            if watch.watching and proc.dead is None:  # a starved idle writer is raised
+                watch.check(consumed)
+        self.held_back_s += time.monotonic() - start
 
     def begin_close(self, stats: dict[str, str] | None) -> None:
         """No more ship() (one in progress on another thread ends first); the final drain
@@ -451,4 +492,5 @@ class Shipper:
             first_encode_error=feed.first_encode_error,
             shipper_cpu_us_per_record=self.cpu_us_per_record(),
             shipper_hold_us=feed.hold_stats(),
+            held_back_s=self.held_back_s,
         )

@@ -41,6 +41,9 @@ class RunStats:
         writer_priority: "" if the writer kept its scheduling policy while the loop ran
             (a SCHED_IDLE writer is raised for the final drain at close, not said here);
             else what happened: raised when it fell behind, or could not be.
+        held_back_s: how long blocking ships (lockstep) waited for the writer to work
+            off a backlog beyond ``max_backlog`` records, s (the loop going no faster than
+            its log, so that neither process holds more).
         end: how the file ended: ``"close"`` (:meth:`~hil.runlog.RunLog.close`),
             ``"parent-eof"`` (the writer finished it after its parent died; the parent's
             counts, drops and high water, are then unknown and 0), or ``""`` (not
@@ -63,6 +66,7 @@ class RunStats:
     shipper_hold_p99_us: float = 0.0
     shipper_hold_max_us: float = 0.0
     writer_priority: str = ""
+    held_back_s: float = 0.0
 
     @property
     def total_messages(self) -> int:
@@ -88,6 +92,7 @@ class RunStats:
             "shipper_cpu_us_per_record": f"{self.shipper_cpu_us_per_record:.3f}",
             "shipper_hold_p99_us": f"{self.shipper_hold_p99_us:.1f}",
             "shipper_hold_max_us": f"{self.shipper_hold_max_us:.1f}",
+            "held_back_s": f"{self.held_back_s:.3f}",
         }
         if self.first_encode_error:
             out["first_encode_error"] = self.first_encode_error
@@ -111,3 +116,4 @@ class ParentCounts:
     first_encode_error: str | None = None
     shipper_cpu_us_per_record: float = 0.0
     shipper_hold_us: tuple[float, float] = (0.0, 0.0)  # p99, max
+    held_back_s: float = 0.0

@@ -604,6 +604,32 @@ def test_close_drains_a_large_backlog(tmp_path: Path) -> None:
     assert len(read_run(log.path).messages("/truth/state")) == n
 
 
+def test_a_blocking_ship_waits_for_a_writer_with_a_backlog_beyond_its_bound(
+        tmp_path: Path) -> None:
+    # A lockstep-like loop (records far faster than the writer encodes them, a blocking
+    # ship every 64 cycles of 10 records): the backlog stays within max_backlog, where
+    # before it grew with the run (here to ~20 000 records) until max_queue dropped.
+    bound, n, every = 2_000, 20_000, 640
+    log = RunLog(tmp_path / "lockstep.mcap", shipper="caller", max_backlog=bound)
+    rec = (0.01, 0.2, -0.1, 0.05, 3.5)
+    for k in range(n):
+        log.put("/truth/state", k, rec)
+        if k % every == every - 1:
+            log.ship(block=True)
+    st = log.close()
+    assert st.complete and st.messages == {"/truth/state": n} and st.total_dropped == 0
+    # the most ever waiting: what the bound leaves, plus one ship's batch
+    assert st.high_water <= bound + every, st.high_water
+    assert st.held_back_s > 0  # it did wait (the writer is ~10x slower than put())
+    assert float(read_run(log.path).metadata["runlog"]["held_back_s"]) == pytest.approx(
+        st.held_back_s, abs=1e-3)
+
+
+def test_a_bad_max_backlog_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="max_backlog = 0: must be >= 1"):
+        RunLog(tmp_path / "x.mcap", max_backlog=0)
+
+
 # --- what the shipper converts ----------------------------------------------------------
 
 
