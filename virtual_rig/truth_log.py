@@ -15,6 +15,14 @@ the Unix epoch) + rig time; ``publish_time`` the same; ``sequence`` the cycle. C
 are small (``chunk_size``, default 32 KiB, about 100 periods), so a crash loses at most
 a fraction of a second. A metadata record ``virtual_rig`` holds the profile, clock,
 seed and fault schedule source. Non-finite values are written as null.
+
+The file's memory does not grow with it: ``mcap.writer.Writer`` keeps every chunk's
+index record for the summary, ~0.6 kB a chunk (~24 MB an hour at 1 kHz), so the log
+hands it a stand-in for that list (:class:`_SpilledChunkIndexes`) that serialises each
+record into a spill file (in memory up to 256 KiB, then an unnamed temporary file) and
+gives them back, in blocks, when the summary is written. (That list is the writer's
+private ``_Writer__chunk_indices``; should a later ``mcap`` not have it, the log works
+as before and ``tests/virtual_rig/test_rig_truth_log.py`` says the memory grows.)
 """
 
 from __future__ import annotations
@@ -22,10 +30,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import IO, Any
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import McapRecord
 from mcap.writer import CompressionType, Writer
 
 from virtual_rig.state import RigState
@@ -71,6 +82,54 @@ def _num(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+#: Bytes of chunk index records kept in memory before the spill file goes to disk.
+SPILL_IN_MEMORY = 256 * 1024
+#: ``mcap.writer.Writer``'s list of chunk index records (a private attribute).
+_CHUNK_INDEXES = "_Writer__chunk_indices"
+
+
+class _Serialised:
+    """Records already serialised, written as they are into the summary."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.write(self.data)
+
+
+class _SpilledChunkIndexes(list):  # type: ignore[type-arg]
+    """Stands in for ``mcap.writer.Writer``'s list of chunk index records (which it only
+    appends to, and reads back once, in ``finish``): each record is serialised into a
+    spill file as it comes, and read back in blocks."""
+
+    def __init__(self, spill_dir: str | None) -> None:
+        super().__init__()
+        self._spill: IO[bytes] = tempfile.SpooledTemporaryFile(  # noqa: SIM115 - close()
+            max_size=SPILL_IN_MEMORY, dir=spill_dir, prefix=".truth-chunk-index-")
+        self._n = 0
+
+    def append(self, record: McapRecord) -> None:
+        rb = RecordBuilder()
+        record.write(rb)
+        self._spill.write(rb.end())  # type: ignore[no-untyped-call]
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self) -> Iterator[_Serialised]:
+        self._spill.seek(0)
+        while block := self._spill.read(1 << 16):
+            yield _Serialised(block)
+        self._spill.seek(0, os.SEEK_END)
+
+    def close(self) -> None:
+        self._spill.close()
+
+
 class TruthLog:
     """Write the rig's truth to an MCAP file, one record per period.
 
@@ -100,6 +159,10 @@ class TruthLog:
         self._writer = Writer(
             self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD
         )
+        self._indexes: _SpilledChunkIndexes | None = None
+        if isinstance(getattr(self._writer, _CHUNK_INDEXES, None), list):
+            self._indexes = _SpilledChunkIndexes(os.path.dirname(os.path.abspath(self.path)))
+            setattr(self._writer, _CHUNK_INDEXES, self._indexes)
         self._writer.start(profile="", library="pendulum-hil virtual_rig")
         state_schema = self._writer.register_schema(
             name=STATE_SCHEMA["title"],
@@ -158,6 +221,8 @@ class TruthLog:
             self._writer.finish()  # type: ignore[no-untyped-call]
         finally:
             self._stream.close()
+            if self._indexes is not None:
+                self._indexes.close()
 
     def __enter__(self) -> TruthLog:
         return self
