@@ -573,6 +573,68 @@ def bench_logging(quick: bool) -> list[BenchResult]:
             for k, label in keys if k in r]
 
 
+def rss_bytes(pid: int | None = None) -> int:
+    """Resident set size of a process (default this one), bytes, from
+    ``/proc/<pid>/statm`` (Linux); 0 where it cannot be read."""
+    try:
+        with open(f"/proc/{pid or 'self'}/statm", "rb") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+#: RSS growth a long lockstep run may show between its two marks, MB (issue 12).
+MEMORY_TARGET_MB = 5.0
+
+
+def memory_growth(marks: tuple[float, float]) -> dict[str, float]:
+    """A lockstep ``sim`` run logging every channel to MCAP, ``marks[1]`` s of simulated
+    time: the RSS of the loop's process and of the run log's writer process at
+    ``marks[0]`` and at ``marks[1]`` s, MB, and the wall time. (The writer may lag the
+    loop; what it holds then is in its RSS too.)"""
+    from hil import app
+
+    first, last = marks
+    seen: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        s = _session("sim", "lockstep", tmp)
+        pid = s.log.writer_pid if s.log is not None else None
+        period = s.cfg.run.period
+
+        def status(st: dict[str, Any]) -> None:
+            for name, t in (("first", first), ("last", last)):
+                # the last status before the end: the run's last 100 cycles are its end
+                if name not in seen and st["t"] >= t - 100 * period - 1e-9:
+                    seen[name] = st["t"]
+                    seen[f"loop_{name}_mb"] = rss_bytes() / 1e6
+                    seen[f"writer_{name}_mb"] = rss_bytes(pid) / 1e6 if pid else 0.0
+
+        t0 = time.perf_counter()
+        app.run(s, duration=last, on_status=status)
+        seen["wall_s"] = time.perf_counter() - t0
+    return seen
+
+
+def bench_memory(quick: bool) -> list[BenchResult]:
+    """RSS growth of the loop's process and of the log writer's between 60 s and 600 s
+    of a lockstep ``sim`` run logging every channel (6 s and 60 s quick): what a long
+    run holds more than a short one (target <= 5 MB each)."""
+    first, last = (6.0, 60.0) if quick else (60.0, 600.0)
+    m = memory_growth((first, last))
+    out = []
+    for who, label in (("loop", "the loop's process"), ("writer", "the log writer process")):
+        a, b = m.get(f"{who}_first_mb", 0.0), m.get(f"{who}_last_mb", 0.0)
+        out += [
+            BenchResult(f"memory: {label}, RSS at {first:g} s of a lockstep run", "MB", a, a,
+                        None, 0, 0),
+            BenchResult(f"  its growth from {first:g} s to {last:g} s (RSS then beside)",
+                        "MB", b - a, b, MEMORY_TARGET_MB, 0, 0),
+        ]
+    out.append(BenchResult(f"  wall time of the {last:g} s run, with the log's drain", "s",
+                           m["wall_s"], m["wall_s"], None, 0, 0))
+    return out
+
+
 def bench_machine(quick: bool) -> list[BenchResult]:
     """The machine's speed this minute, beside which the other rows are read: a plain
     Python loop (``s += i``), ns per turn. On a shared VM it changes by 2× from one minute
@@ -599,6 +661,7 @@ BENCHES: dict[str, Callable[[bool], list[BenchResult]]] = {
     "logging": bench_logging,
     "full_stack": bench_full_stack,
     "realtime": bench_realtime,
+    "memory": bench_memory,
     "paper": bench_paper,
 }
 
