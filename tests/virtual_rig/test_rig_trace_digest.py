@@ -72,7 +72,7 @@ CASES: dict[str, tuple[Callable[[], LockstepSession], Commands]] = {
 DIGESTS = {
     "paper": "e255e0acb341cf251fc94618139ceff29630e2d6e6eef2bb72eba8689dc8c785",
     "rig": "2eec6db60673983942249120d716e2a00325c69b0afd65bd48e75e978e3689bf",
-    "rig_campaign": "6feb10f1a445d3036d1c5cdca1502248eba4788959ad328a4074bad144851b3a",
+    "rig_campaign": "997c00939019899e10d3f2099ad6a5219128ac9386cef48cfec9ecb3ac2feb12",
 }
 
 
