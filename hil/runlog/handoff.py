@@ -35,10 +35,13 @@ Why it is shaped like this:
   never does. The writer reads the pipe eagerly and keeps the backlog in its own memory.
 * **Lockstep goes no faster than its log.** A lockstep run can produce records faster
   than one core encodes them (the writer sustains ~75-200 k messages/s here, 7-20 k
-  cycles/s of 10 messages). A blocking ship (lockstep) that leaves the writer more than
-  ``max_backlog`` records (64 Ki, ~4 MB of its memory) waits until it has worked off
-  half (:attr:`RunStats.held_back_s`), so that a run of any length holds a bounded
-  backlog in both processes instead of one that grows until ``max_queue`` drops records.
+  cycles/s of 10 messages; on a loaded machine much less). A blocking ship (lockstep)
+  that leaves the writer more than ``max_backlog`` records (128 Ki, ~10 s of a lockstep
+  run's records and ~10 MB of the writer's memory) waits until it has worked off half
+  (:attr:`RunStats.held_back_s`), so that a run of any length holds a bounded backlog
+  instead of one that grows until ``max_queue`` drops records (a 600 s lockstep ``sim``
+  run dropped 2.7 M of its ~7 M records that way, its two processes at 190 and 160 MB).
+  A short run, or one whose writer keeps up, never waits.
 
 Time: every message's ``log_time`` and ``publish_time`` are Unix epoch ns, computed as
 ``t_ns + epoch_offset_ns`` where ``t_ns`` is the time the caller passes, on the loop's
@@ -183,7 +186,7 @@ class RunLog:
         max_backlog: records the writer process may have to write when a blocking
             :meth:`ship` (lockstep) returns: beyond it the ship waits until the writer
             has worked off half (:attr:`RunStats.held_back_s` says how long), so that a
-            long lockstep run holds a bounded backlog (~4 MB in the writer by default)
+            long lockstep run holds a bounded backlog (~10 MB in the writer by default)
             instead of one that grows with the run until ``max_queue`` drops records.
 
     Raises:
@@ -216,7 +219,7 @@ class RunLog:
         ship_batch: int = 32,
         shipper: str = "thread",
         lift_after_s: float | None = 0.1,
-        max_backlog: int = 1 << 16,
+        max_backlog: int = 1 << 17,
     ) -> None:
         comp = _check_settings(flush_interval_s, poll_interval_s, startup_timeout_s,
                                max_queue, lift_after_s, ship_batch, shipper, compression)

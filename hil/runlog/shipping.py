@@ -322,7 +322,7 @@ class Shipper:
     def __init__(self, q: collections.deque[Item], dropped: dict[str, int], feed: PipeFeed,
                  proc: WriterProcess, watch: SchedulingWatch, *, capacity: int,
                  poll_s: float, caller: bool, name: str,
-                 set_bound: Callable[[int], None], max_backlog: int = 1 << 16) -> None:
+                 set_bound: Callable[[int], None], max_backlog: int = 1 << 17) -> None:
         self._q = q
         self._max_backlog = max_backlog
         #: how long blocking ships waited for the writer's backlog, s
