@@ -676,7 +676,7 @@ def bench_memory(quick: bool) -> list[BenchResult]:
         out += [
             BenchResult(f"memory: {label}, RSS at {first:g} s of a lockstep run", "MB", a, a,
                         None, 0, 0),
-            BenchResult(f"  its growth from {first:g} s to {last:g} s (RSS then beside)",
+            BenchResult(f"  {who}: its growth from {first:g} s to {last:g} s (RSS then beside)",
                         "MB", b - a, b, MEMORY_TARGET_MB, 0, 0),
         ]
     out.append(BenchResult(f"  wall time of the {last:g} s run, with the log's drain", "s",

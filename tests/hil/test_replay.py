@@ -129,7 +129,8 @@ def test_a_replay_compares_the_e_stops_too(tmp_path: Path, reaction: str) -> Non
     commands match until the recorded trip, where the recorded ESTOP_HOST (STO) or quick
     stop (SS1) has no twin."""
     log = record(tmp_path, "sim", "lockstep", 2.0, supervisor={
-        "cart_soft_limit": 0.3, "reactions": {"CART_LIMIT": reaction}})
+        "cart_soft_limit": 0.3,
+        "reactions": {"CART_LIMIT": reaction, "STOPPING_DISTANCE": reaction}})
     data = read_run(log)
     assert "ESTOP" in [m["state"] for _, m in data.channels["/supervisor/state"]]
     res = _replay_with(log, "supervisor", "cart_soft_limit", 3.0)
