@@ -116,8 +116,12 @@ def test_bench_quick_json_reports_every_target() -> None:
     assert any(n.startswith("hil paper") for n in names)
     assert any(n.startswith("auth: sign") for n in names)
     for r in doc["results"]:
-        # a share of cycles (overruns, %) may be 0; every time and rate is positive
-        assert (r["median"] >= 0 if r["unit"] == "%" else r["median"] > 0), r
+        # a share of cycles (overruns, %) may be 0; a memory growth (MB) may be 0 or below
+        # (RSS moves by pages, either way); every time and rate is positive
+        if r["unit"] == "MB":
+            assert r["median"] == r["median"] and abs(r["median"]) < 1e6, r  # a number
+        else:
+            assert (r["median"] >= 0 if r["unit"] == "%" else r["median"] > 0), r
         assert r["p90"] >= r["median"], r
         assert r["ok"] in (True, False, None)
     assert doc["machine"]["cpus"] >= 1
