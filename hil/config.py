@@ -501,7 +501,10 @@ def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str =
             table = data.get(name, {})
             if not isinstance(table, Mapping):
                 raise ValueError(f"[{name}] must be a table")
-            built[name] = _build(name, cls, table, getattr(cfg, name))
+            base_section = getattr(cfg, name)
+            if name == "supervisor":  # judged at the run's period (its limits in periods)
+                base_section = replace(base_section, period=built["run"].period)
+            built[name] = _build(name, cls, table, base_section)
         calib = cfg.calibration
         if "calibration" in data:
             calib = RigCalibration.from_mapping(data["calibration"])
