@@ -56,11 +56,13 @@ def relaxed_profile(tmp_path: Path) -> Path:
     On a real Linux host with vcan the shipped profile runs at 1 kHz."""
     text = re.sub(r"(?m)^(overrun_(streak|window_max)|period) = .*$", "",
                   profile_path("rig-sim").read_text())
-    text = re.sub(r"(?m)^stale_periods = .*$", "", text)
+    text = re.sub(r"(?m)^(stale_periods|model_holdoff|model_still_timeout) = .*$", "", text)
     # (and a sample may be far off its instant: model_jitter half a period)
     text = text.replace("[supervisor]\n", "[supervisor]\noverrun_streak = 100000\n"
                         "overrun_window_max = 1000\nstale_periods = 10\n"
-                        f"model_jitter = {0.5 * PERIOD}\n")
+                        f"model_jitter = {0.5 * PERIOD}\n"
+                        # UML at 100 Hz: the model consistency check is not judged here
+                        "model_holdoff = 5.0\nmodel_still_timeout = 0.0\n")
     text = text.replace("[run]\n", f"[run]\nperiod = {PERIOD}\nread_timeout = {0.8 * PERIOD}\n")
     p = tmp_path / "rig-sim-vm.toml"
     p.write_text(text)
