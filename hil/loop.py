@@ -604,31 +604,29 @@ class Bridge:
             sup.events.clear()
 
     def _account(self, c: _Cycle, tm: CycleTimings, i: int) -> None:
-        """The cycle's timings, for the end-of-run statistics, in memory that does not
+        """Cycle ``i``'s timings, for the end-of-run statistics, in memory that does not
         grow with the run: :meth:`CycleTimings.add <hil.loop_stats.CycleTimings.add>`
         inlined (the values of the cycles its sample keeps: every one up to its size;
-        after that, a cycle it passes over costs a decrement, and its maxima)."""
+        after that, a cycle it passes over costs a decrement, and its maxima). The
+        count, ``tm.n``, is set once at the end (:meth:`_finish_stats`)."""
         wake = c.t_wake
-        tm.n = i + 1  # CycleTimings.slot: i is the cycle's count before it
-        if i >= tm.size:
+        if i >= tm.size:  # CycleTimings.slot
             if tm.skip:
                 tm.skip -= 1
                 i = -1
             else:
                 i = tm.draw()
-        realtime = self.clock.realtime
-        if realtime:
+        if self.clock.realtime:
             jitter = wake - c.tick.deadline  # type: ignore[union-attr]
             enc = _NAN
             if c.sample_ok:  # to the instant the command had left (not its log)
                 sent = self._tap.sent_at
                 enc = (sent if sent > c.t_enc else c.t_write) - c.t_enc
-        if i >= 0:  # kept (the maxima count what is in the sample at the end)
-            tm.reads[i] = c.t_read - wake
-            tm.computes[i] = c.t_compute - c.t_read
-            tm.writes[i] = c.t_write - c.t_compute
-            tm.logs[i] = c.t_logged - c.t_log
-            if realtime:
+            if i >= 0:  # kept (the maxima count what is in the sample at the end)
+                tm.reads[i] = c.t_read - wake
+                tm.computes[i] = c.t_compute - c.t_read
+                tm.writes[i] = c.t_write - c.t_compute
+                tm.logs[i] = c.t_logged - c.t_log
                 tm.jitter[i] = jitter
                 tm.enc_cmd[i] = enc
                 prev = c.t_prev_wake
@@ -637,11 +635,16 @@ class Bridge:
                     tm.periods[i] = _NAN
                 else:
                     tm.periods[i] = wake - prev
-        elif realtime:  # a cycle the sample passes over: its maxima now
-            if jitter > tm.jitter_max:
-                tm.jitter_max = jitter
-            if enc > tm.enc_max:
-                tm.enc_max = enc
+            else:  # a cycle the sample passes over: its maxima now
+                if jitter > tm.jitter_max:
+                    tm.jitter_max = jitter
+                if enc > tm.enc_max:
+                    tm.enc_max = enc
+        elif i >= 0:
+            tm.reads[i] = c.t_read - wake
+            tm.computes[i] = c.t_compute - c.t_read
+            tm.writes[i] = c.t_write - c.t_compute
+            tm.logs[i] = c.t_logged - c.t_log
         c.t_prev_wake = wake
 
     def _end_cycle(self, c: _Cycle) -> bool:
@@ -717,6 +720,7 @@ class Bridge:
                       missed: int, timeouts: int) -> LoopStats:
         sup, tm = self.sup, self.timings
         assert tm is not None  # run() made it
+        tm.n = cycles  # (_account does not count)
         return tm.stats(
             cycles=cycles, elapsed=elapsed, last_wake=c.t_prev_wake, overruns=overruns,
             missed=missed, timeouts=timeouts, bits=self._bits, bitrate=self.bitrate,

@@ -197,7 +197,8 @@ def test_the_loops_inline_accounting_is_cycle_timings_add(realtime: bool) -> Non
                    jitter=c.t_wake - c.tick.deadline, enc_cmd=enc)  # type: ignore[union-attr]
         assert c.t_prev_wake == c.t_wake
         prev = c.t_wake
-    assert inline.n == called.n == n
+    assert called.n == n
+    inline.n = n  # as Bridge._finish_stats sets it (the loop counts its cycles itself)
     a, b = _stats(inline, n, prev), _stats(called, n, prev)
     assert asdict(a) == asdict(b)
     if realtime:
