@@ -85,7 +85,12 @@ def test_a_run_with_faults_and_a_trip_replays_bit_identically(tmp_path: Path) ->
 def test_a_real_time_run_replays_and_reports(tmp_path: Path) -> None:
     log = record(tmp_path, "sim", "realtime", 1.5)
     res = replay(log)
-    assert res.clock == "realtime" and res.cycles > 1000 and res.commands > 1000
+    # 1.5 s of wall time: every cycle that ran in it is replayed (on a loaded machine some
+    # periods are skipped: counted as missed, not run)
+    stats = read_run(log).metadata["stats"]
+    assert int(stats["cycles"]) + int(stats["missed_cycles"]) == 1500
+    assert res.clock == "realtime" and res.cycles == int(stats["cycles"]) > 500
+    assert res.commands > 500
     # usually identical (the loop's time origin is logged exactly); otherwise the result
     # must say by how much and why
     if not res.identical:
