@@ -367,28 +367,24 @@ class HostAuth:
     def sign_current_cmd(self, payload: bytes) -> bytes:
         """CURRENT_CMD ``payload`` (8 bytes, tag 0) with its tag and CRC, for the session
         known now; unchanged without one."""
-        ctx = self._cmd
-        fresh = -1 if ctx is None else self._cmd_fresh.next(payload[1] & 0xF)
-        if fresh < 0:
-            self.untagged += 1
-            return payload
-        assert ctx is not None
-        body = payload[1:_CMD_END]
-        self.signed += 1
-        return protect(CURRENT_CMD_SEED, body + ctx.tag(fresh, body))
+        return self._sign(self._cmd, self._cmd_fresh, payload, _CMD_END, CURRENT_CMD_SEED)
 
     def sign_estop(self, payload: bytes) -> bytes:
         """ESTOP_HOST ``payload`` (7 bytes, tag 0) with its tag and CRC; unchanged
         without a session."""
-        ctx = self._estop
-        fresh = -1 if ctx is None else self._estop_fresh.next(payload[1] & 0xF)
+        return self._sign(self._estop, self._estop_fresh, payload, _ESTOP_END,
+                          _ESTOP_HOST_SEED)
+
+    def _sign(self, ctx: TagContext | None, freshness: FreshnessCounter, payload: bytes,
+              end: int, seed: int) -> bytes:
+        fresh = -1 if ctx is None else freshness.next(payload[1] & 0xF)
         if fresh < 0:
             self.untagged += 1
             return payload
         assert ctx is not None
-        body = payload[1:_ESTOP_END]
+        body = payload[1:end]
         self.signed += 1
-        return protect(_ESTOP_HOST_SEED, body + ctx.tag(fresh, body))
+        return protect(seed, body + ctx.tag(fresh, body))
 
     def as_dict(self) -> dict[str, int]:
         """The counts by name (and whether a session is known)."""

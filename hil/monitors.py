@@ -499,6 +499,8 @@ class ImplausibleSensor(Monitor):
     def reset(self) -> None:
         """A new enable: the refusals before it held the startup; they do not count."""
         self._times.clear()
+
+
 # -- what the frames say against the model (issue 12) ------------------------------------
 
 
