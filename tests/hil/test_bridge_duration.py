@@ -13,6 +13,7 @@ from typing import Any
 
 import can
 import pytest
+from fake_time import FakeTime
 
 from drivers.protocol import DriveState
 from hil import app
@@ -21,22 +22,6 @@ from hil.config import Config, load_config
 from virtual_rig.rig import VirtualRig
 
 _channels = itertools.count()
-
-
-class FakeTime:
-    """The clock's time source: it moves only when told to."""
-
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep(self, s: float) -> None:
-        self.t += max(0.0, s)
-
-    def spin(self) -> None:
-        self.t += 1e-6
 
 
 class SlowRig:
@@ -65,7 +50,7 @@ def _real_time_run(duration: float, cost: float) -> tuple[Any, float, VirtualRig
     cfg = _config()
     fake = FakeTime()
     clock = RealTimeClock(cfg.run.period, spin=cfg.realtime.spin, now=fake.now,
-                          sleep=fake.sleep, yield_=fake.spin)
+                          sleep=fake.sleep, yield_=fake.spin_turn)
     host = can.Bus(interface="virtual", channel=cfg.bus.channel, ignore_config=True)
     rig = VirtualRig(can.Bus(interface="virtual", channel=cfg.bus.channel,
                              ignore_config=True),

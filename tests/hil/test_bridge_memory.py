@@ -18,6 +18,7 @@ from typing import Any
 
 import can
 import pytest
+from fake_time import FakeTime
 
 import hil.loop_stats
 from hil import app
@@ -34,20 +35,6 @@ N = 300
 SLACK = 64 * 1024
 
 
-class _FakeTime:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep(self, s: float) -> None:
-        self.t += max(0.0, s)
-
-    def spin(self) -> None:
-        self.t += 1e-6
-
-
 def _bridge(clock: str) -> tuple[Any, list[Any]]:
     cfg = load_config("sim", {
         "run": {"clock": clock, "duration": 0.0},
@@ -56,9 +43,9 @@ def _bridge(clock: str) -> tuple[Any, list[Any]]:
     if clock == "lockstep":
         s = app.build(cfg)
         return s.bridge, [s.close]
-    fake = _FakeTime()
+    fake = FakeTime()
     rt = RealTimeClock(cfg.run.period, spin=cfg.realtime.spin, now=fake.now,
-                       sleep=fake.sleep, yield_=fake.spin)
+                       sleep=fake.sleep, yield_=fake.spin_turn)
     host = can.Bus(interface="virtual", channel=cfg.bus.channel, ignore_config=True)
     rig = VirtualRig(can.Bus(interface="virtual", channel=cfg.bus.channel,
                              ignore_config=True),

@@ -3,28 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from fake_time import FakeTime
 
 from hil.clock import LockstepClock, RealTimeClock, make_clock
-
-
-class FakeTime:
-    """A monotonic clock that advances only when slept on (or by hand)."""
-
-    def __init__(self) -> None:
-        self.t = 100.0
-        self.sleeps: list[float] = []
-        self.spins = 0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep(self, dt: float) -> None:
-        self.sleeps.append(dt)
-        self.t += dt
-
-    def spin_turn(self) -> None:
-        self.spins += 1
-        self.t += 1e-6  # a spin turn takes a microsecond
 
 
 def test_lockstep_ticks_are_exact_and_never_block() -> None:
@@ -37,7 +18,7 @@ def test_lockstep_ticks_are_exact_and_never_block() -> None:
 
 
 def test_realtime_sleeps_then_spins_to_the_absolute_deadline() -> None:
-    ft = FakeTime()
+    ft = FakeTime(record=True)
     c = RealTimeClock(1e-3, spin=2e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     t0 = ft.t
@@ -55,7 +36,7 @@ def test_realtime_sleeps_then_spins_to_the_absolute_deadline() -> None:
 
 
 def test_realtime_deadlines_do_not_drift() -> None:
-    ft = FakeTime()
+    ft = FakeTime(record=True)
     c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     t0 = ft.t
@@ -66,7 +47,7 @@ def test_realtime_deadlines_do_not_drift() -> None:
 
 
 def test_a_late_cycle_counts_missed_periods_and_skips_ahead() -> None:
-    ft = FakeTime()
+    ft = FakeTime(record=True)
     c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     t0 = ft.t
@@ -84,7 +65,7 @@ def test_a_late_cycle_counts_missed_periods_and_skips_ahead() -> None:
 
 
 def test_one_long_cycle_is_one_overrun_however_many_periods_it_skips() -> None:
-    ft = FakeTime()
+    ft = FakeTime(record=True)
     c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     first = c.wait()
@@ -108,7 +89,7 @@ def test_bad_configuration_is_named() -> None:
 
 
 def test_spin_of_a_whole_period_never_sleeps() -> None:
-    ft = FakeTime()
+    ft = FakeTime(record=True)
     c = RealTimeClock(1e-3, spin=1e-3, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
     c.start()
     t0 = ft.t
