@@ -38,6 +38,11 @@ error, times the error's bound: half a count, and, for a sample taken up to ``la
 off its instant (a real-time loop's wake jitter; a cycle after an overrun), the distance
 the channel moves meanwhile, ``late·(|v̂| + bound)``. That bound varies, so it is held at
 its peak with a slow decay ρ (0.2 s) and the l1 norm weighted by ρ^-i (a few % more).
+The late term feeds the bound back into itself with the gain ``l1·late``, so the bound is
+finite only while that gain is below 1: a sample later than :func:`late_limit` (gain
+``MAX_LATE_GAIN``, the bound at most doubled) is not corrected with but predicted over,
+as a missing one is (a cycle after a long overrun), and a regular sample's ``jitter`` must
+be within it (checked at construction).
 A period without a sample (a lost frame, or periods the loop skipped) is a prediction
 without correction. The bound holds once the start-up transient has passed (about 5/ω
 after :meth:`ModelObserver.reset`); it is what the supervisor's model monitors judge
@@ -92,6 +97,8 @@ def observer_gains(bandwidth: float, dt: float) -> tuple[float, float]:
 
 #: the decay time of the held peak of the measurement error's bound, s
 NOISE_HOLD = 0.2
+#: the largest gain ``l1·late`` of the bound's feedback through a late sample
+MAX_LATE_GAIN = 0.5
 
 
 def _responses(alpha: float, beta: float, dt: float,
@@ -123,6 +130,14 @@ def _responses(alpha: float, beta: float, dt: float,
     return smallest, l1
 
 
+def late_limit(bandwidth: float, dt: float) -> float:
+    """How late, s, a sample may be and still be corrected with, for poles at
+    ``exp(-bandwidth·dt)``: ``MAX_LATE_GAIN / l1`` (l1 the measurement-to-rate response's
+    norm, 1/s)."""
+    alpha, beta = observer_gains(bandwidth, dt)
+    return MAX_LATE_GAIN / _responses(alpha, beta, dt, math.exp(-dt / NOISE_HOLD))[1]
+
+
 class ModelObserver:
     """The observer of the module docstring, for θ and x_c together (plain floats; one
     evaluation of (34) a step).
@@ -136,13 +151,15 @@ class ModelObserver:
         theta_quantum: the angle encoder's resolution, rad per count.
         x_quantum: the cart encoder's resolution, m per count.
         jitter: how far, s, a regular sample may be off its instant (a real-time loop's
-            wake jitter; 0 in lockstep): what the loop passes as ``late`` for it.
+            wake jitter; 0 in lockstep): what the loop passes as ``late`` for it. At most
+            :attr:`late_limit`.
 
     Attributes (after each step; rates in rad/s and m/s):
         theta, theta_dot, x, x_dot: the estimates.
         theta_dot_bound, x_dot_bound: guaranteed bounds on |rate error|.
         theta_accel, x_accel: the nominal accelerations a of the last period (rad/s², m/s²).
         theta_accel_tol, x_accel_tol: their error bounds g.
+        late_limit: a sample later than this (s) is predicted over, not corrected with.
 
     Raises:
         ValueError: for a parameter out of range.
@@ -150,7 +167,8 @@ class ModelObserver:
 
     __slots__ = ("_alpha", "_beta_h", "_d_new", "_d_old", "_hh2", "_l1", "_model", "_nb_th",
                  "_nb_x", "_q2_th", "_q2_x", "_rho", "_tol", "_u_prev", "dt", "ev_theta",
-                 "ev_x", "ex_theta", "ex_x", "jitter", "theta", "theta_accel", "theta_accel_tol",
+                 "ev_x", "ex_theta", "ex_x", "jitter", "late_limit", "theta", "theta_accel",
+                 "theta_accel_tol",
                  "theta_dot", "theta_dot_bound", "x", "x_accel", "x_accel_tol", "x_dot",
                  "x_dot_bound")
 
@@ -184,6 +202,12 @@ class ModelObserver:
         self._d_old = delay / dt  # the share of the period the older command still acted
         self._d_new = 1.0 - self._d_old
         self._l1 = l1
+        self.late_limit = MAX_LATE_GAIN / l1
+        if jitter > self.late_limit:
+            raise ValueError(
+                f"ModelObserver.jitter = {jitter!r} s: at most {self.late_limit:.3g} s for"
+                f" poles at {bandwidth:g} rad/s and a {dt:g} s period (later samples feed the"
+                " rate bound back into itself); lower the bandwidth or the jitter")
         self._q2_th = 0.5 * theta_quantum  # half a count
         self._q2_x = 0.5 * x_quantum
         self.reset(0.0, 0.0)
@@ -244,7 +268,9 @@ class ModelObserver:
         evx = self.ev_x + h * g2
         rho = self._rho
         nb_th, nb_x = self._nb_th * rho, self._nb_x * rho
-        if late:  # the distance the channels move while the sample is off its instant
+        if late > self.late_limit:  # its instant is too uncertain: predicted over
+            valid = False
+        elif late:  # the distance the channels move while the sample is off its instant
             n = self._q2_th + late * (abs(self.theta_dot) + self.theta_dot_bound)
             if n > nb_th:
                 nb_th = n

@@ -66,7 +66,7 @@ from enum import Enum
 from typing import NamedTuple
 
 from controller.model import CartPoleParams
-from controller.model_observer import ModelObserver, ModelTolerance
+from controller.model_observer import ModelObserver, ModelTolerance, late_limit
 from drivers.calibration import RigCalibration
 from drivers.protocol import EstopReason, encoder_status_names
 from hil.monitors import (
@@ -334,6 +334,13 @@ class SupervisorConfig:
         if not 2 * self.period <= self.model_window <= 10.0:
             raise ValueError(f"supervisor.model_window = {self.model_window!r} s: must be"
                              f" in [2 periods = {2 * self.period:g} s, 10 s]")
+        limit = late_limit(self.model_bandwidth, self.period)
+        if self.model_jitter > limit:
+            raise ValueError(
+                f"supervisor.model_jitter = {self.model_jitter!r} s: at most {limit:.3g} s for"
+                f" model_bandwidth = {self.model_bandwidth:g} rad/s at a {self.period:g} s"
+                " period (a later sample feeds the model observer's rate bound back into"
+                " itself); lower model_bandwidth or model_jitter")
         if self.stop_latency > 0.1:
             raise ValueError(f"supervisor.stop_latency = {self.stop_latency!r} s: at most 0.1"
                              " s (the reaction to a trip is a few periods)")

@@ -15,6 +15,7 @@ from controller.model_observer import (
     ModelObserver,
     ModelTolerance,
     _responses,
+    late_limit,
     observer_gains,
 )
 from controller.observer import TanhGains, TanhTD
@@ -126,17 +127,18 @@ def test_a_force_step_the_model_knows_causes_no_lag_unlike_the_tracking_differen
 
 
 def test_skipped_periods_are_predicted_so_the_rate_does_not_jump() -> None:
-    # a cart at 0.5 m/s, sampled every period, then once after four periods: advance()
-    # predicts the three skipped ones; a plain step would read 2 mm in one period
+    # a cart at 1 m/s, sampled every period, then once after three periods: advance()
+    # predicts the two skipped ones; a plain step would read 3 mm in one period
     ob, naive = make(), make()
-    v = 0.5
+    v = 1.0
     for o in (ob, naive):
         o.reset(0.0, 0.0)
     for k in range(1, 100):
         for o in (ob, naive):
             o.step(0.0, 0.0, round(v * k * DT / Q_X) * Q_X, True)
-    z = round(v * 103 * DT / Q_X) * Q_X
-    ob.advance(4, 0.0, 0.0, z, True, 4 * DT)
+    z = round(v * 102 * DT / Q_X) * Q_X
+    assert ob.late_limit > 3 * DT  # (a later one would be predicted over, not corrected with)
+    ob.advance(3, 0.0, 0.0, z, True, 3 * DT)
     naive.step(0.0, 0.0, z, True)
     assert ob.x_dot == pytest.approx(v, abs=0.01)
     assert naive.x_dot > v + 0.03  # β/h · 1.5 mm
@@ -156,7 +158,29 @@ def test_the_angle_estimate_follows_the_measurement_through_its_wrap_at_pi() -> 
     assert ob.theta_dot == pytest.approx(omega, rel=0.5)  # not a 2π/h jump
 
 
+def test_a_sample_too_late_to_bound_is_predicted_over_and_the_bound_stays_finite() -> None:
+    # a cart at 0.5 m/s, then a streak of samples each 4 late limits off its instant (a
+    # loop overrunning over and over): corrected with, the late term would feed the bound
+    # back with gain 2 (2^60 after 60 of them); predicted over, it grows by h·g a period
+    ob = make()
+    assert ob.late_limit == pytest.approx(late_limit(200.0, DT))
+    assert ob.late_limit * 200.0 == pytest.approx(0.65, abs=0.01)  # l1 ≈ 1.54·bandwidth
+    v = 0.5
+    ob.reset(0.0, 0.0)
+    for k in range(1, 300):
+        ob.step(0.0, 0.0, round(v * k * DT / Q_X) * Q_X, True)
+    regular = ob.x_dot_bound
+    for k in range(300, 360):
+        ob.step(0.0, 0.0, round(v * k * DT / Q_X) * Q_X, True, 4 * ob.late_limit)
+    assert ob.x_dot == pytest.approx(v, abs=0.01)  # predicted: the model knows no force
+    assert ob.x_dot_bound <= regular + 60 * DT * 1.0 + 1e-6  # h·abs_x a period, no more
+    # a sample just within the limit is corrected with, and its lateness is in the bound
+    ob.step(0.0, 0.0, round(v * 361 * DT / Q_X) * Q_X, True, ob.late_limit)
+    assert ob.x_dot_bound > 0.5 * v  # late·|v| through l1 ≈ 0.5·|v|, the feedback doubled
+
+
 @pytest.mark.parametrize(("kwargs", "fragment"), [
+    ({"jitter": 0.004}, "ModelObserver.jitter = 0.004 s: at most 0.00326 s for poles at 200"),
     ({"bandwidth": 2500.0}, "ModelObserver.bandwidth = 2500.0 rad/s: at most 2/dt = 2000"),
     ({"bandwidth": 0.0}, "ModelObserver.bandwidth = 0.0"),
     ({"delay": 0.002}, "ModelObserver.delay = 0.002 s: at most the period"),

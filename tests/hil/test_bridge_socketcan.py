@@ -56,11 +56,13 @@ def relaxed_profile(tmp_path: Path) -> Path:
     On a real Linux host with vcan the shipped profile runs at 1 kHz."""
     text = re.sub(r"(?m)^(overrun_(streak|window_max)|period) = .*$", "",
                   profile_path("rig-sim").read_text())
-    text = re.sub(r"(?m)^(stale_periods|model_holdoff|model_still_timeout) = .*$", "", text)
-    # (and a sample may be far off its instant: model_jitter half a period)
+    text = re.sub(r"(?m)^(stale_periods|model_(holdoff|still_timeout|bandwidth)) = .*$", "",
+                  text)
+    # (and a sample may be far off its instant: model_jitter half a period, which the
+    # model observer bounds with poles at 50 rad/s, not 200)
     text = text.replace("[supervisor]\n", "[supervisor]\noverrun_streak = 100000\n"
                         "overrun_window_max = 1000\nstale_periods = 10\n"
-                        f"model_jitter = {0.5 * PERIOD}\n"
+                        f"model_jitter = {0.5 * PERIOD}\nmodel_bandwidth = 50.0\n"
                         # UML at 100 Hz: the model consistency check is not judged here
                         "model_holdoff = 5.0\nmodel_still_timeout = 0.0\n")
     text = text.replace("[run]\n", f"[run]\nperiod = {PERIOD}\nread_timeout = {0.8 * PERIOD}\n")
@@ -155,6 +157,7 @@ def test_a_killed_host_is_caught_by_the_drive_watchdog(tmp_path: Path) -> None:
                 frames.append(m)
         host.send_signal(signal.SIGKILL)
         host.wait(timeout=WAIT)
+        seen.append(host.stderr.read())  # what it said up to the kill (a trip, if any)
         t_end = time.monotonic() + 1.0
         while time.monotonic() < t_end:
             m = listener.recv(0.05)
@@ -168,7 +171,8 @@ def test_a_killed_host_is_caught_by_the_drive_watchdog(tmp_path: Path) -> None:
     last_cmd = cmds[-1].timestamp
     trips = [m for m in frames if m.arbitration_id == ESTOP_DRIVE_ID and m.timestamp > last_cmd]
     later = [decode_drive_status(m.data) for m in frames if m.timestamp > last_cmd]
-    assert trips, f"the drive never tripped after the host died; it reported {later[:5]}"
+    assert trips, (f"the drive never tripped after the host died; it reported {later[:5]};"
+                   f" the host said: {''.join(seen)[-2000:]}")
     est = decode_estop(trips[0].data)
     assert est is not None and est.reason == int(EstopReason.WATCHDOG)
     timeout = 10 * PERIOD  # the rig profile's watchdog: 10 periods

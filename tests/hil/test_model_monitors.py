@@ -336,3 +336,20 @@ def test_irregular_real_time_sampling_is_no_finding() -> None:
     # cycles: "theta reads still ... while the model moves it 4.8 mrad"
     assert _irregular_real_time_run(handled=False) is not None
     assert _irregular_real_time_run(handled=True) is None
+
+
+def test_a_jitter_the_model_observer_cannot_bound_is_refused_at_long_periods() -> None:
+    # at 100 Hz with the default 200 rad/s poles, a sample 5 ms off its instant would feed
+    # the rate bound back into itself with a gain above one half
+    from hil.config import ConfigError
+
+    with pytest.raises(ConfigError) as exc:
+        load_config("rig-sim", {"run": {"period": 0.01},
+                                "supervisor": {"model_jitter": 0.005}})
+    msg = str(exc.value)
+    for needle in ("model_jitter = 0.005", "at most 0.00323 s", "model_bandwidth = 200 rad/s",
+                   "0.01 s period", "lower model_bandwidth or model_jitter"):
+        assert needle in msg, msg
+    cfg = load_config("rig-sim", {"run": {"period": 0.01},
+                                  "supervisor": {"model_jitter": 0.005, "model_bandwidth": 50.0}})
+    assert cfg.supervisor_for_run().model_jitter == 0.005
