@@ -110,9 +110,10 @@ def impact_speed(truth: TruthRecorder, after: int) -> float:
     return 0.0
 
 
-# (push in N, supervisor overrides, the trip): a hard push trips CART_SPEED on the lagging
-# speed estimate with the cart far faster; a softer one, with the speed limit opened,
-# trips THETA_LIMIT as the pole falls behind the accelerating cart
+# (push in N, supervisor overrides, the trip): a hard push trips CART_SPEED (on the model
+# observer's speed: the cart at 1.50 m/s; on the TD's, which lagged, it was at 2.58 m/s);
+# a softer one, with the speed limit opened, trips THETA_LIMIT as the pole falls behind
+# the accelerating cart
 FAST = [(30.0, {}, Trip.CART_SPEED), (6.0, {"cart_speed_limit": 5.0}, Trip.THETA_LIMIT)]
 
 
@@ -281,7 +282,7 @@ def test_a_counter_following_sender_stops_the_run_within_one_period(tmp_path: Pa
 
 
 def test_a_run_that_ends_while_the_drive_brakes_ends_with_sto() -> None:
-    # the CART_SPEED case above trips at cycle 1582 and brakes for ~60 ms; end at 1.59 s
+    # the CART_SPEED case above trips at cycle 1545 and brakes for 48 ms; end at 1.59 s
     s = session()
     assert s.rig is not None
     push = _runaway(s, 30.0)
@@ -295,8 +296,8 @@ def test_a_run_that_ends_while_the_drive_brakes_ends_with_sto() -> None:
         s.close()
     log = rec.log()
     k = next(c for c, m in log if m.startswith("ESTOP: trip CART_SPEED"))
-    # (the model observer's speed trips it ~40 cycles before the TD's did; it still brakes
-    # at 1.59 s)
+    # (the model observer's speed trips it 37 cycles before the TD's did, at 1582; it
+    # still brakes at 1.59 s)
     assert 1500 <= k < 1589 and "SS1" in next(m for c, m in log if c == k)
     # the loop's end cut the braking short: ESTOP_HOST, then the disabled command
     assert any("SS1 braking over" in m and "the loop ended; STO" in m for _, m in log), log

@@ -303,9 +303,12 @@ def test_the_predictive_limit_trips_while_the_cart_can_still_brake_inside_the_so
     # an 80 N push towards +x with the speed limit wide: x itself is far from the soft
     # limit when the stopping distance at the quick stop's deceleration reaches it
     s = session("rig-sim", supervisor={"cart_speed_limit": 50.0, "theta_balance": 3.2})
+    assert s.rig is not None
+    states = s.rig.record_truth().states
     now = _push(s, lambda t: None if t < T0 else 80.0)
     log = run(s, T0 + 0.3, on_cycle=lambda t: now.__setitem__(0, t))
     k = trip_cycle(s, log, Trip.STOPPING_DISTANCE)
+    assert k - round(T0 / PERIOD) <= 50  # (measured: 47 ms into the push)
     sup = s.cfg.supervisor
     stopping = s.bridge.sup.monitors[-1]
     assert isinstance(stopping, StoppingDistance)
@@ -316,3 +319,13 @@ def test_the_predictive_limit_trips_while_the_cart_can_still_brake_inside_the_so
     a_brake = stopping.brake_decel
     assert x + v * sup.stop_latency + v * v / (2 * a_brake) <= sup.cart_soft_limit
     assert math.isclose(a_brake, 0.7 * 1.2 * 47.0 / 1.05 - (0.7 + 0.1873))  # + scenario 1
+    # SS1 (its default reaction): the drive brakes the cart to rest, inside the soft limit
+    # and off the end stop (measured: at rest 76 ms after the trip, at x = 0.155 m; STO
+    # lets it hit the stop at 3.85 m/s)
+    assert s.bridge.sup.reactions[Trip.STOPPING_DISTANCE].name == "SS1"
+    assert s.rig.drive.quick_stops == ["rest"]
+    after = states[k:]
+    rest = next(i for i, st in enumerate(after) if abs(st.v) < 0.02)
+    assert rest * PERIOD < 0.1
+    assert max(st.x for st in after) < sup.cart_soft_limit
+    assert not any(st.contact for st in after)

@@ -303,8 +303,9 @@ def test_each_refused_frame_is_one_link_error() -> None:
     assert s.bridge.sup.state.value != "ESTOP"  # five refused frames are below the limit
 
 
-def test_overrun_streak_trips() -> None:
-    s = session("sim")
+@pytest.mark.parametrize("profile", ["sim", "rig-sim"])
+def test_overrun_streak_trips(profile: str) -> None:
+    s = session(profile)
     # every cycle from 1500 on ends late (the clock says so when the loop comes back)
     s.bridge.clock.overran = lambda tick: tick.k >= 1500  # type: ignore[method-assign]
     rec = run(s, 2.0)
@@ -314,10 +315,11 @@ def test_overrun_streak_trips() -> None:
     assert k == 1500 + s.cfg.supervisor.overrun_streak
 
 
-def test_too_many_overruns_in_the_window_trip() -> None:
+@pytest.mark.parametrize("profile", ["sim", "rig-sim"])
+def test_too_many_overruns_in_the_window_trip(profile: str) -> None:
     # every other cycle overruns: never a streak, but more than overrun_window_max in
     # the window
-    s = session("sim")
+    s = session(profile)
     s.bridge.clock.overran = (  # type: ignore[method-assign]
         lambda tick: tick.k >= 1500 and tick.k % 2 == 0)
     rec = run(s, 2.0)
