@@ -27,7 +27,7 @@ from typing import Any
 import pytest
 from test_bridge_safety import PERIOD, Recorder, assert_tripped_safely, run, session
 
-from drivers.protocol import DriveFault, DriveState, EstopReason
+from drivers.protocol import DriveFault, DriveState
 from hil import app
 from hil.monitors import Observation
 from hil.reactions import default_reaction
@@ -123,9 +123,9 @@ def _refusals(seen: dict[int, Observation]) -> list[int]:
 def test_link_errors_trip_at_the_refusal_past_e2e_max_errors(
         tmp_path: Path, profile: str, fault: str) -> None:
     """From 1.5 s frames are refused: a repeated counter on every ENCODER (the sample
-    itself stays good), or an unknown identifier every 5 ms. More than ``e2e_max_errors`` refusals in the
-    last ``e2e_window`` cycles trip: in the cycle that counts the ``e2e_max_errors + 1``-th
-    refusal, never later."""
+    itself stays good), or an unknown identifier every 5 ms. More than
+    ``e2e_max_errors`` refusals in the last ``e2e_window`` cycles trip: in the cycle that
+    counts the ``e2e_max_errors + 1``-th refusal, never later."""
     s = session(profile, tmp_path, faults=faults(f"{fault}; start_s = {ONSET}"))
     seen = observed(s)
     rec = run(s, ONSET + 0.5)
@@ -272,3 +272,24 @@ def test_the_drives_watchdog_stops_a_silent_host_and_its_estop_drive_trips_the_h
     assert last_valid == K_ONSET - 1  # the first lost command was the rig's cycle 1500's
     assert faulted == [last_valid + watchdog]  # zero current from then on
     assert k == first == faulted[0]  # ESTOP_DRIVE read in the cycle the drive sent it
+
+
+# -- MODEL_MISMATCH: a bound the configuration does not give -------------------------------
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "no key bounds MODEL_MISMATCH for one frozen channel: model_still_timeout bounds both"
+    " counts frozen, but a live pole restarts that count; with the cart's count frozen at"
+    " 3.0 s on rig-sim (the pendulum nearly at rest, the force within the model's"
+    " tolerance) the trip comes 936 ms later, from the stillness rule once the pole too"
+    " reads still (README, the frozen-encoder table)"))
+def test_a_frozen_cart_count_alone_is_caught_within_the_stillness_timeout(
+        tmp_path: Path) -> None:
+    onset = 3.0
+    s = session("rig-sim", tmp_path, faults=faults(
+        f'fault = "frozen_encoder"; freeze = "cart"; start_s = {onset}'))
+    rec = run(s, onset + 1.5)
+    s.close()
+    k = tripped(s, rec, Trip.MODEL_MISMATCH)
+    report("MODEL_MISMATCH frozen cart at 3.0 s", k - round(onset / PERIOD))
+    assert k - round(onset / PERIOD) <= round(s.cfg.supervisor.model_still_timeout / PERIOD)
