@@ -664,14 +664,26 @@ class ModelConsistency(Monitor):
     tolerance, and on a rig with dry friction the cart truly sticks), while the real pole
     falls. An inverted pendulum in closed loop is never that still: it balances through
     the cart (``rig-sim`` and ``sim``, scenarios 0-2, ±20 % plants, every controller: both
-    still for at most 0.11 s in every balanced run measured).
+    still for at most 0.11 s in every balanced run measured). And so the cart's alone,
+    for ``still_timeout_x`` s: it must move to balance the pole (at most 0.10 s measured:
+    20 s runs of every controller and scenario on ``rig-sim`` and ``sim``). Without it a
+    frozen cart count beside a live pole was caught only 936 ms later, when the pole too
+    read still. The pole's alone is no such rule: a balanced pole reads still for long
+    (1.5 s and more on ``rig-sim`` with a cart 20 % lighter than the model's).
     """
 
     def __init__(self, facts: ModelFacts, still_counts: int, window: float, holdoff: float,
-                 period: float, still_timeout: float = 0.0) -> None:
+                 period: float, still_timeout: float = 0.0,
+                 still_timeout_x: float = 0.0) -> None:
         self.holdoff = holdoff
+
+        def samples(timeout: float) -> int:
+            return round(timeout / period) if timeout > 0 else 1 << 62
+
         #: both channels still for this many samples is a finding (0: never)
-        self.still_limit = round(still_timeout / period) if still_timeout > 0 else 1 << 62
+        self.still_limit = samples(still_timeout)
+        #: ... or the cart's alone
+        self.x_still_limit = samples(still_timeout_x)
         self.period = period
         n = round(window / period)
         self._theta = _StillRun(facts.theta_quantum, still_counts, n, period, facts.jitter)
@@ -697,7 +709,8 @@ class ModelConsistency(Monitor):
                          o.theta_accel_tol)
         m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)
         limit = self.still_limit
-        if m_th <= 0.0 and m_x <= 0.0 and (th.n < limit or x.n < limit):
+        if (m_th <= 0.0 and m_x <= 0.0 and (th.n < limit or x.n < limit)
+                and x.n < self.x_still_limit):
             return None
         if o.t - self._t_armed < self.holdoff:
             return None
@@ -705,10 +718,14 @@ class ModelConsistency(Monitor):
             return Finding(Trip.MODEL_MISMATCH, x.explain("x", "m"))
         if m_th > 0.0:
             return Finding(Trip.MODEL_MISMATCH, th.explain("theta", "rad"))
+        if th.n >= limit and x.n >= limit:
+            return Finding(Trip.MODEL_MISMATCH,
+                           f"theta and x both read still for {min(th.n, x.n) * self.period:.2f}"
+                           f" s (theta {th.ref:.6g} rad, x {x.ref:.6g} m) while the pendulum is"
+                           " balanced: a pendulum in closed loop is never that still")
         return Finding(Trip.MODEL_MISMATCH,
-                       f"theta and x both read still for {min(th.n, x.n) * self.period:.2f} s"
-                       f" (theta {th.ref:.6g} rad, x {x.ref:.6g} m) while the pendulum is"
-                       " balanced: a pendulum in closed loop is never that still")
+                       f"x reads still for {x.n * self.period:.2f} s ({x.ref:.6g} m) while the"
+                       " pendulum is balanced: the cart must move to balance it")
 
     def reset(self) -> None:
         """A new enable: the hold-off starts again, and so do both runs."""

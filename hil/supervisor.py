@@ -190,6 +190,10 @@ class SupervisorConfig:
             MODEL_MISMATCH, s (0: never). Plausibility, not the model's guarantee: a
             pendulum in closed loop is never that still (rig-sim: 0.11 s at most). Measure
             your rig's longest before you lower it.
+        model_still_timeout_x: the cart's encoder alone reading still for this long
+            trips, s (0: never): the cart must move to balance the pole (rig-sim, every
+            controller and scenario: 0.10 s at most), so a frozen cart count is caught
+            within it even while the pole's reads live.
         brake_current: the current the drive's quick stop (SS1) brakes with, A.
         stop_latency: from a trip to the drive braking at ``brake_current``, s.
     """
@@ -244,6 +248,7 @@ class SupervisorConfig:
     model_holdoff: float = 0.5
     model_jitter: float = 0.0002
     model_still_timeout: float = 0.5
+    model_still_timeout_x: float = 0.5
     brake_current: float = 1.5
     stop_latency: float = 0.003
 
@@ -416,7 +421,7 @@ def default_monitors(config: SupervisorConfig,
         monitors += [
             ModelConsistency(facts, config.model_still_counts, config.model_window,
                              config.model_holdoff, config.period,
-                             config.model_still_timeout),
+                             config.model_still_timeout, config.model_still_timeout_x),
             StoppingDistance(config.cart_soft_limit, facts.brake_decel, config.stop_latency),
         ]
     return monitors

@@ -64,7 +64,8 @@ def relaxed_profile(tmp_path: Path) -> Path:
                         "overrun_window_max = 1000\nstale_periods = 10\n"
                         f"model_jitter = {0.5 * PERIOD}\nmodel_bandwidth = 50.0\n"
                         # UML at 100 Hz: the model consistency check is not judged here
-                        "model_holdoff = 5.0\nmodel_still_timeout = 0.0\n")
+                        "model_holdoff = 5.0\nmodel_still_timeout = 0.0\n"
+                        "model_still_timeout_x = 0.0\n")
     text = text.replace("[run]\n", f"[run]\nperiod = {PERIOD}\nread_timeout = {0.8 * PERIOD}\n")
     p = tmp_path / "rig-sim-vm.toml"
     p.write_text(text)

@@ -274,17 +274,14 @@ def test_the_drives_watchdog_stops_a_silent_host_and_its_estop_drive_trips_the_h
     assert k == first == faulted[0]  # ESTOP_DRIVE read in the cycle the drive sent it
 
 
-# -- MODEL_MISMATCH: a bound the configuration does not give -------------------------------
+# -- MODEL_MISMATCH: one frozen channel, bounded by its own stillness timeout ---------------
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "no key bounds MODEL_MISMATCH for one frozen channel: model_still_timeout bounds both"
-    " counts frozen, but a live pole restarts that count; with the cart's count frozen at"
-    " 3.0 s on rig-sim (the pendulum nearly at rest, the force within the model's"
-    " tolerance) the trip comes 936 ms later, from the stillness rule once the pole too"
-    " reads still (README, the frozen-encoder table)"))
 def test_a_frozen_cart_count_alone_is_caught_within_the_stillness_timeout(
         tmp_path: Path) -> None:
+    # the cart's count frozen at 3.0 s on rig-sim (the pendulum nearly at rest, the force
+    # within the model's tolerance): before model_still_timeout_x, the live pole restarted
+    # the both-still count and the trip came 936 ms later, once the pole too read still
     onset = 3.0
     s = session("rig-sim", tmp_path, faults=faults(
         f'fault = "frozen_encoder"; freeze = "cart"; start_s = {onset}'))
@@ -292,4 +289,4 @@ def test_a_frozen_cart_count_alone_is_caught_within_the_stillness_timeout(
     s.close()
     k = tripped(s, rec, Trip.MODEL_MISMATCH)
     report("MODEL_MISMATCH frozen cart at 3.0 s", k - round(onset / PERIOD))
-    assert k - round(onset / PERIOD) <= round(s.cfg.supervisor.model_still_timeout / PERIOD)
+    assert k - round(onset / PERIOD) <= round(s.cfg.supervisor.model_still_timeout_x / PERIOD)

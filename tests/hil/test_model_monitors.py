@@ -41,10 +41,10 @@ def obs(k: int, **changes: Any) -> Observation:
     return Observation(**{**BASE, "t": k * DT, **changes})
 
 
-def consistency(holdoff: float = 0.0, window: float = 0.1,
-                still_timeout: float = 0.0) -> ModelConsistency:
+def consistency(holdoff: float = 0.0, window: float = 0.1, still_timeout: float = 0.0,
+                still_timeout_x: float = 0.0) -> ModelConsistency:
     m = ModelConsistency(FACTS, still_counts=1, window=window, holdoff=holdoff, period=DT,
-                         still_timeout=still_timeout)
+                         still_timeout=still_timeout, still_timeout_x=still_timeout_x)
     m.reset()
     return m
 
@@ -145,6 +145,28 @@ def test_both_encoders_reading_still_too_long_is_a_finding_though_the_model_allo
         assert m.check(obs(k)) is None
 
 
+def test_the_cart_alone_reading_still_too_long_beside_a_live_pole_is_a_finding() -> None:
+    # the pole moves by two counts every other sample, so the rule for both never fires;
+    # the cart alone trips at its own timeout, and only then
+    def live(k: int) -> Observation:
+        return obs(k, theta=0.01 + (k % 2) * 2 * Q_TH)
+
+    m = consistency(still_timeout=0.5, still_timeout_x=0.5)
+    for k in range(500):
+        assert m.check(live(k)) is None, k
+    found = m.check(live(500))
+    assert found is not None and found.trip is Trip.MODEL_MISMATCH
+    assert found.detail.startswith("x reads still for 0.50 s (0 m) while the pendulum is"
+                                   " balanced: the cart must move"), found.detail
+    # with the cart's rule off, nothing; nor for a still pole beside a live cart
+    m = consistency(still_timeout=0.5)
+    for k in range(3000):
+        assert m.check(live(k)) is None
+    m = consistency(still_timeout=0.5, still_timeout_x=0.5)
+    for k in range(3000):
+        assert m.check(obs(k, x=(k % 2) * 2e-6)) is None
+
+
 def test_the_stopping_distance_is_the_latency_then_the_quick_stop() -> None:
     sd = StoppingDistance(cart_soft_limit=0.3, brake_decel=40.0, latency=0.003)
     v, a, T = 2.0, 10.0, 0.003
@@ -227,6 +249,7 @@ def test_the_model_monitors_are_in_the_default_list_when_the_rig_is_known() -> N
                              "raise it to the drive's quick-stop current"]),
     ("stop_latency", 0.5, ["at most 0.1 s"]),
     ("model_still_timeout", -0.5, [">= 0"]),
+    ("model_still_timeout_x", -0.5, [">= 0"]),
     ("model_jitter", 0.002, ["at most the period (0.001 s)"]),
     ("stop_latency", -1e-3, [">= 0"]),
 ])
