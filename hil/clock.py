@@ -159,7 +159,8 @@ class RealTimeClock(Clock):
         return self._now() > tick.deadline + self.period
 
     def wait(self) -> Tick:
-        """Sleep, then spin, until the next deadline; skip periods that are already past."""
+        """Sleep, then spin, until the next deadline; skip periods that are already past,
+        before the wait or (the process descheduled meanwhile) after it."""
         now = self._now
         k = self._k + 1
         deadline = self._t0 + k * self.period
@@ -178,6 +179,13 @@ class RealTimeClock(Clock):
         while t < deadline:
             spin_turn()  # releases the GIL: other threads may run during the spin
             t = now()
+        if t >= deadline + self.period:
+            # Descheduled in the sleep or the spin (a loaded machine) until deadlines passed:
+            # skip them as after an overrun, so that the tick is never a period or more late.
+            late = int((t - deadline) / self.period)
+            missed += late
+            k += late
+            deadline = self._t0 + k * self.period
         self._k = k
         return _new_tick(Tick, (k, deadline, t, missed))
 

@@ -64,6 +64,31 @@ def test_a_late_cycle_counts_missed_periods_and_skips_ahead() -> None:
     assert nxt.k == tick.k + 1 and nxt.missed == 0
 
 
+def test_a_wait_descheduled_past_deadlines_skips_them_too() -> None:
+    # On a loaded machine the process can lose its CPU in the sleep or the spin, for
+    # longer than a period (under two CPU hogs: 8 ms every 12 ms). The tick must not come
+    # back a period or more late as if on time: its sample is of a later instant.
+    ft = FakeTime(record=True)
+    stalls = iter([0.0, 8.3e-3])  # the second wait's sleep is descheduled for 8.3 ms
+
+    def sleep(s: float) -> None:
+        ft.sleep(s + next(stalls, 0.0))
+
+    c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=sleep, yield_=ft.spin_turn)
+    c.start()
+    t0 = ft.t
+    c.wait()
+    ft.t += 2e-4
+    c.wait()  # cycle 1, on time (the stall is in the next one)
+    ft.t += 2e-4
+    tick = c.wait()  # cycle 2's wait wakes 8.3 ms late: cycles 2..9 have passed
+    assert tick.missed == 8 and tick.k == 10
+    assert tick.deadline == pytest.approx(t0 + 10e-3)
+    assert 0 <= tick.jitter < 1e-3
+    nxt = c.wait()
+    assert nxt.k == 11 and nxt.missed == 0
+
+
 def test_one_long_cycle_is_one_overrun_however_many_periods_it_skips() -> None:
     ft = FakeTime(record=True)
     c = RealTimeClock(1e-3, spin=1e-4, now=ft.now, sleep=ft.sleep, yield_=ft.spin_turn)
