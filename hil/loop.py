@@ -169,7 +169,7 @@ class _Cycle:
 
     __slots__ = ("angle_counts", "cart_counts", "cmd", "counter", "cycle", "d", "f_req",
                  "finite", "frame_ok", "have_meas", "i_out", "i_req", "jitter_us", "k",
-                 "limited", "m", "pending", "period_us", "ran", "sample_ok", "status", "t",
+                 "late", "limited", "m", "pending", "period_us", "ran", "sample_ok", "status", "t",
                  "t_compute", "t_enc", "t_log", "t_logged", "t_ns", "t_prev_wake", "t_read",
                  "t_wake", "t_write", "theta", "theta_dot", "tick", "u_force", "x", "x_dot")
 
@@ -183,6 +183,7 @@ class _Cycle:
         self.t_log = self.t_logged = 0.0
         self.t_prev_wake: float | None = None  # the previous cycle's wake (real time)
         self.period_us = self.jitter_us = 0.0  # for the cycle's /timing record
+        self.late = 0.0  # how late the wait returned past the deadline, s (0 in lockstep)
         self.frame_ok = False  # a sample arrived and passed the link checks
         self.sample_ok = False  # ... and its status flags no invalid reading
         self.have_meas = False  # a valid sample arrived since the start
@@ -452,6 +453,7 @@ class Bridge:
             return end_k - (tick.k - tick.missed)
         c.tick = tick
         c.t_wake = _perf()
+        c.late = tick.woke - tick.deadline
         c.k = tick.k
         c.t = tick.deadline - self._t_clock0
         c.t_ns = self._t_ns_cycle = int(tick.deadline * 1e9)
@@ -541,13 +543,14 @@ class Bridge:
 
     def _observe(self, c: _Cycle, ok: bool) -> None:
         """The model observer's step: the periods the loop skipped are predicted without
-        a sample; after an overrun, or skipped periods, this sample may be as far off its
-        instant as the gap is long, otherwise by the wake jitter. The force is the last
-        cycle's, really sent (held over a gap)."""
+        a sample; after an overrun, or skipped periods, or a wake later than the jitter it
+        allows (a loaded machine), this sample may be as far off its instant as the gap is
+        long, otherwise by the wake jitter. The force is the last cycle's, really sent
+        (held over a gap)."""
         mo = self._model
         gap = c.k - self._k_model
         self._k_model = c.k
-        if gap > 1 or self._overran:
+        if gap > 1 or self._overran or c.late > mo.jitter:
             mo.advance(gap, c.u_force, c.theta, c.x, ok, gap * self.period)
         else:
             mo.step(c.u_force, c.theta, c.x, ok, mo.jitter)
@@ -585,7 +588,7 @@ class Bridge:
             theta_dot_model=mo.theta_dot, x_dot_model=mo.x_dot,
             theta_dot_bound=mo.theta_dot_bound, x_dot_bound=mo.x_dot_bound,
             theta_accel=mo.theta_accel, x_accel=mo.x_accel,
-            theta_accel_tol=mo.theta_accel_tol, x_accel_tol=mo.x_accel_tol))
+            theta_accel_tol=mo.theta_accel_tol, x_accel_tol=mo.x_accel_tol, late=c.late))
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)
@@ -640,7 +643,7 @@ class Bridge:
             prev = c.t_prev_wake
             c.period_us = ((c.t_wake - prev) * 1e6 if (realtime and prev is not None)
                            else self.period * 1e6)
-            c.jitter_us = (c.t_wake - tick.deadline) * 1e6 if realtime else 0.0
+            c.jitter_us = c.late * 1e6 if realtime else 0.0
             log.put("/measurement", t_ns, measurement(
                 theta=c.theta, theta_dot=c.theta_dot, x=c.x, x_dot=c.x_dot,
                 angle_counts=c.angle_counts, cart_counts=c.cart_counts, status=c.status,

@@ -108,6 +108,8 @@ class Observation(NamedTuple):
             the force that acted (rad/s², m/s²).
         theta_accel_tol, x_accel_tol: bounds on how far the true accelerations can be
             from them (rad/s², m/s²).
+        late: how late the loop woke for this cycle, past its deadline, s (the SYNC and
+            so the sample are at least that late; 0 in lockstep).
     """
 
     t: float
@@ -140,6 +142,7 @@ class Observation(NamedTuple):
     x_accel: float = 0.0
     theta_accel_tol: float = 0.0
     x_accel_tol: float = 0.0
+    late: float = 0.0
 
 
 _new_tuple = tuple.__new__
@@ -155,7 +158,7 @@ def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float
                 x_dot_model: float = 0.0, theta_dot_bound: float = 0.0,
                 x_dot_bound: float = 0.0,
                 theta_accel: float = 0.0, x_accel: float = 0.0, theta_accel_tol: float = 0.0,
-                x_accel_tol: float = 0.0) -> Observation:
+                x_accel_tol: float = 0.0, late: float = 0.0) -> Observation:
     """An :class:`Observation` from keywords, for the loop's hot path: calling the class
     itself costs 3-6 times more (a NamedTuple's generated ``__new__``), and a positional
     call would leave the five adjacent bools unnamed. Equal to ``Observation(...)`` of the
@@ -167,7 +170,7 @@ def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float
                                     current_sent, sensor_rejects, drive_braking,
                                     theta_dot_model, x_dot_model, theta_dot_bound,
                                     x_dot_bound, theta_accel, x_accel, theta_accel_tol,
-                                    x_accel_tol))
+                                    x_accel_tol, late))
 
 
 class Finding(NamedTuple):
@@ -650,9 +653,12 @@ class ModelConsistency(Monitor):
     acted predict a displacement, and their error bounds bound how wrong that can be.
     Only what the model guarantees is judged: a force within the tolerances (friction,
     disturbances) guarantees nothing, so a cart that sticks under a small force is no
-    finding. A missing sample ends a run, and so does a cycle after irregular timing (the
-    last one overran, or the loop skipped periods: the samples' instants are not the
-    grid's); a sample may be ``facts.jitter`` s off its instant besides. Judged from
+    finding. A missing sample ends a run, and so does a sample of irregular timing (the
+    last cycle overran, the loop skipped periods, or it woke more than ``facts.jitter``
+    late: the sample's instant is not the grid's), and the next run starts at the next
+    regular sample, not at it (a run's first sample is the reference its still samples
+    are measured from); a regular sample may be ``facts.jitter`` s off its instant. Judged
+    from
     ``holdoff`` s after each arming
     (:meth:`reset`): while the current ramps, the operator's hand may still hold the
     pole, a force the model does not know.
@@ -676,8 +682,9 @@ class ModelConsistency(Monitor):
         n = round(window / period)
         self._theta = _StillRun(facts.theta_quantum, still_counts, n, period, facts.jitter)
         self._x = _StillRun(facts.x_quantum, still_counts, n, period, facts.jitter)
-        self._t_prev = -math.inf
+        self._t_prev = math.nan  # (the first observation skipped nothing)
         self._gap = 1.5 * period  # a longer step between observations skipped periods
+        self._jitter = facts.jitter  # a later wake makes a sample irregular
         self._t_armed = math.nan
 
     def check(self, o: Observation) -> Finding | None:
@@ -686,13 +693,11 @@ class ModelConsistency(Monitor):
             self._t_armed = o.t
         th, x = self._theta, self._x
         t = o.t
-        irregular = o.overrun or t - self._t_prev > self._gap
+        irregular = o.overrun or t - self._t_prev > self._gap or o.late > self._jitter
         self._t_prev = t
-        if not o.encoder_ok:
-            th.ref = x.ref = math.nan
+        if not o.encoder_ok or irregular:  # the runs end; the next regular sample starts
+            th.ref = x.ref = math.nan  # them (this one may be up to a period off its instant)
             return None
-        if irregular:  # the runs start again at this sample
-            th.ref = x.ref = math.nan
         m_th = th.margin(o.theta, o.theta_dot_model, o.theta_dot_bound, o.theta_accel,
                          o.theta_accel_tol)
         m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)

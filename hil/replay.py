@@ -42,20 +42,22 @@ class ReplayError(HilError):
 
 
 class _Cycle:
-    __slots__ = ("deadline", "k", "missed", "overrun", "rx", "t_ns")
+    __slots__ = ("deadline", "k", "late", "missed", "overrun", "rx", "t_ns")
 
-    def __init__(self, t_ns: int, k: int, missed: int, overrun: bool) -> None:
+    def __init__(self, t_ns: int, k: int, missed: int, overrun: bool,
+                 late: float = 0.0) -> None:
         self.t_ns = t_ns
         self.k = k
         self.missed = missed
         self.overrun = overrun
+        self.late = late  # the recorded wake past the deadline, s
         self.rx: list[can.Message] = []
         self.deadline = 0.0
 
 
 class ReplayClock(Clock):
-    """Repeats the recorded cycles: their indices, deadlines, skipped periods and overrun
-    flags, without waiting."""
+    """Repeats the recorded cycles: their indices, deadlines, wake times, skipped periods
+    and overrun flags, without waiting."""
 
     name = "replay"
     realtime = False
@@ -100,7 +102,7 @@ class ReplayClock(Clock):
         self._now = c.deadline
         for what in self._operator.get(c.t_ns, ()):
             self._commands.put(what)
-        return Tick(c.k, c.deadline, c.deadline, c.missed)
+        return Tick(c.k, c.deadline, c.deadline + c.late, c.missed)
 
     def time_of(self, k: int) -> float:
         """Recorded time origin plus k periods, s."""
@@ -210,7 +212,8 @@ def _cycles(data: RunData, epoch_offset: int) -> list[_Cycle]:
         raise ReplayError(f"{data.path}: no /timing records: not a bridge run log")
     cycles: dict[int, _Cycle] = {}
     for log_time, m in timing:
-        c = _Cycle(log_time, int(m["cycle"]), int(m["missed"] or 0), bool(m["overrun"]))
+        c = _Cycle(log_time, int(m["cycle"]), int(m["missed"] or 0), bool(m["overrun"]),
+                   (m["jitter_us"] or 0.0) * 1e-6)
         c.deadline = (log_time - epoch_offset) / 1e9
         cycles[log_time] = c
     for log_time, m in data.channels.get("/can/rx", []):

@@ -338,6 +338,39 @@ def test_irregular_real_time_sampling_is_no_finding() -> None:
     assert _irregular_real_time_run(handled=True) is None
 
 
+def _late_sample_then_on_time(flag: str) -> Any:
+    """A pole turning at a steady 3.3 rad/s, sampled on the grid but for cycle 50, whose
+    sample is 0.9 ms late (the loop descheduled in its spin, woken after its deadline
+    with no period skipped); cycle 51 is on time, so it has moved only 0.3 mrad since
+    cycle 50, under one count. ``flag``: how the monitor hears of cycle 50's timing:
+    ``"late"`` (its wake's lateness), ``"overrun"`` (as after an overrun), ``"none"``.
+    Returns the first finding, or None."""
+    v = 3.3
+    jitter = 0.0002
+    m = ModelConsistency(FACTS._replace(jitter=jitter), still_counts=1, window=0.1,
+                         holdoff=0.0, period=DT)
+    m.reset()
+    for k in range(100):
+        off = 0.9e-3 if k == 50 else 0.0
+        z = round((0.05 + v * (k * DT + off)) / Q_TH) * Q_TH
+        found = m.check(obs(k, theta=z, theta_dot_model=v, theta_dot_bound=0.01,
+                            theta_accel_tol=0.1, late=off if flag == "late" else 0.0,
+                            overrun=k == 50 and flag == "overrun"))
+        if found is not None:
+            return found
+    return None
+
+
+def test_a_sample_off_its_instant_is_no_reference_for_the_next() -> None:
+    # `hil sim` beside two CPU hogs: "theta reads still (0.0634602 rad, within 0.00126)
+    # for 1 ms while the model moves it 0.00332 rad in 1 ms": a run started at a late
+    # sample judged the next, on-time one against it as if a period apart
+    found = _late_sample_then_on_time("none")
+    assert found is not None and found.detail.startswith("theta reads still")
+    assert _late_sample_then_on_time("late") is None
+    assert _late_sample_then_on_time("overrun") is None  # (an overrun's sample is late too)
+
+
 def test_a_jitter_the_model_observer_cannot_bound_is_refused_at_long_periods() -> None:
     # at 100 Hz with the default 200 rad/s poles, a sample 5 ms off its instant would feed
     # the rate bound back into itself with a gain above one half

@@ -48,15 +48,18 @@ def test_the_fast_builder_equals_the_class() -> None:
     assert type(observation(**BASE)) is Observation
     assert observation(**BASE).drive_enabled is True and observation(**BASE).estop_frame is None
     # the content monitors' inputs, in their order after the base fields (then
-    # drive_braking, then the model monitors' eight), and their defaults
+    # drive_braking, then the model monitors' eight, then the wake's lateness), and their
+    # defaults
     extra = dict(foreign_frames=2, drive_current=-0.5, drive_reports=7, current_sent=0.25,
                  sensor_rejects=1)
     assert observation(**BASE, **extra) == Observation(**BASE, **extra)
-    assert Observation._fields[-14:-8] == (*extra, "drive_braking")
-    assert observation(**BASE)[-14:-8] == (0, 0.0, 0, 0.0, 0, False)
-    assert Observation._fields[-8:] == ("theta_dot_model", "x_dot_model", "theta_dot_bound",
+    assert Observation._fields[-15:-9] == (*extra, "drive_braking")
+    assert observation(**BASE)[-15:-9] == (0, 0.0, 0, 0.0, 0, False)
+    assert Observation._fields[-9:] == ("theta_dot_model", "x_dot_model", "theta_dot_bound",
                                         "x_dot_bound", "theta_accel", "x_accel",
-                                        "theta_accel_tol", "x_accel_tol")
+                                        "theta_accel_tol", "x_accel_tol", "late")
+    assert observation(**BASE, late=3e-4) == Observation(**BASE, late=3e-4)
+    assert observation(**BASE).late == 0.0
 
 
 def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:
