@@ -15,6 +15,7 @@ import can
 import pytest
 from fake_time import FakeTime
 
+from controller.model_observer import ModelObserver
 from drivers.protocol import DriveState
 from hil import app
 from hil.clock import RealTimeClock
@@ -93,3 +94,61 @@ def test_a_lockstep_run_lasts_its_duration_of_simulated_time() -> None:
         "log": {"enabled": False}})
     stats = app.run(app.build(cfg))
     assert stats.cycles == 250 and stats.missed_cycles == 0
+
+
+def test_a_late_wake_reaches_the_monitors_and_the_observer_predicts_over_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # every 10th cycle's spin is descheduled for 0.6 ms (no period skipped): the loop must
+    # tell the supervisor how late it woke (model consistency starts no run at such a
+    # sample) and predict the model observer over it instead of correcting with it
+    cfg = _config()
+    fake = FakeTime()
+    period = cfg.run.period
+    waits = 0
+
+    def spin_turn() -> None:  # the last turn before every 10th deadline loses the CPU
+        fake.spin_turn()
+        to_deadline = clock.time_of(clock._k + 1) - fake.t
+        if waits % 10 == 5 and 0 < to_deadline <= 1e-6:
+            fake.t += 0.6e-3
+
+    clock = RealTimeClock(period, spin=cfg.realtime.spin, now=fake.now,
+                          sleep=fake.sleep, yield_=spin_turn)
+    wait = clock.wait
+
+    def counted_wait() -> Any:
+        nonlocal waits
+        waits += 1
+        return wait()
+
+    clock.wait = counted_wait  # type: ignore[method-assign]
+    host = can.Bus(interface="virtual", channel=cfg.bus.channel, ignore_config=True)
+    rig = VirtualRig(can.Bus(interface="virtual", channel=cfg.bus.channel,
+                             ignore_config=True),
+                     cfg.rig.profile, clock="lockstep", period=cfg.run.period,
+                     initial=(0.1, 0.0, 0.0, 0.0), own_bus=True)
+    try:
+        bridge = app.make_bridge(cfg, host, clock, peer=rig)
+        seen: list[float] = []
+        step, advance = bridge.sup.step, ModelObserver.advance
+        advanced: list[float] = []
+
+        def record(o: Any) -> Any:
+            seen.append(o.late)
+            return step(o)
+
+        def record_advance(mo: ModelObserver, periods: int, *a: Any) -> None:
+            advanced.append(a[-1])
+            advance(mo, periods, *a)
+
+        bridge.sup.step = record  # type: ignore[method-assign]
+        monkeypatch.setattr(ModelObserver, "advance", record_advance)
+        bridge.run(duration=0.1)
+    finally:
+        rig.close()
+        host.shutdown()
+    jitter = cfg.supervisor.model_jitter
+    late = [x for x in seen if x > jitter]
+    assert len(late) == 10 and all(0.599e-3 < x < 0.601e-3 for x in late), seen
+    assert advanced == [period] * 10  # each late sample predicted over (as after a gap)
+    assert all(x < 2e-6 for x in seen if x <= jitter)
