@@ -1,5 +1,12 @@
-"""Ctrl-C, SIGTERM and SIGHUP end a real-time ``hil sim`` with a controlled stop: zero current,
-the drive disabled, the log closed (a subprocess, so real signals reach a real run)."""
+"""Ctrl-C, SIGTERM and SIGHUP end a ``hil sim`` with a controlled stop: zero current, the
+drive disabled, the log closed (a subprocess, so real signals reach a real run).
+
+The signals' runs are in lockstep, so that the run is balancing (RUNNING) when the signal
+comes: beside two CPU hogs a real-time loop got a quarter of its periods, in bursts of a
+few ms, and the paper's plant ran away before any signal (CART_SPEED, the truth at 11
+m/s). What a signal does is the same in both clocks (a stop event the loop reads every
+cycle); one real-time run checks what a loaded machine can promise of it.
+"""
 
 from __future__ import annotations
 
@@ -18,29 +25,31 @@ import pytest
 from drivers.codec import decode_current_cmd
 from drivers.protocol import CURRENT_CMD_ID
 from hil.config import profile_path
-from hil.runlog import read_run
+from hil.runlog import RunData, read_run
 
-pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+pytestmark = [pytest.mark.slow]
 
 
-def start_sim(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
+def start_sim(tmp_path: Path, *, lockstep: bool = True) -> tuple[subprocess.Popen[str], Path]:
     log = tmp_path / "run.mcap"
-    # The sim profile, with overrun trips out of reach and a virtual drive whose watchdog
-    # waits 1 s, not 10 ms: this test is about signals, and a loaded CI machine must not
-    # turn it into an overrun trip or a stalled-host watchdog trip first.
-    rig = tmp_path / "paper-patient-watchdog.toml"
-    rig.write_text(resources.files("virtual_rig.profiles").joinpath("paper.toml").read_text()
-                   .replace("[nodes]\n", "[nodes]\nwatchdog_periods = 1000\n"))
-    text = re.sub(r"(?m)^overrun_(streak|window_max) = .*$", "", profile_path("sim").read_text())
-    text = text.replace("[supervisor]\n",
-                        "[supervisor]\noverrun_streak = 100000\noverrun_window_max = 1000\n")
-    assert '[rig]\nprofile = "paper"\n' in text
-    text = text.replace('[rig]\nprofile = "paper"\n', f'[rig]\nprofile = "{rig}"\n')
-    prof = tmp_path / "sim-signals.toml"
-    prof.write_text(text)
+    prof = profile_path("sim")
+    if not lockstep:
+        # The sim profile, with overrun trips out of reach and a virtual drive whose
+        # watchdog waits 1 s, not 10 ms: a loaded CI machine must not turn this into an
+        # overrun trip or a stalled-host watchdog trip first.
+        rig = tmp_path / "paper-patient-watchdog.toml"
+        rig.write_text(resources.files("virtual_rig.profiles").joinpath("paper.toml")
+                       .read_text().replace("[nodes]\n", "[nodes]\nwatchdog_periods = 1000\n"))
+        text = re.sub(r"(?m)^overrun_(streak|window_max) = .*$", "", prof.read_text())
+        text = text.replace("[supervisor]\n",
+                            "[supervisor]\noverrun_streak = 100000\noverrun_window_max = 1000\n")
+        assert '[rig]\nprofile = "paper"\n' in text
+        text = text.replace('[rig]\nprofile = "paper"\n', f'[rig]\nprofile = "{rig}"\n')
+        prof = tmp_path / "sim-signals.toml"
+        prof.write_text(text)
     p = subprocess.Popen(
         [sys.executable, "-m", "hil.cli", "sim", "--profile", str(prof), "--duration", "0",
-         "--log", str(log),
+         "--log", str(log), *(["--lockstep"] if lockstep else []),
          "--channel", f"sig-{uuid.uuid4().hex}", "--ignore-can-config"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -76,23 +85,53 @@ def test_signal_is_a_controlled_stop_and_the_log_is_complete(tmp_path: Path, sig
     for _ in range(repeat):  # (5 ms apart: in the stop, the safe stop and the log's close)
         p.send_signal(sig)
         time.sleep(0.005)
-    out, err = p.communicate(timeout=60)
+    out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     assert "STOPPED: controlled stop" in err
     assert "Run summary" in out and str(log) in out
     data = read_run(log)
+    _assert_stopped_safe_and_complete(data)
+    states = [m["state"] for _, m in data.channels["/supervisor/state"]]
+    assert states[-1] == "STOPPED" and "RUNNING" in states
+
+
+def _assert_stopped_safe_and_complete(data: RunData) -> None:
+    """The drive ran and was left disabled at zero current; every cycle is in the file."""
     assert not data.truncated
     cmds = [decode_current_cmd(bytes.fromhex(m["data"])) for _, m in data.channels["/can/tx"]
             if m["arbitration_id"] == CURRENT_CMD_ID]
     assert any(c is not None and c.enable and c.current_mA != 0 for c in cmds)  # it ran
     last = cmds[-1]
     assert last is not None and not last.enable and last.current_mA == 0
-    states = [m["state"] for _, m in data.channels["/supervisor/state"]]
-    assert states[-1] == "STOPPED" and "RUNNING" in states
     # complete: every cycle the loop ran is in the file (not a count of cycles, which a
     # loaded machine that skips periods cannot promise)
     assert "stats" in data.metadata
     assert int(data.metadata["stats"]["cycles"]) == len(data.channels["/timing"]) > 0
+
+
+@pytest.mark.realtime
+def test_a_signal_ends_a_real_time_run_safely_whatever_state_it_is_in(tmp_path: Path) -> None:
+    # In real time, on a loaded machine, the run may have tripped before the signal
+    # came (the plant runs away while the loop waits for a CPU). Either way SIGINT ends
+    # it at once, safe, with its log complete: a controlled stop from RUNNING (exit 0),
+    # or the end of a latched e-stop (exit 1, its trip named).
+    p, log = start_sim(tmp_path, lockstep=False)
+    wait_for(p, "RUNNING")
+    time.sleep(0.3)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert "Run summary" in out and str(log) in out, err
+    assert "Traceback" not in err
+    data = read_run(log)
+    _assert_stopped_safe_and_complete(data)
+    states = [m["state"] for _, m in data.channels["/supervisor/state"]]
+    assert "RUNNING" in states
+    if "ESTOP" in states:  # a trip of its own, not the signal's (an interrupt would be)
+        assert p.returncode == 1 and states[-1] == "ESTOP" and "ESTOP: trip" in err, err
+        assert "loop ended by" not in err and "interrupted" not in err, err
+    else:
+        assert p.returncode == 0 and states[-1] == "STOPPED", err
+        assert "STOPPED: controlled stop" in err
 
 
 #: ``hil`` as the program runs it (``hil.cli.entry``), with signals sent to itself right
