@@ -140,30 +140,43 @@ def _nearest_rank(v: np.ndarray, q: float) -> float:
 
 
 def _expected(data: RunData) -> dict[str, float]:
+    """The metrics recomputed from the log: those of the RUNNING window as far as it has
+    samples for them (a run that tripped in its first RUNNING cycles has one or none),
+    and those of the whole run's timing."""
+    out = _expected_timing(data)
+    if not any(c["state"] == "RUNNING" for _, c in data.channels["/supervisor/state"]):
+        return out
     t_ns, meas = _in(data, "/measurement")
-    t = (t_ns - t_ns[0]) * 1e-9
+    t = (t_ns - t_ns[0]) * 1e-9 if len(t_ns) else np.zeros(0)
     th, x = _col(meas, "theta"), _col(meas, "x")
+    if t.size >= 2:
+        out.update(running_s=float(t[-1]), ise_theta=float(np.trapezoid(th**2, t)),
+                   itae_theta=float(np.trapezoid(t * np.abs(th), t)),
+                   ise_x=float(np.trapezoid(x**2, t)),
+                   itae_x=float(np.trapezoid(t * np.abs(x), t)))
     tc_ns, cmds = _in(data, "/command")
+    if not cmds:
+        return out
     tc = (tc_ns - tc_ns[0]) * 1e-9
     cur, force = _col(cmds, "current"), _col(cmds, "force")
     lim = _col(cmds, "current_limit")
     limited = np.array([m["limited"] for m in cmds], dtype=bool)
     sat = limited | ((lim > 0) & (np.abs(cur) >= lim - 0.0005))
+    out.update(peak_current_A=float(np.max(np.abs(cur))),
+               peak_force_N=float(np.max(np.abs(force))),
+               saturation_cycles=int(sat.sum()), saturation_share=float(sat.sum() / sat.size),
+               chattering_total_N=float(np.sum(np.abs(np.diff(force)))))
+    if tc.size >= 2 and tc[-1] > 0:
+        out.update(rms_current_A=math.sqrt(float(np.trapezoid(cur**2, tc)) / float(tc[-1])),
+                   chattering_N_per_s=float(np.sum(np.abs(np.diff(force)))) / float(tc[-1]))
+    return out
+
+
+def _expected_timing(data: RunData) -> dict[str, float]:
+    """The metrics of the whole run's /timing and /measurement (no RUNNING window)."""
     tim = [m for _, m in data.channels["/timing"]]
     jit = _col(tim, "jitter_us")
     return {
-        "running_s": float(t[-1]),
-        "ise_theta": float(np.trapezoid(th**2, t)),
-        "itae_theta": float(np.trapezoid(t * np.abs(th), t)),
-        "ise_x": float(np.trapezoid(x**2, t)),
-        "itae_x": float(np.trapezoid(t * np.abs(x), t)),
-        "peak_current_A": float(np.max(np.abs(cur))),
-        "rms_current_A": math.sqrt(float(np.trapezoid(cur**2, tc)) / float(tc[-1])),
-        "peak_force_N": float(np.max(np.abs(force))),
-        "saturation_cycles": int(sat.sum()),
-        "saturation_share": float(sat.sum() / sat.size),
-        "chattering_total_N": float(np.sum(np.abs(np.diff(force)))),
-        "chattering_N_per_s": float(np.sum(np.abs(np.diff(force)))) / float(tc[-1]),
         "jitter_p50_us": _nearest_rank(jit, 0.5),
         "jitter_p99_us": _nearest_rank(jit, 0.99),
         "jitter_max_us": float(np.max(jit)),
@@ -175,6 +188,7 @@ def _expected(data: RunData) -> dict[str, float]:
 
 
 def _assert_matches_log(summary: dict[str, Any], data: RunData) -> None:
+    """The summary's metrics, recomputed from the log."""
     m = summary["metrics"]
     for k, v in _expected(data).items():
         assert m[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
@@ -294,7 +308,7 @@ KILLED_RUN = textwrap.dedent("""
     from hil import app
     from hil.config import load_config
 
-    cfg = load_config("sim", {"run": {"duration": 0.0},
+    cfg = load_config("sim", {"run": {"duration": 0.0, "clock": sys.argv[3]},
                               "bus": {"channel": sys.argv[1], "ignore_config": True},
                               "log": {"path": sys.argv[2]}})
     s = app.build(cfg)
@@ -317,13 +331,24 @@ def _has_running(log: Path) -> bool:
     return bool(running) and bool(timing) and timing[-1][0] > running[0] + 500_000_000
 
 
-def _kill_mid_run(tmp_path: Path) -> Path:
-    """``hil sim`` (real time) with its log, SIGKILLed with its writer process while
-    RUNNING: a file without a footer."""
+def _has_a_second(log: Path) -> bool:
+    """The live file's flushed part holds 1 s of cycles, in whatever states."""
+    try:
+        timing = read_run(log).channels.get("/timing", [])
+    except Exception:  # not even the header and the first chunk yet
+        return False
+    return bool(timing) and timing[-1][0] - timing[0][0] > 1_000_000_000
+
+
+def _kill_mid_run(tmp_path: Path, clock: str) -> Path:
+    """``hil sim`` (``clock``: lockstep or realtime) with its log, SIGKILLed with its
+    writer process: a file without a footer. In lockstep once the file holds the RUNNING
+    segment; in real time once it holds 1 s (beside CPU hogs the run may trip before it
+    balances, and then never shows RUNNING)."""
     script = tmp_path / "killed_run.py"
     script.write_text(KILLED_RUN)
     log = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, str(script), _channel(), str(log)],
+    proc = subprocess.Popen([sys.executable, str(script), _channel(), str(log), clock],
                             stdout=subprocess.PIPE, text=True)
     writer: int | None = None
     give_up = time.monotonic() + 120.0  # only against a hang; nothing is timed
@@ -340,13 +365,14 @@ def _kill_mid_run(tmp_path: Path) -> Path:
             if w[0] == "writer":
                 writer = int(w[1])
             elif w[0] == "t" and float(w[1]) >= 1.5:
-                break  # (RUNNING, unless a loaded machine made it trip on overruns)
+                break
         assert writer is not None
         # The writer runs under SCHED_IDLE: with the loop spinning on one core and another
-        # process busy on the other it may lag by seconds. Kill once the file holds the
-        # RUNNING segment (what the report is about), however long that takes.
-        while not _has_running(log):
-            assert time.monotonic() < give_up, "the file never showed RUNNING"
+        # process busy on the other it may lag by seconds. Kill once the file holds what
+        # the report is about, however long that takes.
+        enough = _has_running if clock == "lockstep" else _has_a_second
+        while not enough(log):
+            assert time.monotonic() < give_up, f"the file never showed enough ({enough})"
             time.sleep(0.1)
         os.kill(writer, signal.SIGKILL)  # first the writer, so nobody finishes the file
         os.kill(proc.pid, signal.SIGKILL)
@@ -358,28 +384,49 @@ def _kill_mid_run(tmp_path: Path) -> Path:
     return log
 
 
-@pytest.mark.slow
-@pytest.mark.realtime
-def test_a_sigkilled_run_is_reported_as_truncated(tmp_path: Path) -> None:
-    log = _kill_mid_run(tmp_path)
+def _assert_reported_as_truncated(log: Path, out_dir: Path) -> tuple[dict[str, Any], RunData]:
+    """``hil report`` of a SIGKILLed run's file: it says truncated, and its numbers are
+    the file's."""
     data = read_run(log)
     assert data.truncated and "stats" not in data.metadata
-    status, out, err = _report([log], tmp_path / "rep")
+    status, out, err = _report([log], out_dir)
     assert status == 0, err
     assert "truncated" in out and "YES" in out
-    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    s = json.loads((out_dir / "summary.json").read_text())
     assert s["truncated"] is True and s["end"] == "truncated"
     assert any("TRUNCATED" in n for n in s["notes"])
     assert s["link"] is None and s["overruns_source"] == "timing"
     if s["final_state"] == "RUNNING":
         assert s["window"]["ended_by"] == "end of data"
-    _assert_matches_log(s, data)  # real time: jitter p50/p99/max are real numbers here
+    _assert_matches_log(s, data)
     tim = [m for _, m in data.channels["/timing"]]
     assert s["metrics"]["overruns"] == sum(bool(m["overrun"]) for m in tim)
+    status, out, _ = _report([log], out_dir.with_name(out_dir.name + "-json"), as_json=True)
+    assert status == 0 and json.loads(out)["truncated"] is True
+    return s, data
+
+
+@pytest.mark.slow
+def test_a_sigkilled_run_is_reported_as_truncated(tmp_path: Path) -> None:
+    # (lockstep: killed while RUNNING, always; in real time beside CPU hogs the run may
+    # have tripped first, and its RUNNING window is then too short to colour a figure)
+    log = _kill_mid_run(tmp_path, "lockstep")
+    s, _ = _assert_reported_as_truncated(log, tmp_path / "rep")
+    assert s["final_state"] == "RUNNING"
     for name in RUN_FIGURES:
         _assert_png(tmp_path / "rep" / name)
-    status, out, _ = _report([log], tmp_path / "rep2", as_json=True)
-    assert status == 0 and json.loads(out)["truncated"] is True
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_a_sigkilled_real_time_run_is_reported_as_truncated(tmp_path: Path) -> None:
+    log = _kill_mid_run(tmp_path, "realtime")
+    s, data = _assert_reported_as_truncated(log, tmp_path / "rep")  # real jitter numbers
+    assert s["metrics"]["jitter_max_us"] > 0.0
+    assert s["cycles"] == len(data.channels["/timing"]) > 0
+    for name in RUN_FIGURES:  # drawn (in colour only as far as the run balanced: above)
+        path = tmp_path / "rep" / name
+        assert path.is_file() and mpimg.imread(path).shape[0] > 100, path
 
 
 @pytest.mark.slow
