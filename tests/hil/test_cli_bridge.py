@@ -10,12 +10,14 @@ import re
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
 
 from drivers.codec import decode_current_cmd
 from drivers.protocol import CURRENT_CMD_ID, DriveState
+from hil import commands
 from hil.cli import main
 from hil.config import profile_path
 from hil.runlog import read_run
@@ -60,11 +62,15 @@ def rig(channel: str) -> Iterator[VirtualRig]:
 def profile(tmp_path: Path) -> Path:
     """rig-sim with room for a rig on a thread of this process (see PERIOD): 200 Hz with
     a 4 ms answer window, and overrun and staleness trips out of reach (this is about the
-    commands, not timing)."""
-    text = re.sub(r"(?m)^(overrun_(streak|window_max)|stale_periods|period|read_timeout)"
-                  r" = .*$", "", profile_path("rig-sim").read_text())
+    commands, not timing); so is model consistency (MODEL_MISMATCH), which judges each
+    sample as taken within model_jitter of its SYNC: a rig thread waiting for the GIL and
+    a CPU takes it milliseconds later now and then (beside two CPU hogs: "x reads still
+    ... for 5 ms"), where a real rig's encoder samples at the SYNC."""
+    text = re.sub(r"(?m)^(overrun_(streak|window_max)|stale_periods|period|read_timeout"
+                  r"|model_holdoff) = .*$", "", profile_path("rig-sim").read_text())
     text = text.replace("[supervisor]\n", "[supervisor]\noverrun_streak = 100000\n"
-                        "overrun_window_max = 1000\nstale_periods = 50\n")
+                        "overrun_window_max = 1000\nstale_periods = 50\n"
+                        "model_holdoff = 1e9\n")
     text = text.replace("[run]\n", f"[run]\nperiod = {PERIOD}\n"
                         f"read_timeout = {0.8 * PERIOD}\n")
     p = tmp_path / "rig-sim-thread.toml"
@@ -78,9 +84,11 @@ def test_hil_check_passes_and_never_enables(rig: VirtualRig, channel: str, profi
     # a bus monitor on the same bus (a candump): every frame the host sent
     monitor = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     try:
+        # (it stops as soon as the checks pass; the timeout only bounds a loaded machine's
+        # wait for them: the rig's thread may miss SYNCs, and the checks start again)
         status = main(["check", "--profile", str(profile), "--interface", "virtual",
                        "--channel", channel, "--ignore-can-config", "--external",
-                       "--timeout", "10"])
+                       "--timeout", "60"])
         frames = []
         while (msg := monitor.recv(0)) is not None:
             frames.append(msg)
@@ -149,12 +157,34 @@ def test_hil_run_without_the_key_never_arms(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    # The run goes on until 1 s of its clock after the checks passed (an arming without
+    # the key would show by then: capture_hold is 0.3 s), however long a loaded machine
+    # takes to pass them; --duration only bounds a hang.
+    t_ok: list[float] = []
+    run = commands.run
+
+    def run_until_a_second_after_the_checks(session: Any, on_status: Any = None,
+                                            on_event: Any = None) -> Any:
+        bridge = session.bridge
+
+        def status(s: dict[str, Any]) -> None:
+            if on_status is not None:
+                on_status(s)
+            if bridge.sup.checks_ok and not t_ok:
+                t_ok.append(s["t"])
+            if t_ok and s["t"] >= t_ok[0] + 1.0:
+                bridge.stop_event.set()
+
+        return run(session, on_status=status, on_event=on_event)
+
+    monkeypatch.setattr(commands, "run", run_until_a_second_after_the_checks)
     status = main(["run", "--profile", str(profile), "--interface", "virtual", "--channel",
-                   channel, "--ignore-can-config", "--duration", "1.5", "--no-log"])
+                   channel, "--ignore-can-config", "--duration", "120", "--no-log"])
     err = capsys.readouterr().err
-    assert status == 0
+    assert status == 0, err
+    assert t_ok, err  # the checks passed, and the run went on a second past them...
     assert "ARMING" not in err and "checks passed; waiting for the operator" in err
-    assert rig.released_at is None
+    assert rig.released_at is None  # ...and never pushed
     assert "standard input is closed, no more keys (Ctrl-C stops safely)" in err
 
 
