@@ -90,8 +90,9 @@ def test_a_real_time_run_replays_and_reports(tmp_path: Path) -> None:
     # periods are skipped: counted as missed, not run)
     stats = read_run(log).metadata["stats"]
     assert int(stats["cycles"]) + int(stats["missed_cycles"]) == 1500
-    assert res.clock == "realtime" and res.cycles == int(stats["cycles"]) > 500
-    assert res.commands > 500
+    # (how many of the 1500 periods ran is the machine's: beside two CPU hogs a quarter)
+    assert res.clock == "realtime" and res.cycles == int(stats["cycles"]) > 0
+    assert res.commands >= res.cycles
     # usually identical (the loop's time origin is logged exactly); otherwise the result
     # must say by how much and why
     if not res.identical:
