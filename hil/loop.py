@@ -70,6 +70,8 @@ from hil.supervisor import (
     Trip,
     make_model_observer,
     observation,
+    observation_from,
+    observation_head,
 )
 
 _new_tuple = tuple.__new__
@@ -572,13 +574,15 @@ class Bridge:
         drive = self.drive
         sup = self.sup
         mo = self._model
-        d = c.d = sup.step(observation(
-            t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
-            theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
-            link_errors=self._health.rejected,  # all refused frames (unknown ids too)
-            overrun=overran, drive_seen=drive.fresh(), drive_enabled=drive.reported_enabled,
-            drive_fault=drive.reported_fault, estop_frame=drive.estop_frame,
-            output_finite=c.finite, foreign_frames=drive.foreign_frames,
+        d = c.d = sup.step(observation_from(
+            head=observation_head(
+                t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
+                theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
+                link_errors=self._health.rejected,  # all refused frames (unknown ids too)
+                overrun=overran, drive_seen=drive.fresh(),
+                drive_enabled=drive.reported_enabled, drive_fault=drive.reported_fault,
+                estop_frame=drive.estop_frame, output_finite=c.finite),
+            foreign_frames=drive.foreign_frames,
             drive_current=drive.reported_current_A, drive_reports=drive.reports,
             current_sent=c.i_out,  # the last cycle's command (this one's is not out yet)
             sensor_rejects=self.plausibility.rejects, drive_braking=drive.reported_braking,

@@ -45,7 +45,7 @@ import math
 from abc import ABC, abstractmethod
 from collections import deque
 from enum import Enum
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from drivers.protocol import EstopReason, encoder_status_names
 
@@ -145,6 +145,34 @@ class Observation(NamedTuple):
 _new_tuple = tuple.__new__
 
 
+def observation_head(*, t: float, encoder_ok: bool, encoder_status: int, theta: float,
+                     x: float, theta_dot: float, x_dot: float, link_errors: int,
+                     overrun: bool, drive_seen: bool, drive_enabled: bool, drive_fault: bool,
+                     estop_frame: int | None, output_finite: bool) -> tuple[Any, ...]:
+    """The first 14 fields of an :class:`Observation` (the link's and the drive's, up to
+    ``output_finite``), in order, by keyword: the ``head`` of :func:`observation_from`."""
+    return (t, encoder_ok, encoder_status, theta, x, theta_dot, x_dot, link_errors, overrun,
+            drive_seen, drive_enabled, drive_fault, estop_frame, output_finite)
+
+
+def observation_from(*, head: tuple[Any, ...], foreign_frames: int, drive_current: float,
+                     drive_reports: int, current_sent: float, sensor_rejects: int,
+                     drive_braking: bool, theta_dot_model: float, x_dot_model: float,
+                     theta_dot_bound: float, x_dot_bound: float, theta_accel: float,
+                     x_accel: float, theta_accel_tol: float,
+                     x_accel_tol: float) -> Observation:
+    """An :class:`Observation` of its :func:`observation_head` and the content and model
+    monitors' 14 inputs, every field by keyword: the loop's hot path. One call of 28
+    keywords (:func:`observation`) is compiled into a dict built key by key and matched
+    back to the parameters by name (~17 k instructions, 3-4 times a positional tuple); two
+    calls of at most 15 keywords each pass them on the stack (~8 k)."""
+    return _new_tuple(Observation, (*head, foreign_frames, drive_current, drive_reports,
+                                    current_sent, sensor_rejects, drive_braking,
+                                    theta_dot_model, x_dot_model, theta_dot_bound,
+                                    x_dot_bound, theta_accel, x_accel, theta_accel_tol,
+                                    x_accel_tol))
+
+
 def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float, x: float,
                 theta_dot: float, x_dot: float, link_errors: int, overrun: bool,
                 drive_seen: bool, drive_enabled: bool, drive_fault: bool,
@@ -156,18 +184,29 @@ def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float
                 x_dot_bound: float = 0.0,
                 theta_accel: float = 0.0, x_accel: float = 0.0, theta_accel_tol: float = 0.0,
                 x_accel_tol: float = 0.0) -> Observation:
-    """An :class:`Observation` from keywords, for the loop's hot path: calling the class
-    itself costs 3-6 times more (a NamedTuple's generated ``__new__``), and a positional
-    call would leave the five adjacent bools unnamed. Equal to ``Observation(...)`` of the
-    same keywords (tested); the content monitors' inputs default as in the class."""
-    return _new_tuple(Observation, (t, encoder_ok, encoder_status, theta, x, theta_dot,
-                                    x_dot, link_errors, overrun, drive_seen, drive_enabled,
-                                    drive_fault, estop_frame, output_finite,
-                                    foreign_frames, drive_current, drive_reports,
-                                    current_sent, sensor_rejects, drive_braking,
-                                    theta_dot_model, x_dot_model, theta_dot_bound,
-                                    x_dot_bound, theta_accel, x_accel, theta_accel_tol,
-                                    x_accel_tol))
+    """An :class:`Observation` from keywords: calling the class itself costs 3-6 times
+    more (a NamedTuple's generated ``__new__``), and a positional call would leave the
+    five adjacent bools unnamed. Equal to ``Observation(...)`` of the same keywords
+    (tested); the content monitors' inputs default as in the class. (The loop builds its
+    every-cycle one in two parts, :func:`observation_from`, which is cheaper still.)"""
+    return observation_from(
+        head=observation_head(
+            t=t, encoder_ok=encoder_ok, encoder_status=encoder_status, theta=theta, x=x,
+            theta_dot=theta_dot, x_dot=x_dot, link_errors=link_errors, overrun=overrun,
+            drive_seen=drive_seen, drive_enabled=drive_enabled, drive_fault=drive_fault,
+            estop_frame=estop_frame, output_finite=output_finite),
+        foreign_frames=foreign_frames, drive_current=drive_current,
+        drive_reports=drive_reports, current_sent=current_sent,
+        sensor_rejects=sensor_rejects, drive_braking=drive_braking,
+        theta_dot_model=theta_dot_model, x_dot_model=x_dot_model,
+        theta_dot_bound=theta_dot_bound, x_dot_bound=x_dot_bound, theta_accel=theta_accel,
+        x_accel=x_accel, theta_accel_tol=theta_accel_tol, x_accel_tol=x_accel_tol)
+
+
+# the two parts name every field once, in the class's order
+assert (*observation_head.__code__.co_varnames[:14],
+        *observation_from.__code__.co_varnames[1:15]) == Observation._fields, (
+    "observation_head / observation_from do not name Observation's fields in order")
 
 
 class Finding(NamedTuple):

@@ -88,12 +88,15 @@ from hil.monitors import (
     Trip,
     brake_deceleration,
     observation,
+    observation_from,
+    observation_head,
 )
 from hil.reactions import Reaction, check_reactions, reaction_table
 
 __all__ = ["ACTIVE", "Decision", "Event", "Finding", "ModelFacts", "Monitor", "Observation",
            "State", "Supervisor", "SupervisorConfig", "Trip", "default_monitors",
-           "make_model_observer", "model_facts", "observation"]
+           "make_model_observer", "model_facts", "observation", "observation_from",
+           "observation_head"]
 
 
 class State(Enum):

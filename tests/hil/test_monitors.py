@@ -25,6 +25,8 @@ from hil.monitors import (
     StaleEncoder,
     Trip,
     observation,
+    observation_from,
+    observation_head,
 )
 from hil.supervisor import State, Supervisor, SupervisorConfig
 
@@ -57,6 +59,19 @@ def test_the_fast_builder_equals_the_class() -> None:
     assert Observation._fields[-8:] == ("theta_dot_model", "x_dot_model", "theta_dot_bound",
                                         "x_dot_bound", "theta_accel", "x_accel",
                                         "theta_accel_tol", "x_accel_tol")
+
+
+def test_the_loops_two_part_builder_equals_the_class() -> None:
+    # every field by keyword, the head's 14 and the rest's 14, with values that differ
+    head = {f: BASE.get(f, i) for i, f in enumerate(Observation._fields[:14])}
+    rest = {f: 100 + i for i, f in enumerate(Observation._fields[14:])}
+    built = observation_from(head=observation_head(**head), **rest)
+    assert type(built) is Observation
+    assert built == Observation(**head, **rest) == observation(**head, **rest)
+    assert built._asdict() == {**head, **rest}
+    short = {f: v for f, v in rest.items() if f != "x_accel_tol"}
+    with pytest.raises(TypeError, match="x_accel_tol"):  # no field may be left out
+        observation_from(head=observation_head(**head), **short)
 
 
 def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:

@@ -12,7 +12,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("controller", "drivers", "virtual_rig", "hil", "tests")
 #: constructors whose every call must name its arguments
-KEYWORD_ONLY = {"Observation", "observation", "Decision"}
+KEYWORD_ONLY = {"Observation", "observation", "observation_head", "observation_from",
+                "Decision"}
 
 
 def positional_calls(path: Path, root: Path = ROOT) -> list[str]:
