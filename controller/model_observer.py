@@ -57,6 +57,8 @@ from dataclasses import dataclass
 from controller.checks import finite_positive
 from controller.model import CartPoleParams, NominalModel
 
+_PI = math.pi
+_NEG_PI = -math.pi
 _TWO_PI = 2.0 * math.pi
 _remainder = math.remainder
 #: the command-to-force delay is known to within this fraction of a period
@@ -249,7 +251,8 @@ class ModelObserver:
         F = self._d_old * u_prev + self._d_new * force
         du = DELAY_TOLERANCE * abs(force - u_prev)
         self._u_prev = force
-        f1, b1, f2, b2 = self._model.terms(self.theta, self.theta_dot)
+        th_hat, th_dot = self.theta, self.theta_dot  # (the last estimates, read once)
+        f1, b1, f2, b2 = self._model.terms(th_hat, th_dot)
         bF1 = b1 * F
         bF2 = b2 * F
         a1 = self.theta_accel = f1 + bF1
@@ -258,34 +261,37 @@ class ModelObserver:
                                      + abs(b1) * du)
         g2 = self.x_accel_tol = tol.rel_x * (abs(f2) + abs(bF2)) + tol.abs_x + abs(b2) * du
         # predict: the estimates and their error bounds
-        pt = self.theta + h * self.theta_dot + hh2 * a1
-        vt = self.theta_dot + h * a1
-        px = self.x + h * self.x_dot + hh2 * a2
-        vx = self.x_dot + h * a2
-        et = self.ex_theta + h * self.ev_theta + hh2 * g1
-        evt = self.ev_theta + h * g1
-        ex = self.ex_x + h * self.ev_x + hh2 * g2
-        evx = self.ev_x + h * g2
+        x_dot = self.x_dot
+        pt = th_hat + h * th_dot + hh2 * a1
+        vt = th_dot + h * a1
+        px = self.x + h * x_dot + hh2 * a2
+        vx = x_dot + h * a2
+        ev_theta, ev_x = self.ev_theta, self.ev_x
+        et = self.ex_theta + h * ev_theta + hh2 * g1
+        evt = ev_theta + h * g1
+        ex = self.ex_x + h * ev_x + hh2 * g2
+        evx = ev_x + h * g2
         rho = self._rho
+        q2_th, q2_x = self._q2_th, self._q2_x
         nb_th, nb_x = self._nb_th * rho, self._nb_x * rho
         if late > self.late_limit:  # its instant is too uncertain: predicted over
             valid = False
         elif late:  # the distance the channels move while the sample is off its instant
-            n = self._q2_th + late * (abs(self.theta_dot) + self.theta_dot_bound)
+            n = q2_th + late * (abs(th_dot) + self.theta_dot_bound)
             if n > nb_th:
                 nb_th = n
-            n = self._q2_x + late * (abs(self.x_dot) + self.x_dot_bound)
+            n = q2_x + late * (abs(x_dot) + self.x_dot_bound)
             if n > nb_x:
                 nb_x = n
-        if nb_th < self._q2_th:
-            nb_th = self._q2_th
-        if nb_x < self._q2_x:
-            nb_x = self._q2_x
+        if nb_th < q2_th:
+            nb_th = q2_th
+        if nb_x < q2_x:
+            nb_x = q2_x
         self._nb_th, self._nb_x = nb_th, nb_x
         if valid:
             al, bh = self._alpha, self._beta_h
             r = theta - pt
-            if r > math.pi or r < -math.pi:  # the measured angle wrapped at ±π
+            if r > _PI or r < _NEG_PI:  # the measured angle wrapped at ±π
                 r = _remainder(r, _TWO_PI)
             pt += al * r
             vt += bh * r
@@ -296,7 +302,7 @@ class ModelObserver:
             et -= al * et
             evx -= bh * ex
             ex -= al * ex
-        if pt > math.pi or pt < -math.pi:
+        if pt > _PI or pt < _NEG_PI:
             pt = _remainder(pt, _TWO_PI)
         self.theta, self.theta_dot, self.x, self.x_dot = pt, vt, px, vx
         self.ex_theta, self.ev_theta, self.ex_x, self.ev_x = et, evt, ex, evx
