@@ -582,7 +582,7 @@ class Bridge:
                 overrun=overran, drive_seen=drive.fresh(),
                 drive_enabled=drive.reported_enabled, drive_fault=drive.reported_fault,
                 estop_frame=drive.estop_frame, output_finite=c.finite),
-            foreign_frames=drive.foreign_frames,
+            foreign_frames=self._health.foreign,  # (drive.foreign_frames, without the call)
             drive_current=drive.reported_current_A, drive_reports=drive.reports,
             current_sent=c.i_out,  # the last cycle's command (this one's is not out yet)
             sensor_rejects=self.plausibility.rejects, drive_braking=drive.reported_braking,

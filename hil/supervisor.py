@@ -113,6 +113,9 @@ class State(Enum):
 
 #: States in which the drive may be enabled (motion trips apply).
 ACTIVE = frozenset({State.ARMING, State.RUNNING})
+#: the same for the every-cycle test: ``in`` a tuple compares identities, ``in`` a set
+#: hashes the state first (``Enum.__hash__``, a Python call)
+_ACTIVE = tuple(ACTIVE)
 
 
 @dataclass(frozen=True, slots=True)
@@ -577,7 +580,7 @@ class Supervisor:
             self._stop_requested = False
             self._enter(State.STOPPED, t, "controlled stop")
             return self._decide(t, False, False)
-        if state in ACTIVE:
+        if state in _ACTIVE:
             return self._step_active(o, finding)
         return self._step_startup(o)
 
