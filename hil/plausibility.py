@@ -69,6 +69,7 @@ import math
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_INF = math.inf
 #: samples per block of the least lateness (the least of this block and the last one)
 _BLOCK = 500
 #: a lateness beyond this many periods is a step of the bus's clock
@@ -146,28 +147,29 @@ class SamplePlausibility:
         where there is none to trust, lockstep): True to use it, False to refuse it
         (counted in :attr:`rejects` and as a missed cycle)."""
         # D and the least of the recent ones (this block's and the last one's)
+        T, v_th, v_x, ha_th, ha_x, e_th, e_x, step = self._bounds
         big_d = stamp - deadline
-        least = self._least if self._least < self._least_cur else self._least_cur
+        least_last, least_cur = self._least, self._least_cur
+        least = least_last if least_last < least_cur else least_cur
         if big_d != big_d:  # NaN: no timestamp; as late as the least
-            big_d = least if least < math.inf else 0.0
-        elif big_d - least > self._bounds[7]:  # a stall, or the bus's clock stepped
+            big_d = least if least < _INF else 0.0
+        elif big_d - least > step:  # a stall, or the bus's clock stepped
             self._least = self._least_cur = big_d  # (for the next: judged by the last)
             self._least_n = 0
         else:
-            if big_d < self._least_cur:
+            if big_d < least_cur:
                 self._least_cur = big_d
                 if big_d < least:
                     least = big_d
-            self._least_n += 1
-            if self._least_n >= _BLOCK:  # the block is full: it becomes the last one
-                self._least, self._least_cur, self._least_n = self._least_cur, math.inf, 0
+            n = self._least_n = self._least_n + 1
+            if n >= _BLOCK:  # the block is full: it becomes the last one
+                self._least, self._least_cur, self._least_n = self._least_cur, _INF, 0
         k_a, d_a, big_d_a, th_a, x_a, s_th, s_x, dt_b, big_d_b = self._ref
         if k_a < 0 or self._misses > self._stale or k <= k_a:
             self.reanchors += 1
             self._ref = (k, deadline, big_d, theta, x, 0.0, 0.0, 0.0, 0.0)
             self._misses = 0
             return True
-        T, v_th, v_x, ha_th, ha_x, e_th, e_x, step = self._bounds
         # half of each sample's lateness beyond the least, at most 10 periods: its
         # time's uncertainty
         late = big_d - least
