@@ -9,6 +9,8 @@ import math
 
 from controller.checks import finite_positive
 
+_isfinite = math.isfinite
+
 
 class CommandLimiter:
     """Saturate a current request to ±limit and its change to ``slew_rate·period``.
@@ -38,7 +40,7 @@ class CommandLimiter:
         A non-finite request becomes 0 A and counts as limited (the supervisor trips on
         it in the same cycle).
         """
-        if request != request or request in (math.inf, -math.inf):
+        if not _isfinite(request):  # (NaN and ±inf)
             self._last = 0.0
             return 0.0, True
         out = request
