@@ -36,6 +36,8 @@ from hil.config import Config, from_mapping
 from hil.loop import OPERATOR_PREFIX, Bridge, Recorder
 from hil.runlog import RunData, read_run
 
+_new_tuple = tuple.__new__
+
 
 class ReplayError(HilError):
     """The run cannot be replayed (the message says why)."""
@@ -100,7 +102,8 @@ class ReplayClock(Clock):
         self._now = c.deadline
         for what in self._operator.get(c.t_ns, ()):
             self._commands.put(what)
-        return Tick(c.k, c.deadline, c.deadline, c.missed)
+        # (built as the clocks build theirs: a NamedTuple's own __new__ costs ~1 µs)
+        return _new_tuple(Tick, (c.k, c.deadline, c.deadline, c.missed))
 
     def time_of(self, k: int) -> float:
         """Recorded time origin plus k periods, s."""
