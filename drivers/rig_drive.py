@@ -37,6 +37,8 @@ from drivers.secoc import HostAuth
 #: Largest current the CURRENT_CMD field carries, in A.
 PROTOCOL_CURRENT_LIMIT_A = CURRENT_MA_MAX / 1000.0
 _STATUS_PERIOD_S = MESSAGES_BY_NAME["DRIVE_STATUS"].cycle_time_s or 0.01
+#: the states by value (``DriveState(v)`` runs the Enum's lookup in Python, per report)
+_STATES = {s.value: s for s in DriveState}
 
 #: Encoder status bits that make a sample unusable (its value is not a valid reading).
 INVALID_SAMPLE = int(EncoderStatus.ANGLE_ERROR | EncoderStatus.CART_ERROR
@@ -176,7 +178,7 @@ class RigDriveAdapter(DriveAdapter):
             if not isinstance(status, DriveStatusFrame):
                 return False
             # The receiver has already refused states outside the table.
-            self._report_status(DriveFeedback(DriveState(status.state),
+            self._report_status(DriveFeedback(_STATES[status.state],
                                               DriveFault(status.faults), status.current_mA))
             return True
         frame = self._rx.receive(msg)
