@@ -88,12 +88,15 @@ from hil.monitors import (
     Trip,
     brake_deceleration,
     observation,
+    observation_from,
+    observation_head,
 )
 from hil.reactions import Reaction, check_reactions, reaction_table
 
 __all__ = ["ACTIVE", "Decision", "Event", "Finding", "ModelFacts", "Monitor", "Observation",
            "State", "Supervisor", "SupervisorConfig", "Trip", "default_monitors",
-           "make_model_observer", "model_facts", "observation"]
+           "make_model_observer", "model_facts", "observation", "observation_from",
+           "observation_head"]
 
 
 class State(Enum):
@@ -110,6 +113,9 @@ class State(Enum):
 
 #: States in which the drive may be enabled (motion trips apply).
 ACTIVE = frozenset({State.ARMING, State.RUNNING})
+#: the same for the every-cycle test: ``in`` a tuple compares identities, ``in`` a set
+#: hashes the state first (``Enum.__hash__``, a Python call)
+_ACTIVE = tuple(ACTIVE)
 
 
 @dataclass(frozen=True, slots=True)
@@ -579,7 +585,7 @@ class Supervisor:
             self._stop_requested = False
             self._enter(State.STOPPED, t, "controlled stop")
             return self._decide(t, False, False)
-        if state in ACTIVE:
+        if state in _ACTIVE:
             return self._step_active(o, finding)
         return self._step_startup(o)
 

@@ -25,6 +25,8 @@ from hil.monitors import (
     StaleEncoder,
     Trip,
     observation,
+    observation_from,
+    observation_head,
 )
 from hil.supervisor import State, Supervisor, SupervisorConfig
 
@@ -60,6 +62,19 @@ def test_the_fast_builder_equals_the_class() -> None:
                                         "theta_accel_tol", "x_accel_tol", "late")
     assert observation(**BASE, late=3e-4) == Observation(**BASE, late=3e-4)
     assert observation(**BASE).late == 0.0
+
+
+def test_the_loops_two_part_builder_equals_the_class() -> None:
+    # every field by keyword, the head's 14 and the rest's 14, with values that differ
+    head = {f: BASE.get(f, i) for i, f in enumerate(Observation._fields[:14])}
+    rest = {f: 100 + i for i, f in enumerate(Observation._fields[14:])}
+    built = observation_from(head=observation_head(**head), **rest)
+    assert type(built) is Observation
+    assert built == Observation(**head, **rest) == observation(**head, **rest)
+    assert built._asdict() == {**head, **rest}
+    short = {f: v for f, v in rest.items() if f != "x_accel_tol"}
+    with pytest.raises(TypeError, match="x_accel_tol"):  # no field may be left out
+        observation_from(head=observation_head(**head), **short)
 
 
 def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:
