@@ -444,9 +444,8 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
             return None
 
     class Supervisor:
-        config = SupervisorConfig()  # (the model observer's tolerances)
+        config = SupervisorConfig()  # (the model observer's tolerances, the sample check's bounds)
         state = State.RUNNING
-        config = SupervisorConfig()  # (the loop's sample check takes its bounds)
         events: ClassVar[list[Any]] = []
         trip = None
         trip_detail = ""
