@@ -46,7 +46,7 @@ be within it (checked at construction).
 A period without a sample (a lost frame, or periods the loop skipped) is a prediction
 without correction. The bound holds once the start-up transient has passed (about 5/ω
 after :meth:`ModelObserver.reset`); it is what the supervisor's model monitors judge
-against (``hil.monitors``).
+against (``hil.model_monitors``).
 """
 
 from __future__ import annotations

@@ -268,7 +268,7 @@ def bench_full_stack(quick: bool) -> list[BenchResult]:
     """Lockstep full stack (bus, codecs, rig, controller, supervisor, logging hand-off),
     end to end on each in-process bus (:data:`BUSES`, runs interleaved), with the
     per-stage costs measured alone beside it."""
-    from hil.monitors import ModelFacts
+    from hil.model_monitors import ModelFacts
     from hil.supervisor import Supervisor, SupervisorConfig, default_monitors, observation
 
     seconds = 3.0 if quick else 10.0

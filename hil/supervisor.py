@@ -69,6 +69,7 @@ from controller.model import CartPoleParams
 from controller.model_observer import ModelObserver, ModelTolerance, late_limit
 from drivers.calibration import RigCalibration
 from drivers.protocol import EstopReason, encoder_status_names
+from hil.model_monitors import ModelConsistency, ModelFacts, StoppingDistance, brake_deceleration
 from hil.monitors import (
     ActuatorTracking,
     DriveHealth,
@@ -76,17 +77,13 @@ from hil.monitors import (
     ForeignSender,
     ImplausibleSensor,
     LinkErrors,
-    ModelConsistency,
-    ModelFacts,
     Monitor,
     MotionLimits,
     NonFiniteOutput,
     Observation,
     Overruns,
     StaleEncoder,
-    StoppingDistance,
     Trip,
-    brake_deceleration,
     observation,
     observation_from,
     observation_head,

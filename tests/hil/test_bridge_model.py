@@ -26,7 +26,7 @@ from drivers.codec import decode_current_cmd
 from drivers.protocol import CURRENT_CMD_ID, DriveState
 from hil import app
 from hil.config import load_config
-from hil.monitors import StoppingDistance
+from hil.model_monitors import StoppingDistance
 from hil.supervisor import Trip
 
 _channels = itertools.count()

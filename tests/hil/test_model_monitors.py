@@ -12,15 +12,8 @@ import pytest
 
 from controller.model import CartPoleParams
 from hil.config import load_config
-from hil.monitors import (
-    ModelConsistency,
-    ModelFacts,
-    MotionLimits,
-    Observation,
-    StoppingDistance,
-    Trip,
-    brake_deceleration,
-)
+from hil.model_monitors import ModelConsistency, ModelFacts, StoppingDistance, brake_deceleration
+from hil.monitors import MotionLimits, Observation, Trip
 from hil.supervisor import SupervisorConfig, default_monitors, make_model_observer, model_facts
 
 DT = 1e-3
