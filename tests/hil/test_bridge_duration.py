@@ -44,6 +44,16 @@ def _config() -> Config:
         "log": {"enabled": False}})
 
 
+def _host_and_rig(cfg: Any) -> tuple[can.BusABC, VirtualRig]:
+    """The host's bus and a lockstep rig on the run's channel, the pole at 0.1 rad."""
+    host = can.Bus(interface="virtual", channel=cfg.bus.channel, ignore_config=True)
+    rig = VirtualRig(can.Bus(interface="virtual", channel=cfg.bus.channel,
+                             ignore_config=True),
+                     cfg.rig.profile, clock="lockstep", period=cfg.run.period,
+                     initial=(0.1, 0.0, 0.0, 0.0), own_bus=True)
+    return host, rig
+
+
 def _real_time_run(duration: float, cost: float) -> tuple[Any, float, VirtualRig]:
     """A real-time run of ``duration`` s on the fake clock, the rig's service taking
     ``cost`` s; returns the statistics, the clock's time since the start when the loop
@@ -52,11 +62,7 @@ def _real_time_run(duration: float, cost: float) -> tuple[Any, float, VirtualRig
     fake = FakeTime()
     clock = RealTimeClock(cfg.run.period, spin=cfg.realtime.spin, now=fake.now,
                           sleep=fake.sleep, yield_=fake.spin_turn)
-    host = can.Bus(interface="virtual", channel=cfg.bus.channel, ignore_config=True)
-    rig = VirtualRig(can.Bus(interface="virtual", channel=cfg.bus.channel,
-                             ignore_config=True),
-                     cfg.rig.profile, clock="lockstep", period=cfg.run.period,
-                     initial=(0.1, 0.0, 0.0, 0.0), own_bus=True)
+    host, rig = _host_and_rig(cfg)
     try:
         bridge = app.make_bridge(cfg, host, clock, peer=SlowRig(rig, fake, cost))
         stats = bridge.run(duration=duration)
@@ -122,11 +128,7 @@ def test_a_late_wake_reaches_the_monitors_and_the_observer_predicts_over_it(
         return wait()
 
     clock.wait = counted_wait  # type: ignore[method-assign]
-    host = can.Bus(interface="virtual", channel=cfg.bus.channel, ignore_config=True)
-    rig = VirtualRig(can.Bus(interface="virtual", channel=cfg.bus.channel,
-                             ignore_config=True),
-                     cfg.rig.profile, clock="lockstep", period=cfg.run.period,
-                     initial=(0.1, 0.0, 0.0, 0.0), own_bus=True)
+    host, rig = _host_and_rig(cfg)
     try:
         bridge = app.make_bridge(cfg, host, clock, peer=rig)
         seen: list[float] = []
