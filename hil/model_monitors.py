@@ -156,6 +156,25 @@ class _StillRun:
                 f" in {tau * 1e3:.0f} ms, at least {least:.3g}")
 
 
+class _Stillness:
+    """How long one channel's reading has stayed within ``band`` of where it last moved
+    to, in time (the stillness rules of :class:`ModelConsistency`)."""
+
+    __slots__ = ("band", "ref", "since")
+
+    def __init__(self, band: float) -> None:
+        self.band = band
+        self.ref = math.nan
+        self.since = 0.0
+
+    def seen(self, z: float, t: float) -> float:
+        """A valid reading z at time t; returns how long, s, it has read still."""
+        if not abs(z - self.ref) <= self.band:  # it moved (or a new start): from here
+            self.ref = z
+            self.since = t
+        return t - self.since
+
+
 class ModelConsistency(Monitor):
     """A sensor that reads still where the nominal model says it must move:
     MODEL_MISMATCH (a frozen, stuck or lying encoder that keeps sending valid frames).
@@ -171,10 +190,8 @@ class ModelConsistency(Monitor):
     late: the sample's instant is not the grid's), and the next run starts at the next
     regular sample, not at it (a run's first sample is the reference its still samples
     are measured from); a regular sample may be ``facts.jitter`` s off its instant. Judged
-    from
-    ``holdoff`` s after each arming
-    (:meth:`reset`): while the current ramps, the operator's hand may still hold the
-    pole, a force the model does not know.
+    from ``holdoff`` s after each arming (:meth:`reset`): while the current ramps, the
+    operator's hand may still hold the pole, a force the model does not know.
 
     And one plausibility rule that is no guarantee of the model: both channels reading
     still for ``still_timeout`` s (0: never). A frozen encoder of a pendulum caught
@@ -188,7 +205,9 @@ class ModelConsistency(Monitor):
     20 s runs of every controller and scenario on ``rig-sim`` and ``sim``). Without it a
     frozen cart count beside a live pole was caught only 936 ms later, when the pole too
     read still. The pole's alone is no such rule: a balanced pole reads still for long
-    (1.5 s and more on ``rig-sim`` with a cart 20 % lighter than the model's).
+    (1.6 s on ``rig-sim`` with a cart 20 % lighter than the model's). These rules count
+    time since a reading last moved, which irregular timing does not reset: a frozen
+    count is frozen however late its samples come (a missing sample does reset them).
     """
 
     def __init__(self, facts: ModelFacts, still_counts: int, window: float, holdoff: float,
@@ -196,17 +215,21 @@ class ModelConsistency(Monitor):
                  still_timeout_x: float = 0.0) -> None:
         self.holdoff = holdoff
 
-        def samples(timeout: float) -> int:
-            return round(timeout / period) if timeout > 0 else 1 << 62
+        def limit(timeout: float) -> float:  # (half a period early: no rounding misses it)
+            return timeout - 0.5 * period if timeout > 0 else math.inf
 
-        #: both channels still for this many samples is a finding (0: never)
-        self.still_limit = samples(still_timeout)
+        #: both channels still for this long is a finding (s; 0: never)
+        self.still_limit = limit(still_timeout)
         #: ... or the cart's alone
-        self.x_still_limit = samples(still_timeout_x)
+        self.x_still_limit = limit(still_timeout_x)
         self.period = period
         n = round(window / period)
         self._theta = _StillRun(facts.theta_quantum, still_counts, n, period, facts.jitter)
         self._x = _StillRun(facts.x_quantum, still_counts, n, period, facts.jitter)
+        # the stillness rules' own record of each reading (timing plays no part in them: a
+        # frozen count is frozen however late its samples come)
+        self._still_th = _Stillness(self._theta.still)
+        self._still_x = _Stillness(self._x.still)
         self._t_prev = math.nan  # (the first observation skipped nothing)
         self._gap = 1.5 * period  # a longer step between observations skipped periods
         self._jitter = facts.jitter  # a later wake makes a sample irregular
@@ -217,18 +240,25 @@ class ModelConsistency(Monitor):
         if self._t_armed != self._t_armed:  # NaN: the first cycle since reset()
             self._t_armed = o.t
         th, x = self._theta, self._x
+        st_th, st_x = self._still_th, self._still_x
         t = o.t
         irregular = o.overrun or t - self._t_prev > self._gap or o.late > self._jitter
         self._t_prev = t
-        if not o.encoder_ok or irregular:  # the runs end; the next regular sample starts
-            th.ref = x.ref = math.nan  # them (this one may be up to a period off its instant)
+        if not o.encoder_ok:  # the runs end; the next valid sample starts them
+            th.ref = x.ref = st_th.ref = st_x.ref = math.nan
             return None
-        m_th = th.margin(o.theta, o.theta_dot_model, o.theta_dot_bound, o.theta_accel,
-                         o.theta_accel_tol)
-        m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)
+        d_th = st_th.seen(o.theta, t)
+        d_x = st_x.seen(o.x, t)
+        if irregular:  # no model window starts or goes on at it: the next regular sample
+            th.ref = x.ref = math.nan  # starts them (this one may be up to a period off)
+            m_th = m_x = -1.0
+        else:
+            m_th = th.margin(o.theta, o.theta_dot_model, o.theta_dot_bound, o.theta_accel,
+                             o.theta_accel_tol)
+            m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)
         limit = self.still_limit
-        if (m_th <= 0.0 and m_x <= 0.0 and (th.n < limit or x.n < limit)
-                and x.n < self.x_still_limit):
+        if (m_th <= 0.0 and m_x <= 0.0 and (d_th < limit or d_x < limit)
+                and d_x < self.x_still_limit):
             return None
         if o.t - self._t_armed < self.holdoff:
             return None
@@ -236,19 +266,19 @@ class ModelConsistency(Monitor):
             return Finding(Trip.MODEL_MISMATCH, x.explain("x", "m"))
         if m_th > 0.0:
             return Finding(Trip.MODEL_MISMATCH, th.explain("theta", "rad"))
-        if th.n >= limit and x.n >= limit:
+        if d_th >= limit and d_x >= limit:
             return Finding(Trip.MODEL_MISMATCH,
-                           f"theta and x both read still for {min(th.n, x.n) * self.period:.2f}"
-                           f" s (theta {th.ref:.6g} rad, x {x.ref:.6g} m) while the pendulum is"
+                           f"theta and x both read still for {min(d_th, d_x):.2f} s (theta"
+                           f" {st_th.ref:.6g} rad, x {st_x.ref:.6g} m) while the pendulum is"
                            " balanced: a pendulum in closed loop is never that still")
         return Finding(Trip.MODEL_MISMATCH,
-                       f"x reads still for {x.n * self.period:.2f} s ({x.ref:.6g} m) while the"
-                       " pendulum is balanced: the cart must move to balance it")
+                       f"x reads still for {d_x:.2f} s ({st_x.ref:.6g} m) while the pendulum"
+                       " is balanced: the cart must move to balance it")
 
     def reset(self) -> None:
         """A new enable: the hold-off starts again, and so do both runs."""
         self._t_armed = math.nan
-        self._theta.ref = self._x.ref = math.nan
+        self._theta.ref = self._x.ref = self._still_th.ref = self._still_x.ref = math.nan
 
 
 class StoppingDistance(Monitor):

@@ -160,6 +160,26 @@ def test_the_cart_alone_reading_still_too_long_beside_a_live_pole_is_a_finding()
         assert m.check(obs(k, x=(k % 2) * 2e-6)) is None
 
 
+@pytest.mark.parametrize("timing", ["late wakes", "overruns"])
+def test_a_frozen_reading_is_still_caught_on_a_loaded_host(timing: str) -> None:
+    # every other sample irregular (a wake later than the jitter allows, or an overrun
+    # flagged): the model windows restart at each, but a frozen count is frozen however
+    # late its samples come, so the stillness rules still trip at their timeouts
+    facts = FACTS._replace(jitter=2e-4)
+    m = ModelConsistency(facts, still_counts=1, window=0.1, holdoff=0.0, period=DT,
+                         still_timeout=0.5, still_timeout_x=0.5)
+    m.reset()
+    irregular = ({"late": 5e-4} if timing == "late wakes" else {"overrun": True})
+    found = None
+    for k in range(600):  # both counts frozen from cycle 0
+        found = m.check(obs(k, **(irregular if k % 2 else {})))
+        if found is not None:
+            break
+    assert found is not None and found.trip is Trip.MODEL_MISMATCH
+    assert k == 500, k
+    assert found.detail.startswith("theta and x both read still for 0.50 s"), found.detail
+
+
 def test_the_stopping_distance_is_the_latency_then_the_quick_stop() -> None:
     sd = StoppingDistance(cart_soft_limit=0.3, brake_decel=40.0, latency=0.003)
     v, a, T = 2.0, 10.0, 0.003
