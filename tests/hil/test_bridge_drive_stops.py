@@ -6,13 +6,13 @@ survives a lost frame; a counter-following second sender stops the run at once."
 
 from __future__ import annotations
 
-import itertools
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
+from test_bridge_safety import drive, lockstep_overrides
 
 from drivers.codec import CurrentCmdFrame, decode_current_cmd, encode_current_cmd
 from drivers.frames import FrameTransmitter, make_message
@@ -22,7 +22,6 @@ from hil.config import load_config
 from hil.supervisor import State, Trip
 from virtual_rig.rig import TruthRecorder
 
-_channels = itertools.count()
 PERIOD = 1e-3
 MOTION_TRIPS_STO = {"CART_SPEED": "STO", "CART_LIMIT": "STO", "THETA_LIMIT": "STO"}
 
@@ -51,32 +50,16 @@ class Recorder:
 
 def session(tmp_path: Path | None = None, faults: list[str] | None = None,
             **supervisor: Any) -> app.Session:
-    o: dict[str, dict[str, Any]] = {
-        "run": {"clock": "lockstep", "duration": 0.0},
-        "bus": {"channel": f"test-drive-stops-{next(_channels)}", "ignore_config": True},
-        "log": {"enabled": False},
-        "supervisor": supervisor,
-    }
-    if faults:
-        assert tmp_path is not None
-        p = tmp_path / "faults.toml"
-        p.write_text("\n".join(faults))
-        o["rig"] = {"faults": str(p)}
+    o = lockstep_overrides("drive-stops", tmp_path, "\n".join(faults or []),
+                           supervisor=supervisor)
     s = app.build(load_config("rig-sim", o))
     s.bridge.log = Recorder()
     return s
 
 
 def run(s: app.Session, seconds: float, at: dict[float, Any] | None = None) -> Recorder:
-    """Run for ``seconds``; ``at`` maps loop times to actions, each called once after the
-    cycle of that time."""
-    actions = sorted((at or {}).items())
-
-    def hook(st: dict[str, Any]) -> None:
-        while actions and st["t"] >= actions[0][0] - 1e-9:
-            actions.pop(0)[1]()
-
-    s.bridge.run(duration=seconds, on_status=hook, status_every=1)
+    """:func:`test_bridge_safety.drive`, then the run's records."""
+    drive(s, seconds, at)
     rec = s.bridge.log
     assert isinstance(rec, Recorder)
     return rec

@@ -12,7 +12,6 @@ python-can's virtual bus with the in-process rig:
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections import defaultdict
 from collections.abc import Callable
@@ -20,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_bridge_safety import lockstep_overrides
 
 from controller.model import CartPoleParams
 from drivers.codec import decode_current_cmd
@@ -29,7 +29,6 @@ from hil.config import load_config
 from hil.model_monitors import StoppingDistance
 from hil.supervisor import Trip
 
-_channels = itertools.count()
 PERIOD = 1e-3
 ONSET = 2.0  # s: the fault's start
 #: /measurement's fields by name (the channel table's order)
@@ -56,19 +55,8 @@ class Log:
 
 def session(profile: str, tmp_path: Path | None = None, faults: str = "",
             **sections: dict[str, Any]) -> app.Session:
-    o: dict[str, dict[str, Any]] = {
-        "run": {"clock": "lockstep", "duration": 0.0},
-        "bus": {"channel": f"test-model-{next(_channels)}", "ignore_config": True},
-        "log": {"enabled": False},
-    }
-    if faults:
-        assert tmp_path is not None
-        p = tmp_path / "faults.toml"
-        p.write_text(faults)
-        o["rig"] = {"faults": str(p)}
-    for k, v in sections.items():
-        o.setdefault(k, {}).update(v)
-    s = app.build(load_config(profile, o))
+    s = app.build(load_config(profile, lockstep_overrides("model", tmp_path, faults,
+                                                          **sections)))
     s.bridge.log = Log()
     return s
 

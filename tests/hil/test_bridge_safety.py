@@ -78,27 +78,37 @@ class Recorder:
         return {self.cycle_of(t): r for t, r in self.by_topic["/measurement"]}
 
 
-def session(profile: str = "sim", tmp_path: Path | None = None,
-            faults: list[str] | None = None, **sections: dict[str, Any]) -> app.Session:
+def lockstep_overrides(tag: str, tmp_path: Path | None, faults: str,
+                       **sections: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Config overrides for a lockstep test run on a channel of its own (``tag``), no
+    run log, the rig's fault schedule ``faults`` (TOML text, written into ``tmp_path``)
+    if any, and ``sections`` merged in."""
     o: dict[str, dict[str, Any]] = {
         "run": {"clock": "lockstep", "duration": 0.0},
-        "bus": {"channel": f"test-safety-{next(_channels)}", "ignore_config": True},
+        "bus": {"channel": f"test-{tag}-{next(_channels)}", "ignore_config": True},
         "log": {"enabled": False},
     }
     if faults:
         assert tmp_path is not None
         p = tmp_path / "faults.toml"
-        p.write_text("\n".join(faults))
+        p.write_text(faults)
         o["rig"] = {"faults": str(p)}
     for k, v in sections.items():
         o.setdefault(k, {}).update(v)
-    s = app.build(load_config(profile, o))
+    return o
+
+
+def session(profile: str = "sim", tmp_path: Path | None = None,
+            faults: list[str] | None = None, **sections: dict[str, Any]) -> app.Session:
+    s = app.build(load_config(profile, lockstep_overrides(
+        "safety", tmp_path, "\n".join(faults or []), **sections)))
     s.bridge.log = Recorder()
     return s
 
 
-def run(s: app.Session, seconds: float, at: dict[float, Any] | None = None) -> Recorder:
-    """Run for ``seconds``; ``at`` maps loop times to actions (called once each)."""
+def drive(s: app.Session, seconds: float, at: dict[float, Any] | None = None) -> None:
+    """Run for ``seconds``; ``at`` maps loop times to actions, each called once after the
+    cycle of that time."""
     actions = sorted((at or {}).items())
 
     def hook(st: dict[str, Any]) -> None:
@@ -106,6 +116,11 @@ def run(s: app.Session, seconds: float, at: dict[float, Any] | None = None) -> R
             actions.pop(0)[1]()
 
     s.bridge.run(duration=seconds, on_status=hook, status_every=1)
+
+
+def run(s: app.Session, seconds: float, at: dict[float, Any] | None = None) -> Recorder:
+    """:func:`drive`, then the run's records."""
+    drive(s, seconds, at)
     rec = s.bridge.log
     assert isinstance(rec, Recorder)
     return rec
