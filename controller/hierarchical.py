@@ -332,7 +332,9 @@ class DOSHFTSMParams(_HierarchicalParams):
     k2: float = 1.0
     c1: float = 0.5
     c2: float = 1.5
-    observer: TanhGains = field(default_factory=TanhGains.table1)
+    #: None holds n̂ at 0: the law of (19) without its observer, the ablation that shows
+    #: what (5) buys (``[controller] observer = "off"``); not a controller of the paper.
+    observer: TanhGains | None = field(default_factory=TanhGains.table1)
     pow_eps: float = DEFAULT_POW_EPS
     denom_min: float = DEFAULT_DENOM_MIN
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Protocol
 
 from controller.base import ControllerBase
@@ -42,6 +43,11 @@ PARAMS: dict[str, type[ControllerParams]] = {
     "lqr": LQRParams,
 }
 
+#: How a law estimates its disturbance (``[controller] observer``): ``tanh`` as the paper
+#: gives it (DOSHFTSM: the TANH DOB (5); the laws without a disturbance term: none), ``off``
+#: with n̂ held at 0 (the ablation; the same as ``tanh`` for HSM, HFTSM and LQR).
+OBSERVERS: tuple[str, ...] = ("tanh", "off")
+
 #: The registry's names in its order (Table 2's, then LQR), derived from :data:`PARAMS`.
 NAMES: tuple[str, ...] = tuple(PARAMS)
 
@@ -74,6 +80,7 @@ def make_controller(
     velocity: VelocitySource | str = VelocitySource.MEASURED,
     td_gains: TanhGains | None = None,
     params: ControllerParams | None = None,
+    observer: str = "tanh",
 ) -> ControllerBase:
     """Build controller ``name`` with ``params`` (default: its Table 1 preset).
 
@@ -84,6 +91,7 @@ def make_controller(
         velocity: ``"td"`` or ``"measured"`` (or a :class:`VelocitySource`).
         td_gains: tracking-differentiator gains (default: Table 1's observer gains).
         params: a parameter set; its type must match ``name``.
+        observer: one of :data:`OBSERVERS`.
     """
     if isinstance(velocity, str):
         try:
@@ -93,5 +101,9 @@ def make_controller(
                 f"velocity source {velocity!r}; choose one of "
                 f"{', '.join(v.value for v in VelocitySource)}"
             ) from None
+    if observer not in OBSERVERS:
+        raise ValueError(f"observer {observer!r}; choose one of {', '.join(OBSERVERS)}")
     p = params if params is not None else preset(name)
+    if observer == "off" and getattr(p, "observer", None) is not None:
+        p = dataclasses.replace(p, observer=None)  # type: ignore[type-var]
     return p.build(plant, dt, velocity, td_gains)

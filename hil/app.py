@@ -160,7 +160,7 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
     c = cfg.controller
     plant = CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g)
     controller = make_controller(c.name, plant, period, c.velocity,
-                                 td_gains=TanhGains(R=c.td_R))
+                                 td_gains=TanhGains(R=c.td_R), observer=c.observer)
     protocol = cfg.drive.protocol
     # the configured limit, within what the protocol's current field can carry
     limit = min(cfg.supervisor.current_limit, drive_protocol(protocol).max_current_A)

@@ -29,6 +29,9 @@ def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
                         " many cycles ran), simulated time in lockstep (0: until stopped)")
     p.add_argument("--controller", choices=registry.names(),
                    help="controller (default: the profile's)")
+    p.add_argument("--observer", choices=registry.OBSERVERS,
+                   help="how the law estimates its disturbance (default: the profile's;"
+                        " tanh: the paper's (5); off: n̂ held at 0)")
     p.add_argument("--interface", help="python-can interface (virtual, socketcan, pcan, ...)")
     p.add_argument("--channel", help="python-can channel (vcan0, can0, ...)")
     p.add_argument("--bitrate", type=int,
@@ -46,7 +49,7 @@ def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
 #: The flag behind each override of :func:`overrides`, named in a config error.
 FLAGS: dict[str, dict[str, str]] = {
     "run": {"duration": "--duration"},
-    "controller": {"name": "--controller"},
+    "controller": {"name": "--controller", "observer": "--observer"},
     "bus": {"interface": "--interface", "channel": "--channel", "bitrate": "--bitrate",
             "ignore_config": "--ignore-can-config"},
     "log": {"dir": "--log-dir", "path": "--log", "enabled": "--no-log"},
@@ -57,7 +60,7 @@ def overrides(args: argparse.Namespace, **extra: dict[str, Any]) -> dict[str, di
     """CLI flags as config overrides (None means: not given)."""
     o: dict[str, dict[str, Any]] = {
         "run": {"duration": args.duration},
-        "controller": {"name": args.controller},
+        "controller": {"name": args.controller, "observer": args.observer},
         "bus": {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate,
                 "ignore_config": True if args.ignore_can_config else None},
         "log": {"dir": args.log_dir, "path": args.log, "enabled": False if args.no_log else None},

@@ -174,6 +174,9 @@ class ControllerSection:
         velocity: ``td`` (TANH differentiators on the encoder positions; the only choice
             on a rig, whose encoders report positions only).
         td_R: the tracking differentiators' speed factor R (default: Table 1's), 1/s.
+        observer: how the law estimates its disturbance, one of
+            :data:`controller.registry.OBSERVERS`: ``tanh`` as the paper gives it, ``off``
+            holds DOSHFTSM's n̂ at 0 (the ablation: what the observer buys).
         m_c, m_p, L, g: the nominal model (34) the controller assumes (kg, kg, m, m/s²);
             the paper's values by default.
     """
@@ -182,6 +185,7 @@ class ControllerSection:
     velocity: str = "td"
     # The paper's numbers live once, in controller/: Table 1's R and the Section 4 plant.
     td_R: float = TanhGains.table1().R
+    observer: str = "tanh"
     m_c: float = CartPoleParams.paper().m_c
     m_p: float = CartPoleParams.paper().m_p
     L: float = CartPoleParams.paper().L
@@ -190,6 +194,7 @@ class ControllerSection:
     def __post_init__(self) -> None:
         _choice("controller", "name", self.name, registry.names())
         _choice("controller", "velocity", self.velocity, ("td",))
+        _choice("controller", "observer", self.observer, registry.OBSERVERS)
         for key in ("td_R", "m_c", "m_p", "L", "g"):
             _positive("controller", key, getattr(self, key))
 

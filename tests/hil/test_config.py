@@ -89,6 +89,7 @@ def write(tmp_path: Path, text: str) -> Path:
                                                      "must be int"]),
         ("[controller]\nname = 'pid'\n", ["bad.toml", "[controller] name", "'pid'", "doshftsm"]),
         ("[controller]\nvelocity = 'measured'\n", ["[controller] velocity", "'measured'", "td"]),
+        ("[controller]\nobserver = 'dob'\n", ["[controller] observer", "'dob'", "tanh, off"]),
         ("[bus]\ninterface = 'udp_multicast'\n", ["[bus] interface", "refused"]),
         ("[run]\nclock = 'lockstep'\ntarget = 'external'\n", ["lockstep", "target"]),
         ("[rig]\nscenario = 3\n", ["[rig] scenario", "3", "0, 1, 2"]),
@@ -228,3 +229,4 @@ def test_the_controller_sections_defaults_are_the_papers() -> None:
     c = ControllerSection()
     assert CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g) == CartPoleParams.paper()
     assert c.td_R == TanhGains.table1().R
+    assert c.observer == "tanh"
