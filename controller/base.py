@@ -18,8 +18,9 @@ from collections.abc import Sequence
 
 from controller.checks import finite_positive
 from controller.contract import Command, Measurement, VelocitySource
+from controller.eso import ESOGains, ExtendedStateObserver
 from controller.model import CartPoleParams, NominalModel
-from controller.observer import TanhGains, TanhTD
+from controller.observer import TanhGains, TanhTD, tracking_gains
 
 
 class ControllerBase(ABC):
@@ -32,7 +33,10 @@ class ControllerBase(ABC):
         plant: nominal plant parameters (the model the law assumes).
         dt: sample period, s.
         velocity: where θ̇ and ẋ_c come from.
-        td_gains: gains of the two tracking differentiators (used with ``VelocitySource.TD``).
+        td_gains: gains of the two tracking differentiators (used with ``VelocitySource.TD``;
+            default: :func:`controller.observer.tracking_gains` of dt).
+        eso_gains: bandwidth of the two extended state observers (used with
+            ``VelocitySource.ESO``, which also supplies a law's disturbance estimate).
     """
 
     name: str = "controller"
@@ -43,6 +47,7 @@ class ControllerBase(ABC):
         dt: float,
         velocity: VelocitySource = VelocitySource.MEASURED,
         td_gains: TanhGains | None = None,
+        eso_gains: ESOGains | None = None,
     ) -> None:
         dt = finite_positive(f"{self.name}.dt", dt, unit="s")
         if not isinstance(velocity, VelocitySource):
@@ -54,10 +59,16 @@ class ControllerBase(ABC):
         self.model = NominalModel(plant)
         self.dt = float(dt)
         self.velocity = velocity
-        self.td_gains = td_gains if td_gains is not None else TanhGains.table1()
+        self.td_gains = td_gains if td_gains is not None else tracking_gains(self.dt)
         self._use_td = velocity is VelocitySource.TD
         self._td1 = TanhTD(self.td_gains, self.dt)
         self._td3 = TanhTD(self.td_gains, self.dt)
+        self.eso_gains = eso_gains if eso_gains is not None else ESOGains()
+        self._eso: ExtendedStateObserver | None = None
+        if velocity is VelocitySource.ESO:
+            self._eso = ExtendedStateObserver(self.eso_gains, self.dt, self.model)
+        #: the ESOs' disturbance estimates in the continuous realisation (ct_eval)
+        self._ct_n = (0.0, 0.0)
         self._fresh = True
 
     # -- discrete-time contract -------------------------------------------------------
@@ -70,6 +81,8 @@ class ControllerBase(ABC):
         x4 = m.x4 if math.isfinite(m.x4) else 0.0
         self._td1.reset(m.x1, x2)
         self._td3.reset(m.x3, x4)
+        if self._eso is not None:
+            self._eso.reset(m.x1, x2, m.x3, x4)
         self._fresh = True
         self._reset_law(m.x1, x2, m.x3, x4)
 
@@ -88,6 +101,13 @@ class ControllerBase(ABC):
             else:
                 x2 = self._td1.x2
                 x4 = self._td3.x2
+        elif self._eso is not None:
+            eso = self._eso
+            if propagate:
+                eso.update(m.x1, m.x3)
+            cmd = self._step(m.x1, eso.x2, m.x3, eso.x4, propagate)
+            eso.set_applied(cmd.u)  # until the caller reports the force it applied
+            return cmd
         else:
             x2 = m.x2
             x4 = m.x4
@@ -99,8 +119,10 @@ class ControllerBase(ABC):
         return self._step(m.x1, x2, m.x3, x4, propagate)
 
     def report_applied(self, u: float) -> None:
-        """Report the force actually applied from this sample on (N). Default: unused."""
-        return None
+        """Report the force actually applied from this sample on (N): the ESOs (if any)
+        predict with it; subclasses with observers of their own extend this."""
+        if self._eso is not None:
+            self._eso.set_applied(u)
 
     # -- continuous-time realisation ----------------------------------------------------
     def ct_init(self, x: Sequence[float]) -> list[float]:
@@ -110,6 +132,8 @@ class ControllerBase(ABC):
         as the discrete ``reset`` without measured rates.
         """
         z: list[float] = [x[0], 0.0, x[2], 0.0] if self._use_td else []
+        if self._eso is not None:
+            z = self._eso.ct_init(x[0], x[2])
         return z + self._ct_law_init(x)
 
     def ct_eval(self, x: Sequence[float], z: Sequence[float]) -> tuple[Command, list[float]]:
@@ -123,6 +147,12 @@ class ControllerBase(ABC):
             dz = [z[1], acc(z[0] - x1, z[1]), z[3], acc(z[2] - x3, z[3])]
             cmd, dlaw = self._ct_law_eval(x1, x2, x3, x4, z[4:])
             return cmd, dz + dlaw
+        eso = self._eso
+        if eso is not None:
+            x2, x4, n1, n2 = eso.ct_estimates(z, x1)
+            self._ct_n = (n1, n2)
+            cmd, dlaw = self._ct_law_eval(x1, x2, x3, x4, z[8:])
+            return cmd, eso.ct_rhs(z, x1, x3, cmd.u) + dlaw
         cmd, dlaw = self._ct_law_eval(x1, x[1], x3, x[3], z)
         return cmd, dlaw
 

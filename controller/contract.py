@@ -91,6 +91,8 @@ class VelocitySource(Enum):
 
     TD = "td"  #: TANH tracking differentiators (4) on the measured positions
     MEASURED = "measured"  #: the caller's Measurement.x2 / x4
+    #: the extended state observer on the positions (``controller.eso``; not the paper's)
+    ESO = "eso"
 
 
 class Controller(Protocol):

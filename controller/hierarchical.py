@@ -25,6 +25,7 @@ from typing import ClassVar
 from controller.base import ControllerBase
 from controller.checks import finite_positive
 from controller.contract import Command, VelocitySource, command
+from controller.eso import ESOGains
 from controller.model import CartPoleParams
 from controller.observer import TanhDOB, TanhGains
 from controller.power import DEFAULT_POW_EPS
@@ -52,7 +53,7 @@ class HierarchicalSMC(ControllerBase):
         reaching: the reaching law.
         observer: TANH DOB gains of (5), or None for no disturbance estimate.
         denom_min: guard floor of |a1·b1 + a2·b2|.
-        plant, dt, velocity, td_gains: see :class:`controller.base.ControllerBase`.
+        plant, dt, velocity, td_gains, eso_gains: see :class:`controller.base.ControllerBase`.
     """
 
     def __init__(
@@ -69,9 +70,10 @@ class HierarchicalSMC(ControllerBase):
         dt: float,
         velocity: VelocitySource = VelocitySource.MEASURED,
         td_gains: TanhGains | None = None,
+        eso_gains: ESOGains | None = None,
     ) -> None:
         self.name = name
-        super().__init__(plant, dt, velocity, td_gains)
+        super().__init__(plant, dt, velocity, td_gains, eso_gains)
         denom_min = finite_positive(f"{name}.denom_min", denom_min, unit="1/kg")
         self.surface1 = surface1
         self.surface2 = surface2
@@ -79,8 +81,12 @@ class HierarchicalSMC(ControllerBase):
         self.a2 = float(a2)
         self.reaching = reaching
         self.denom_min = float(denom_min)
-        self._dob1 = TanhDOB(observer, self.dt) if observer is not None else None
-        self._dob2 = TanhDOB(observer, self.dt) if observer is not None else None
+        #: with the ESO velocity source the ESOs supply n̂ (the law's disturbance term),
+        #: in place of the TANH DOB (5)
+        self._eso_n = observer is not None and self._eso is not None
+        use_dob = observer is not None and not self._eso_n
+        self._dob1 = TanhDOB(observer, self.dt) if use_dob and observer else None
+        self._dob2 = TanhDOB(observer, self.dt) if use_dob and observer else None
         self._I1 = 0.0
         self._I3 = 0.0
         self._n1 = 0.0
@@ -150,6 +156,9 @@ class HierarchicalSMC(ControllerBase):
             if dob1 is not None and dob2 is not None:
                 self._n1 = dob1.update(x2)
                 self._n2 = dob2.update(x4)
+            elif self._eso_n and self._eso is not None:
+                self._n1 = self._eso.n1  # advanced by ControllerBase.update
+                self._n2 = self._eso.n2
         cmd = self.law(x1, x2, x3, x4, self._I1, self._I3, self._n1, self._n2)
         if dob1 is not None and dob2 is not None:
             f1, b1, f2, b2 = self._fb
@@ -160,6 +169,7 @@ class HierarchicalSMC(ControllerBase):
 
     def report_applied(self, u: float) -> None:
         """Predict the DOB with the force actually applied (N), not the commanded one."""
+        super().report_applied(u)
         if self._dob1 is not None and self._dob2 is not None:
             f1, b1, f2, b2 = self._fb
             self._dob1.set_model(f1 + b1 * u)
@@ -182,7 +192,8 @@ class HierarchicalSMC(ControllerBase):
     ) -> tuple[Command, list[float]]:
         dob1 = self._dob1
         if dob1 is None:
-            cmd = self.law(x1, x2, x3, x4, z[0], z[1], 0.0, 0.0)
+            n1, n2 = self._ct_n if self._eso_n else (0.0, 0.0)
+            cmd = self.law(x1, x2, x3, x4, z[0], z[1], n1, n2)
             return cmd, [x1, x3]
         xh2, n1, xh4, n2 = z[2], z[3], z[4], z[5]
         cmd = self.law(x1, x2, x3, x4, z[0], z[1], n1, n2)
@@ -221,12 +232,13 @@ class _HierarchicalParams:
         dt: float,
         velocity: VelocitySource = VelocitySource.MEASURED,
         td_gains: TanhGains | None = None,
+        eso_gains: ESOGains | None = None,
     ) -> HierarchicalSMC:
         """The controller for this parameter set (see :class:`HierarchicalSMC`)."""
         surface1, surface2, reaching, observer = self._parts()
         return HierarchicalSMC(
             self.name, surface1, surface2, self.a1, self.a2, reaching, observer,
-            self.denom_min, plant, dt, velocity, td_gains,
+            self.denom_min, plant, dt, velocity, td_gains, eso_gains,
         )
 
 

@@ -19,6 +19,7 @@ from scipy.linalg import solve_continuous_are
 from controller.base import ControllerBase
 from controller.checks import finite_positive
 from controller.contract import Command, VelocitySource, command
+from controller.eso import ESOGains
 from controller.model import CartPoleParams, NominalModel
 from controller.observer import TanhGains
 
@@ -63,9 +64,10 @@ class LQRParams:
         dt: float,
         velocity: VelocitySource = VelocitySource.MEASURED,
         td_gains: TanhGains | None = None,
+        eso_gains: ESOGains | None = None,
     ) -> LQR:
         """The LQR controller for this parameter set."""
-        return LQR(self, plant, dt, velocity, td_gains)
+        return LQR(self, plant, dt, velocity, td_gains, eso_gains)
 
 
 class LQR(ControllerBase):
@@ -80,8 +82,9 @@ class LQR(ControllerBase):
         dt: float,
         velocity: VelocitySource = VelocitySource.MEASURED,
         td_gains: TanhGains | None = None,
+        eso_gains: ESOGains | None = None,
     ) -> None:
-        super().__init__(plant, dt, velocity, td_gains)
+        super().__init__(plant, dt, velocity, td_gains, eso_gains)
         self.params = params
         self.K = params.gain(plant)
 

@@ -23,6 +23,7 @@ forms are checked for stability at construction.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -36,7 +37,8 @@ class TanhGains:
     """Gains of the TANH right-hand side shared by (4) and (5).
 
     The defaults are the paper's Table 1 observer gains, so ``TanhGains()`` is that
-    preset; the project's tracking differentiators (4) use them too.
+    preset; the tracking differentiators (4) take their shape and a faster R
+    (:func:`tracking_gains`).
 
     Attributes:
         R: speed factor, R > 0 (1/s).
@@ -77,6 +79,28 @@ class TanhGains:
                 f" m2·h2 = {self.m2 * self.h2} (the Euler step of (4)/(5) is unstable);"
                 " use a shorter control period or a smaller R"
             )
+
+
+#: ω_n·dt of tracking differentiators derived from the sample period (:func:`tracking_gains`)
+TD_OMEGA_DT = 0.2
+
+
+def tracking_gains(dt: float, shape: TanhGains | None = None) -> TanhGains:
+    """Gains of the tracking differentiators (4) for sample period dt (s): this project's
+    rule, since the paper gives no gains for (4) (it publishes only the observer's).
+
+    The TDs feed the DOB (5) its rates, so they must be faster than the DOB: a TD as slow
+    as the DOB (Table 1's R = 25 for both) lags the rate by 1/R = 40 ms, the DOB reads that
+    lag as disturbance, and n̂ rings (README, "The observer on the bus"). The rule keeps
+    Table 1's shape (m1, m2, h1, h2) and takes R so that the TD's natural frequency
+    ``R·sqrt(m1·h1)`` is ``TD_OMEGA_DT/dt`` (200 rad/s at 1 kHz: R = 89 /s, four times the
+    DOB's bandwidth), the fastest its Euler step still follows, and never below the shape's
+    own R (Table 1's, at long periods).
+    """
+    finite_positive("tracking_gains.dt", dt, unit="s")
+    g = shape if shape is not None else TanhGains.table1()
+    R = max(g.R, TD_OMEGA_DT / (dt * math.sqrt(g.m1 * g.h1)))
+    return dataclasses.replace(g, R=R)
 
 
 class _TanhRHS:

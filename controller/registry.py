@@ -7,6 +7,7 @@ from typing import Protocol
 
 from controller.base import ControllerBase
 from controller.contract import VelocitySource
+from controller.eso import ESOGains
 from controller.hierarchical import DOSHFTSMParams, HFTSMParams, HSMParams
 from controller.lqr import LQRParams
 from controller.model import CartPoleParams
@@ -27,6 +28,7 @@ class ControllerParams(Protocol):
         dt: float,
         velocity: VelocitySource = ...,
         td_gains: TanhGains | None = ...,
+        eso_gains: ESOGains | None = ...,
     ) -> ControllerBase:
         """Build the controller."""
         ...
@@ -43,10 +45,13 @@ PARAMS: dict[str, type[ControllerParams]] = {
     "lqr": LQRParams,
 }
 
-#: How a law estimates its disturbance (``[controller] observer``): ``tanh`` as the paper
-#: gives it (DOSHFTSM: the TANH DOB (5); the laws without a disturbance term: none), ``off``
-#: with n̂ held at 0 (the ablation; the same as ``tanh`` for HSM, HFTSM and LQR).
-OBSERVERS: tuple[str, ...] = ("tanh", "off")
+#: How a law estimates its rates and disturbance (``[controller] observer``): ``tanh`` as
+#: the paper gives it (the TANH TDs (4) for the rates; DOSHFTSM's n̂ from the TANH DOB (5),
+#: the laws without a disturbance term have none); ``off``: DOSHFTSM with n̂ held at 0 (the
+#: ablation; the same as ``tanh`` for HSM, HFTSM and LQR); ``eso``: the extended state
+#: observers of :mod:`controller.eso` supply the rates and n̂ (not the paper's; off by
+#: default).
+OBSERVERS: tuple[str, ...] = ("tanh", "off", "eso")
 
 #: The registry's names in its order (Table 2's, then LQR), derived from :data:`PARAMS`.
 NAMES: tuple[str, ...] = tuple(PARAMS)
@@ -81,6 +86,7 @@ def make_controller(
     td_gains: TanhGains | None = None,
     params: ControllerParams | None = None,
     observer: str = "tanh",
+    eso_gains: ESOGains | None = None,
 ) -> ControllerBase:
     """Build controller ``name`` with ``params`` (default: its Table 1 preset).
 
@@ -89,9 +95,11 @@ def make_controller(
         plant: the nominal plant the law assumes.
         dt: sample period, s.
         velocity: ``"td"`` or ``"measured"`` (or a :class:`VelocitySource`).
-        td_gains: tracking-differentiator gains (default: Table 1's observer gains).
+        td_gains: tracking-differentiator gains (default: derived from dt,
+            :func:`controller.observer.tracking_gains`).
         params: a parameter set; its type must match ``name``.
-        observer: one of :data:`OBSERVERS`.
+        observer: one of :data:`OBSERVERS`; ``eso`` replaces the velocity source.
+        eso_gains: the ESOs' bandwidth (default :class:`controller.eso.ESOGains`).
     """
     if isinstance(velocity, str):
         try:
@@ -106,4 +114,6 @@ def make_controller(
     p = params if params is not None else preset(name)
     if observer == "off" and getattr(p, "observer", None) is not None:
         p = dataclasses.replace(p, observer=None)  # type: ignore[type-var]
-    return p.build(plant, dt, velocity, td_gains)
+    if observer == "eso":
+        velocity = VelocitySource.ESO
+    return p.build(plant, dt, velocity, td_gains, eso_gains)

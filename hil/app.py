@@ -20,6 +20,7 @@ from typing import Any
 
 import can
 
+from controller.eso import ESOGains
 from controller.model import CartPoleParams
 from controller.observer import TanhGains
 from controller.registry import make_controller
@@ -160,7 +161,9 @@ def make_bridge(cfg: Config, bus: BusLike, clock: Clock, *, log: Recorder | None
     c = cfg.controller
     plant = CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g)
     controller = make_controller(c.name, plant, period, c.velocity,
-                                 td_gains=TanhGains(R=c.td_R), observer=c.observer)
+                                 td_gains=TanhGains(R=c.td_R) if c.td_R else None,
+                                 observer=c.observer,
+                                 eso_gains=ESOGains(c.eso_omega_theta, c.eso_omega_x))
     protocol = cfg.drive.protocol
     # the configured limit, within what the protocol's current field can carry
     limit = min(cfg.supervisor.current_limit, drive_protocol(protocol).max_current_A)

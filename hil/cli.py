@@ -27,6 +27,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         duration=args.duration,
         control_period=args.control_period,
         velocity=args.velocity,
+        observer=args.observer,
     )
     main(settings, None if args.no_figures else Path(args.out), args.json, args.workers,
          not args.no_figures)
@@ -72,6 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--velocity", choices=("measured", "td"), default="measured",
                     help="rates from the true state, or from TANH tracking differentiators"
                          " on the positions (default: measured)")
+    pp.add_argument("--observer", choices=("tanh", "off", "eso"), default="tanh",
+                    help="DOSHFTSM's disturbance estimate: the paper's TANH DOB (5), off"
+                         " (n̂ held at 0), or the extended state observer on the positions,"
+                         " which also supplies every controller's rates (not the paper's)"
+                         " (default: tanh)")
     pp.add_argument("--out", default="paper-out", help="folder for the PNG figures"
                     " (default: ./paper-out)")
     pp.add_argument("--no-figures", action="store_true", help="skip the figures")

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from controller import registry
+from controller.eso import ESOGains
 from controller.model import CartPoleParams, NominalModel
 from controller.observer import TanhGains
 from drivers.adapters import DRIVE_ADAPTERS
@@ -173,10 +174,15 @@ class ControllerSection:
         name: a name of :func:`controller.registry.names` (its Table 1 preset).
         velocity: ``td`` (TANH differentiators on the encoder positions; the only choice
             on a rig, whose encoders report positions only).
-        td_R: the tracking differentiators' speed factor R (default: Table 1's), 1/s.
+        td_R: the tracking differentiators' speed factor R, 1/s; 0 (the default) derives
+            it from ``[run] period`` (:func:`controller.observer.tracking_gains`: 89 /s at
+            1 kHz).
         observer: how the law estimates its disturbance, one of
             :data:`controller.registry.OBSERVERS`: ``tanh`` as the paper gives it, ``off``
-            holds DOSHFTSM's n̂ at 0 (the ablation: what the observer buys).
+            holds DOSHFTSM's n̂ at 0 (the ablation: what the observer buys), ``eso`` the
+            extended state observers of :mod:`controller.eso` (rates and n̂; not the
+            paper's).
+        eso_omega_theta, eso_omega_x: the ESOs' bandwidths, rad/s (``observer = "eso"``).
         m_c, m_p, L, g: the nominal model (34) the controller assumes (kg, kg, m, m/s²);
             the paper's values by default.
     """
@@ -184,8 +190,10 @@ class ControllerSection:
     name: str = "doshftsm"
     velocity: str = "td"
     # The paper's numbers live once, in controller/: Table 1's R and the Section 4 plant.
-    td_R: float = TanhGains.table1().R
+    td_R: float = 0.0
     observer: str = "tanh"
+    eso_omega_theta: float = ESOGains().omega_theta
+    eso_omega_x: float = ESOGains().omega_x
     m_c: float = CartPoleParams.paper().m_c
     m_p: float = CartPoleParams.paper().m_p
     L: float = CartPoleParams.paper().L
@@ -195,7 +203,8 @@ class ControllerSection:
         _choice("controller", "name", self.name, registry.names())
         _choice("controller", "velocity", self.velocity, ("td",))
         _choice("controller", "observer", self.observer, registry.OBSERVERS)
-        for key in ("td_R", "m_c", "m_p", "L", "g"):
+        _positive("controller", "td_R", self.td_R, zero_ok=True)
+        for key in ("eso_omega_theta", "eso_omega_x", "m_c", "m_p", "L", "g"):
             _positive("controller", key, getattr(self, key))
 
 
@@ -440,6 +449,23 @@ def _build(section: str, cls: type, table: Mapping[str, Any], base: Any) -> Any:
         raise ValueError(msg) from None
 
 
+def _check_estimators(c: ControllerSection, period: float) -> None:
+    """The controller's estimators must be stable at the run's period (checked on load,
+    so that a bad profile fails before any bus is opened)."""
+    if c.observer == "eso":
+        try:
+            ESOGains(c.eso_omega_theta, c.eso_omega_x).check_sample_period(period)
+        except ValueError as exc:
+            raise ValueError(f"[controller] eso bandwidths at [run] period = {period} s: "
+                             f"{exc}") from None
+    if c.td_R:
+        try:
+            TanhGains(R=c.td_R).check_sample_period(period, "TanhTD")
+        except ValueError as exc:
+            raise ValueError(f"[controller] td_R = {c.td_R} at [run] period = {period} s: "
+                             f"{exc}") from None
+
+
 def _check_spin(rt: RealtimeSection, period: float) -> None:
     if rt.spin > period:
         raise ValueError(f"[realtime] spin = {rt.spin!r} s: at most [run] period = {period} s "
@@ -516,6 +542,7 @@ def from_mapping(data: Mapping[str, Any], source: str = "<mapping>", text: str =
         if built["supervisor"].period != built["run"].period:
             built["supervisor"] = replace(built["supervisor"], period=built["run"].period)
         _check_spin(built["realtime"], built["run"].period)
+        _check_estimators(built["controller"], built["run"].period)
         cfg = Config(**built, calibration=calib, source=source, text=text)
         if calib is not None:  # the quick stop must guarantee a deceleration (the model's)
             try:

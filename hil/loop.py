@@ -231,7 +231,8 @@ class Bridge:
         truth: the rig's truth for the log (virtual rigs), or None.
         read_timeout: how long to wait for the encoder sample in real time, s (default
             half a period).
-        rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates.
+        rate_gains: TANH tracking-differentiator gains for the supervisor's rate estimates
+            (default: Table 1's, whatever the controller's TDs).
         bitrate: the bus's bit rate, bit/s, for the bus load (default the DBC's 1 Mbit/s).
         received_times: judge a sample's plausibility with its frame's receive timestamp
             beside its cycle's deadline (True; real time, where a late cycle samples late)
@@ -284,7 +285,9 @@ class Bridge:
         self.period = clock.period
         self.read_timeout = 0.5 * clock.period if read_timeout is None else read_timeout
         self.bitrate = bitrate
-        self._estimators(rate_gains if rate_gains is not None else controller.td_gains,
+        # Table 1's gains, whatever the controller's TDs: the supervisor's checks
+        # (check_rate, capture_rate) were set against these estimates
+        self._estimators(rate_gains if rate_gains is not None else TanhGains.table1(),
                          model_observer)
         rt = self._received_times = clock.realtime if received_times is None else received_times
         self.plausibility = _plausibility(supervisor.config, calibration, self.period, rt)

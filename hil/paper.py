@@ -46,6 +46,7 @@ class StudySettings:
     duration: float = 10.0
     control_period: float = 1e-3
     velocity: str = "measured"
+    observer: str = "tanh"
 
 
 def _finite_or_none(v: float) -> float | None:
@@ -76,7 +77,8 @@ def run_one(scenario: str, controller: str, settings: StudySettings) -> SimResul
     """Simulate one (scenario, controller) pair with the paper's plant."""
     plant = CartPoleParams.paper()
     period = settings.control_period if settings.mode == "sampled" else settings.dt
-    ctrl = make_controller(controller, plant, period, settings.velocity)
+    ctrl = make_controller(controller, plant, period, settings.velocity,
+                           observer=settings.observer)
     return simulate(
         ctrl,
         SCENARIOS[scenario],
@@ -160,6 +162,7 @@ def main(
             "duration_s": settings.duration,
             "control_period_s": settings.control_period if settings.mode == "sampled" else None,
             "velocity": settings.velocity,
+            "observer": settings.observer,
             "integrator": "RK4, fixed step",
             "plant": "paper (34) in disturbed form (3), m_c 1 kg, m_p 0.05 kg, L 0.5 m, g 9.8",
         },
@@ -177,7 +180,7 @@ def main(
         s = settings
         cp = f", control period {s.control_period * 1e3:g} ms" if s.mode == "sampled" else ""
         print(f"Paper study: mode {s.mode}, RK4 dt {s.dt * 1e3:g} ms{cp}, "
-              f"{s.duration:g} s, velocities {s.velocity}\n")
+              f"{s.duration:g} s, velocities {s.velocity}, observer {s.observer}\n")
         print(format_table(summary))
         if written:
             print(f"figures: {len(written)} PNG files in {out}")

@@ -134,7 +134,7 @@ def test_unknown_names_and_bad_parameters_are_clear() -> None:
 
 
 def test_velocity_source_enum_values() -> None:
-    assert {v.value for v in VelocitySource} == {"td", "measured"}
+    assert {v.value for v in VelocitySource} == {"td", "measured", "eso"}
 
 
 def test_lqr_closes_a_stable_loop_on_the_linear_model() -> None:

@@ -38,3 +38,64 @@ def test_off_is_the_same_as_tanh_for_a_law_without_an_observer() -> None:
 def test_an_unknown_observer_is_refused_with_the_choices() -> None:
     with pytest.raises(ValueError, match="observer 'dob'.*" + ", ".join(OBSERVERS)):
         make_controller("doshftsm", PLANT, 1e-3, "measured", observer="dob")
+
+
+def test_the_tds_are_derived_from_the_sample_period_and_never_slower_than_table_1() -> None:
+    from controller.observer import TanhGains, tracking_gains
+
+    g = tracking_gains(1e-3)
+    t1 = TanhGains.table1()
+    assert (g.m1, g.m2, g.h1, g.h2) == (t1.m1, t1.m2, t1.h1, t1.h2)  # Table 1's shape
+    assert g.R * (g.m1 * g.h1) ** 0.5 * 1e-3 == pytest.approx(0.2)  # ω_n·dt = 0.2: R ≈ 89
+    assert tracking_gains(1e-2).R == t1.R  # at 10 ms the rule would be slower than Table 1
+    g.check_sample_period(1e-3, "TanhTD")  # and the Euler step is stable
+    assert make_controller("doshftsm", PLANT, 1e-3, "td").td_gains == g
+
+
+@pytest.mark.parametrize("mode", ["sampled", "continuous"])
+def test_doshftsm_with_derived_tds_holds_scenario_2_and_its_estimate_follows_n(mode: str) -> None:
+    # with the R = 25 TDs it diverged in both modes (test_simulate), with these it holds
+    import numpy as np
+
+    ctrl = make_controller("doshftsm", PLANT, 1e-3, "td")
+    r = simulate(ctrl, SCENARIOS["s2"], mode, 1e-4 if mode == "sampled" else 1e-3, 10.0, 1e-3)
+    assert r.diverged_at is None
+    m = r.t >= 2.0
+    for i, k in ((0, "n1_hat"), (1, "n2_hat")):
+        err = np.sqrt(np.mean((r.diag[k][m] - r.n_true[m, i]) ** 2))
+        assert err < 0.3 * np.sqrt(np.mean(r.n_true[m, i] ** 2)), (k, err)  # measured 0.15-0.16
+
+
+@pytest.mark.parametrize("mode", ["sampled", "continuous"])
+def test_the_eso_supplies_rates_and_estimate_and_follows_n_on_a_quantised_encoder(
+        mode: str) -> None:
+    import math
+
+    import numpy as np
+
+    q = 2 * math.pi / 10000  # the virtual rigs' angle encoder
+    def sensor(th: float, x: float) -> tuple[float, float]:
+        return round(th / q) * q, round(x / 1e-6) * 1e-6
+
+    ctrl = make_controller("doshftsm", PLANT, 1e-3, "td", observer="eso")
+    r = simulate(ctrl, SCENARIOS["s1"], mode, 1e-4 if mode == "sampled" else 1e-3, 10.0, 1e-3,
+                 sensor=sensor if mode == "sampled" else None)
+    assert r.diverged_at is None
+    m = r.t >= 2.0
+    for i, k in ((0, "n1_hat"), (1, "n2_hat")):
+        err = np.sqrt(np.mean((r.diag[k][m] - r.n_true[m, i]) ** 2))
+        # measured 0.15 / 0.09 sampled on the encoder, 0.10 / 0.09 continuous
+        assert err < 0.25 * np.sqrt(np.mean(r.n_true[m, i] ** 2)), (k, err)
+    # its rates are the law's: x2 in the diagnostics follows the true rate
+    assert np.sqrt(np.mean((r.diag["x2"][m] - r.x[m, 1]) ** 2)) < 0.02
+
+
+def test_the_command_lines_offer_exactly_the_registrys_observers() -> None:
+    from hil.cli import build_parser
+
+    parser = build_parser()
+    for command in ("paper", "sim"):
+        sub = next(a for a in parser._subparsers._group_actions  # type: ignore[union-attr]
+                   if a.choices and command in a.choices).choices[command]
+        opt = next(a for a in sub._actions if "--observer" in a.option_strings)
+        assert tuple(opt.choices) == OBSERVERS, command

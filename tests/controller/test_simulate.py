@@ -10,6 +10,7 @@ import pytest
 from controller import metrics
 from controller.contract import Measurement
 from controller.model import CartPoleParams
+from controller.observer import TanhGains
 from controller.registry import NAMES, make_controller
 from controller.scenarios import SCENARIO_1, SCENARIO_2
 from controller.simulate import simulate
@@ -120,9 +121,10 @@ def test_sampled_mode_uses_the_discrete_controller_bit_for_bit() -> None:
 
 
 def test_divergence_stops_the_run_and_says_when() -> None:
-    # Table 1's gains with rates from the R = 25 TDs cannot hold scenario 2 (45°, near the
-    # singular angle) in sampled mode: the run must end cleanly, flagged, not raise.
-    ctrl = make_controller("doshftsm", P, 1e-3, "td")
+    # Table 1's gains with rates from TDs as slow as the DOB (R = 25, as this project had
+    # them before) cannot hold scenario 2 (45°, near the singular angle) in sampled mode:
+    # the run must end cleanly, flagged, not raise.
+    ctrl = make_controller("doshftsm", P, 1e-3, "td", TanhGains(R=25.0))
     r = simulate(ctrl, SCENARIO_2, mode="sampled", duration=10.0)
     assert r.diverged_at is not None and 0 < r.diverged_at < 10.0
     assert np.all(np.isfinite(r.x))

@@ -66,7 +66,8 @@ def test_same_code_same_result_as_the_offline_sampled_simulation() -> None:
         return dc.force_for_current(amps_to_mA(dc.current_for_force(u))[0] / 1000.0)
 
     ctrl = make_controller("doshftsm", CartPoleParams.paper(), cfg.run.period, "td",
-                           td_gains=TanhGains(R=cfg.controller.td_R))
+                           td_gains=TanhGains(R=cfg.controller.td_R) if cfg.controller.td_R
+                           else None)
     scen = replace(SCENARIO_1, x0=(math.radians(cfg.rig.theta0_deg), 0.0, 0.0, 0.0))
     off = simulate(ctrl, scen, mode="sampled", dt=cfg.run.period / 2,
                    control_period=cfg.run.period, duration=duration, sensor=sensor,

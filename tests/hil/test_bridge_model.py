@@ -137,7 +137,9 @@ def test_a_frozen_encoder_of_a_pendulum_at_rest_is_caught_by_its_stillness(
     k = trip_cycle(s, log, Trip.MODEL_MISMATCH)
     assert s.bridge.sup.trip_detail.startswith("theta and x both read still for 0.50 s")
     assert 3000 < k <= 3500
-    assert abs(log.by_topic["/truth/state"][k][T_THETA]) < 0.01  # still upright
+    # still near upright (1.9° with the TDs derived from the period, which leave the pole
+    # 0.1° off at the freeze; 0.03° with Table 1's slower ones), in a 20° balance window
+    assert abs(log.by_topic["/truth/state"][k][T_THETA]) < 0.05
 
 
 # -- no false trip -----------------------------------------------------------------------
@@ -282,8 +284,13 @@ def test_cart_speed_trips_at_the_true_speed_under_an_80_N_push() -> None:
     now = _push(s, lambda t: None if t < T0 else 80.0)
     log = run(s, T0 + 0.3, on_cycle=lambda t: now.__setitem__(0, t))
     k = trip_cycle(s, log, Trip.CART_SPEED)
-    v_true = log.by_topic["/truth/state"][k][T_V]
-    assert 1.5 <= v_true <= 1.55
+    truth = log.by_topic["/truth/state"]
+    v_true = truth[k][T_V]
+    # at the first sample past the limit: within one sample's gain in speed under the push
+    # (~0.08 m/s at 80 N), where it crosses the limit depending on the controller's force
+    dv = v_true - truth[k - 1][T_V]
+    assert 0.05 < dv < 0.1
+    assert 1.5 <= v_true <= 1.5 + dv + 0.005
 
 
 def test_the_predictive_limit_trips_while_the_cart_can_still_brake_inside_the_soft_limit(

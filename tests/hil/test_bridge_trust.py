@@ -236,17 +236,24 @@ class HalfStage(IdealActuator):
         super().set_command(0.5 * i_cmd)
 
 
-@pytest.mark.parametrize(("profile", "stage", "at_once"), [("rig-sim", OffsetStage, True),
-                                                           ("sim", HalfStage, True),
-                                                           ("rig-sim", DeadStage, False)])
+@pytest.mark.parametrize(("profile", "stage", "at_once", "observer"),
+                         [("rig-sim", OffsetStage, True, "tanh"),
+                          ("sim", HalfStage, False, "eso"),
+                          ("rig-sim", DeadStage, False, "tanh")])
 def test_a_drive_whose_current_does_not_follow_trips_actuator_tracking(
-        profile: str, stage: type, at_once: bool) -> None:
+        profile: str, stage: type, at_once: bool, observer: str) -> None:
     """The fault from the end of cycle 1500 (the actuator's class swapped, its state
     kept). The trip comes ``tracking_window`` after the first status report whose current
     is further than ``tracking_tolerance`` from the command, before anything else trips:
-    for an offset or a halved current that is the first report after the fault (they come
-    every 10 ms); a dead stage shows once the balancing command exceeds the tolerance."""
-    s = session(profile)
+    for an offset that is the first report after the fault (they come every 10 ms); a
+    halved current shows once half the command exceeds the tolerance, a dead stage once
+    the whole command does.
+
+    The halved current is judged under the ESO's steady command: the paper's DOB on
+    ``sim``'s angle quantum makes the command chatter (README, "The observer on the
+    bus"), the band of currents the commands since the last report allow is then wider
+    than half the current, and the same fault trips 90 ms after the fault instead of 30."""
+    s = session(profile, controller={"observer": observer})
     rig = s.rig
     assert rig is not None
 

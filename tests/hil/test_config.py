@@ -89,7 +89,11 @@ def write(tmp_path: Path, text: str) -> Path:
                                                      "must be int"]),
         ("[controller]\nname = 'pid'\n", ["bad.toml", "[controller] name", "'pid'", "doshftsm"]),
         ("[controller]\nvelocity = 'measured'\n", ["[controller] velocity", "'measured'", "td"]),
-        ("[controller]\nobserver = 'dob'\n", ["[controller] observer", "'dob'", "tanh, off"]),
+        ("[controller]\nobserver = 'dob'\n", ["[controller] observer", "'dob'", "tanh, off, eso"]),
+        ("[controller]\nobserver = 'eso'\neso_omega_x = 400.0\n",
+         ["bad.toml", "[controller] eso", "omega_x = 400.0", "ω·dt = 0.4"]),
+        ("[controller]\neso_omega_theta = -1.0\n", ["[controller] eso_omega_theta", "> 0"]),
+        ("[controller]\ntd_R = 1000.0\n", ["[controller] td_R = 1000.0", "unstable"]),
         ("[bus]\ninterface = 'udp_multicast'\n", ["[bus] interface", "refused"]),
         ("[run]\nclock = 'lockstep'\ntarget = 'external'\n", ["lockstep", "target"]),
         ("[rig]\nscenario = 3\n", ["[rig] scenario", "3", "0, 1, 2"]),
@@ -228,5 +232,6 @@ def test_the_controller_sections_defaults_are_the_papers() -> None:
 
     c = ControllerSection()
     assert CartPoleParams(m_c=c.m_c, m_p=c.m_p, L=c.L, g=c.g) == CartPoleParams.paper()
-    assert c.td_R == TanhGains.table1().R
+    assert c.td_R == 0.0  # derived from the period: the paper gives no TD gains
+    assert TanhGains.table1().R == 25.0
     assert c.observer == "tanh"
