@@ -52,6 +52,8 @@ from drivers.protocol import (
     EstopSource,
 )
 from hil.app import EFFECTIVE_CONFIG
+from hil.dob_accuracy import dob_accuracy
+from hil.dob_accuracy import format_lines as dob_lines
 from hil.runlog import LogLevel, RunData, RunFileError, read_run
 
 FloatArray = NDArray[np.float64]
@@ -399,7 +401,8 @@ def summarize(run: Run) -> dict[str, Any]:
         A JSON-ready dict: ``file``, ``truncated``, ``end``, ``controller``, ``clock``,
         ``rig``, ``profile``, ``cycles``, ``t_end_s``, ``final_state``, ``window``,
         ``metrics``, ``link``, ``loop_stats``, ``estops``, ``estop_frames``, ``limits``,
-        ``notes``, ``definitions``. Metrics that cannot be computed are None.
+        ``dob_accuracy`` (:func:`hil.dob_accuracy.dob_accuracy`), ``notes``,
+        ``definitions``. Metrics that cannot be computed are None.
     """
     d = run.data
     notes: list[str] = []
@@ -511,6 +514,7 @@ def summarize(run: Run) -> dict[str, Any]:
         "estops": trips,
         "estop_frames": _estop_frames(run),
         "limits": {**limits, "source": limit_src},
+        "dob_accuracy": dob_accuracy(run),
         "notes": notes,
         "definitions": DEFINITIONS,
     }
@@ -632,6 +636,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  {'link health':<28} good {good}, problems {problems}"
                      + ("  (" + ", ".join(f"{k} {v}" for k, v in why.items()) + ")"
                         if why else ""))
+    if "dob_accuracy" in s:  # (a summary.json of an older report has none)
+        lines.extend(dob_lines(s["dob_accuracy"]))
     for e in s["estops"]:
         lines.append(f"  {'ESTOP':<28} {e['t_s']:.3f} s  {e['trip']}: {e['detail']}")
     for f in s["estop_frames"]:

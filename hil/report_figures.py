@@ -19,6 +19,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from hil.dob_accuracy import ratios_caption
 from hil.loop import OPERATOR_PREFIX
 from hil.report import STATES, Run
 
@@ -169,7 +170,8 @@ def command(run: Run, s: dict[str, Any], path: Path) -> Path:
 
 
 def dob(run: Run, s: dict[str, Any], path: Path) -> Path:
-    """DOB estimates n1_hat, n2_hat against the virtual rig's true disturbance."""
+    """DOB estimates n1_hat, n2_hat against the virtual rig's true disturbance, each axis
+    captioned with the accuracy ratios of the summary (:mod:`hil.dob_accuracy`)."""
     c = run.col("/controller")
     truth = run.col("/truth/disturbance")
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
@@ -186,6 +188,9 @@ def dob(run: Run, s: dict[str, Any], path: Path) -> Path:
         _shade_running(ax, run, s)
         ax.set_ylabel(f"n{i + 1} ({unit})")
         ax.grid(True, alpha=0.3)
+        acc = s.get("dob_accuracy")
+        if acc is not None:
+            ax.set_title(ratios_caption(acc, f"n{i + 1}"), fontsize=8, loc="left")
         if len(truth) or len(c):
             ax.legend(loc="upper right", fontsize=7)
     if not len(c):
@@ -198,7 +203,7 @@ def dob(run: Run, s: dict[str, Any], path: Path) -> Path:
     if not len(truth) and not len(c):
         axes[0].set_xlim(0.0, max(run.t_end(), 1e-3))
     axes[-1].set_xlabel("t (s)")
-    axes[0].set_title(f"Disturbance observer (5), {run.label}", fontsize=9)
+    fig.suptitle(f"Disturbance observer (5), {run.label}", fontsize=9)
     return _save(fig, path)
 
 
