@@ -21,15 +21,23 @@ def _positive_float(text: str) -> float:
 def _cmd_paper(args: argparse.Namespace) -> int:
     from hil.paper import StudySettings, main
 
+    # the offline study's defaults: continuous with true rates; beside the bus runs, the
+    # closest offline comparison: sampled at the bus's 1 kHz with TD rates
     settings = StudySettings(
-        mode=args.mode,
+        mode=args.mode or ("sampled" if args.over_bus else "continuous"),
         dt=args.dt,
         duration=args.duration,
         control_period=args.control_period,
-        velocity=args.velocity,
+        velocity=args.velocity or ("td" if args.over_bus else "measured"),
     )
-    main(settings, None if args.no_figures else Path(args.out), args.json, args.workers,
-         not args.no_figures)
+    out = None if args.no_figures else Path(args.out)
+    if args.over_bus:
+        from hil import paper_bus
+
+        paper_bus.main(out, args.json, args.duration, args.workers, not args.no_figures,
+                       offline=settings)
+        return 0
+    main(settings, out, args.json, args.workers, not args.no_figures)
     return 0
 
 
@@ -60,23 +68,29 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     pp = sub.add_parser("paper", help="reproduce the paper's simulation study (Table 2, Figs 2-10)")
-    pp.add_argument("--mode", choices=("continuous", "sampled"), default="continuous",
+    pp.add_argument("--mode", choices=("continuous", "sampled"),
                     help="control inside every RK4 stage, or a ZOH at --control-period"
-                         " (default: continuous)")
+                         " (default: continuous; with --over-bus: sampled)")
     pp.add_argument("--dt", type=_positive_float, default=1e-3,
                     help="RK4 step in s (default: 0.001)")
     pp.add_argument("--duration", type=_positive_float, default=10.0,
                     help="simulated time in s (default: 10)")
     pp.add_argument("--control-period", type=_positive_float, default=1e-3,
                     help="ZOH period in s for --mode sampled (default: 0.001, i.e. 1 kHz)")
-    pp.add_argument("--velocity", choices=("measured", "td"), default="measured",
+    pp.add_argument("--velocity", choices=("measured", "td"),
                     help="rates from the true state, or from TANH tracking differentiators"
-                         " on the positions (default: measured)")
+                         " on the positions (default: measured; with --over-bus: td)")
     pp.add_argument("--out", default="paper-out", help="folder for the PNG figures"
                     " (default: ./paper-out)")
     pp.add_argument("--no-figures", action="store_true", help="skip the figures")
     pp.add_argument("--json", action="store_true", help="print machine-readable results")
     pp.add_argument("--workers", type=int, default=2, help="processes to use (default: 2)")
+    pp.add_argument("--over-bus", action="store_true",
+                    help="also run Table 2's scenarios through the lockstep HIL stack (virtual"
+                         " rig, CAN bus, bridge, supervisor, run log) on the sim and rig-sim"
+                         " profiles, with the ablation DOSHFTSM n̂=0; print them beside the"
+                         " offline study (--mode/--velocity, default sampled/td), the run logs"
+                         " and Figure 6 of each profile's bus run in --out")
     pp.set_defaults(func=_cmd_paper)
 
     from hil import commands

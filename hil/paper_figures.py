@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -13,6 +14,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from controller.simulate import SimResult
+
+if TYPE_CHECKING:
+    from hil.report import Run
 
 STYLE = {"HSM": "tab:blue", "HFTSM": "tab:orange", "DOSHFTSM": "tab:green", "LQR": "tab:gray"}
 SCENARIO_TITLE = {"s1": "scenario 1", "s2": "scenario 2 (different conditions)"}
@@ -136,3 +140,35 @@ def write_figures(
             futures = [pool.submit(scenario_figures, s, rows, out) for s, rows in results.items()]
             return [p for f in futures for p in f.result()]
     return [p for s, rows in results.items() for p in scenario_figures(s, rows, out)]
+
+
+def bus_dob_figure(run: Run, accuracy: dict[str, Any], profile: str, path: Path) -> Path:
+    """Figure 6 from a bus run: n̂ (``/controller``) against the virtual rig's true n
+    (``/truth/disturbance``), both channels, on loop time, with the start of RUNNING
+    marked and the accuracy ratios of :mod:`hil.dob_accuracy` in each title.
+
+    Args:
+        run: the run log (:class:`hil.report.Run`) of DOSHFTSM in scenario 1.
+        accuracy: :func:`hil.dob_accuracy.dob_accuracy` of that run.
+        profile: the profile's name, for the title.
+        path: the PNG to write.
+    """
+    from hil.dob_accuracy import ratios_caption
+
+    c, truth = run.col("/controller"), run.col("/truth/disturbance")
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    start = accuracy.get("running_start_s")
+    for i, (ax, unit) in enumerate(zip(axes, ("rad/s²", "m/s²"), strict=True)):
+        ax.plot(truth.t, truth[f"n{i + 1}"], "k", lw=1.2, label=f"n{i + 1} (true)")
+        ax.plot(c.t, c[f"n{i + 1}_hat"], "tab:green", lw=1.0, ls="--",
+                label=f"n{i + 1}_hat (DOB)")
+        if start is not None:
+            ax.axvline(start, color="tab:blue", lw=0.8, ls=":", label="RUNNING")
+        ax.set_ylabel(f"n{i + 1} ({unit})")
+        ax.set_title(ratios_caption(accuracy, f"n{i + 1}"), fontsize=8, loc="left")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("t (s, loop time of the run)")
+    fig.suptitle(f"Disturbance observer (5), DOSHFTSM, scenario 1, over the bus"
+                 f" (lockstep HIL, profile {profile})", fontsize=10)
+    return _save(fig, path)
