@@ -163,14 +163,12 @@ def analyse(log_path: str | Path, current_limit: float) -> dict[str, Any]:
     sent, measured = current_peaks(run)
     m, w = s["metrics"], s["window"]
     trips = s["estops"]
-    status = "ok"
-    if w["start_s"] is None:
-        status = "never RUNNING"
-    elif trips:
-        status = "tripped"
+    # a trip first: one in ARMING is a trip, not merely a run that never ran
+    status = "tripped" if trips else "never RUNNING" if w["start_s"] is None else "ok"
     return {
         "status": status,
         "final_state": s["final_state"],
+        "states": [state for _, state, _ in run.states()],
         "trip": ({"reason": trips[0]["trip"], "detail": trips[0]["detail"],
                   "t_s": trips[0]["t_s"]} if trips else None),
         "running_start_s": w["start_s"], "running_end_s": w["end_s"],
@@ -319,11 +317,11 @@ def _dob_cell(row: dict[str, Any]) -> str:
 def _status_cell(row: dict[str, Any]) -> str:
     if row["status"] == "error":
         return f"ERROR {row['error']}"
-    if row["status"] == "never RUNNING":
-        return f"NEVER RUNNING (final state {row['final_state']})"
     if row["trip"] is not None:
         t = row["trip"]
         return f"TRIP {t['reason']} at {t['t_s']:.3f} s: {t['detail']}"
+    if row["status"] == "never RUNNING":
+        return f"NEVER RUNNING ({' → '.join(row['states'])})"
     return f"{row['final_state']}, RUNNING {row['running_s']:.2f} s" if row["running_s"] else ""
 
 
