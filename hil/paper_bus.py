@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from controller import metrics
 from controller.model import CartPoleParams
 from controller.registry import NAMES, make_controller
 from controller.scenarios import SCENARIOS
@@ -63,6 +64,8 @@ COLUMNS: dict[str, str] = {
     "peak_current_measured_A": "max |current| the drive measured (its DRIVE_STATUS frames,"
                                " every 10 ms, in /can/rx) over the whole run, A",
     "peak_current_running_A": "max |/command.current| over the RUNNING window only, A",
+    "from_release": "ISE/ITAE of x1, x3 from the first non-zero current (the release:"
+                    " the offline study's t = 0) to the end of RUNNING; t_s: its start",
     "current_limit_A": "the profile's [supervisor] current_limit, A",
     "dob": "hil.dob_accuracy over this run (DOSHFTSM rows): settled and transient windows",
     "offline": "hil.paper.run_study, sampled at the bus period with TD rates: the same"
@@ -154,6 +157,25 @@ def current_peaks(run: Any) -> tuple[float | None, float | None]:
     return sent, measured
 
 
+def from_release(run: Any) -> dict[str, float] | None:
+    """ISE/ITAE of x1 and x3 from the first non-zero current sent (the virtual operator
+    lets go of the pole at the drive's first push, ``[rig] hold_until_driven``) to the end
+    of the first RUNNING segment: the offline study's time origin, which RUNNING starts
+    after (ARMING's ramp). None when the run never ran or never drove."""
+    w = run.window
+    cmd, meas = run.col("/command"), run.col("/measurement")
+    pushed = np.nonzero(np.nan_to_num(cmd["current"]) != 0)[0]
+    if w is None or not pushed.size:
+        return None
+    first = int(cmd.t_ns[pushed[0]])
+    m = (meas.t_ns >= first) & replace(w, start_ns=first).mask(meas.t_ns)
+    t, th, x = meas.t[m], meas["theta"][m], meas["x"][m]
+    if t.size < 2:
+        return None
+    return {"t_s": float(t[0]), "ise_x1": metrics.ise(t, th), "ise_x3": metrics.ise(t, x),
+            "itae_x1": metrics.itae(t, th), "itae_x3": metrics.itae(t, x)}
+
+
 def analyse(log_path: str | Path, current_limit: float) -> dict[str, Any]:
     """A row's numbers from its run log (see :data:`COLUMNS`)."""
     from hil.report import load, summarize
@@ -177,6 +199,7 @@ def analyse(log_path: str | Path, current_limit: float) -> dict[str, Any]:
         "itae_x1": m["itae_theta"], "itae_x3": m["itae_x"],
         "peak_current_A": sent, "peak_current_measured_A": measured,
         "peak_current_running_A": m["peak_current_A"],
+        "from_release": from_release(run),
         "current_limit_A": current_limit,
         "dob": s["dob_accuracy"],
         "notes": [n for n in s["notes"] if not n.startswith("lockstep clock")],

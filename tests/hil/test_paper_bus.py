@@ -97,6 +97,18 @@ def test_the_offline_columns_are_the_sampled_td_study(sim_study: dict[str, Any])
     r = run_one("s1", "doshftsm", StudySettings(mode="sampled", velocity="td", duration=1.5))
     assert got == summarise(r)
     assert set(sim_study["offline"]["s1"]) == LABELS
+    # the same experiment: on the paper's plant, from the release (the offline t = 0) to
+    # the end of the run, the bus gives the offline indices up to the encoders' and the
+    # drive's resolution
+    for label, name in (("HSM", "hsm"), ("DOSHFTSM", "doshftsm")):
+        rel = sim_study["profiles"]["sim"]["scenarios"]["s1"][label]["from_release"]
+        assert 0.3 < rel["t_s"] < sim_study["profiles"]["sim"]["scenarios"]["s1"][label][
+            "running_start_s"]
+        span = round(1.5 - 1e-3 - rel["t_s"], 6)  # the last cycle is at 1.499 s
+        off = summarise(run_one("s1", name, StudySettings(mode="sampled", velocity="td",
+                                                          duration=span)))
+        for k in ("ise_x1", "ise_x3", "itae_x1", "itae_x3"):
+            assert rel[k] == pytest.approx(off[k], rel=1e-3), (label, k)  # found: < 5e-4
     text = paper_bus.format_table(sim_study)
     assert text.count(f"\n  {'DOSHFTSM':<13}") == 1 and text.count(f"\n  {ABLATION}") == 1
     assert f"{got['ise_x1']:8.4f}" in text and "0.0406" in text  # the paper's Table 2
