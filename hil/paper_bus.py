@@ -4,10 +4,12 @@ Table 2's scenarios (1 and 2) with HSM, HFTSM, DOSHFTSM and LQR, plus the ablati
 DOSHFTSM with n̂ held at 0 (``[controller] observer = "off"``), each run as ``hil sim
 --lockstep`` runs it: the in-process virtual rig, the CAN bus, the bridge, the supervisor
 and the MCAP run log, built by :func:`hil.app.build` from a shipped profile (``sim`` and
-``rig-sim``) with config overrides. Every number comes from the run's log, read back as
-``hil report`` reads it (:func:`hil.report.summarize`): ISE and ITAE of x1 = θ and x3 = x_c
-over the first RUNNING segment (:mod:`controller.metrics`, τ from RUNNING), the peak
-|current| sent (``/command.current``) and measured by the drive (DRIVE_STATUS frames of
+``rig-sim``) with config overrides. On the paper's plant (``sim``) a run starts where
+the scenario does (:func:`scenario_start`); ``rig-sim`` keeps its bench start. Every
+number comes from the run's log, read back as ``hil report`` reads it
+(:func:`hil.report.summarize`): ISE and ITAE of x1 = θ and x3 = x_c over the first
+RUNNING segment (:mod:`controller.metrics`, τ from RUNNING; also from the release), the
+peak |current| sent (``/command.current``) and measured by the drive (DRIVE_STATUS frames of
 ``/can/rx``) against the profile's ``[supervisor] current_limit``, and the DOB's accuracy
 (:mod:`hil.dob_accuracy`).
 
@@ -116,23 +118,58 @@ class BusJob:
         return o
 
 
+#: Margin of the widened capture window beyond a scenario's start angle, rad.
+CAPTURE_MARGIN = 0.05
+
+
+def scenario_start(profile: str, scenario: int) -> dict[str, dict[str, Any]]:
+    """The start overrides of a profile in a scenario.
+
+    A profile of the paper's plant (``[rig] profile = "paper"``: ``sim``) starts where
+    the scenario does (:data:`controller.scenarios.SCENARIOS` x0: -30° in 1, -45° in 2),
+    as the offline study does, with its SIMULATION ONLY capture window widened to take
+    the pole there (scenario 2's -45° is outside ``sim``'s 35.5°). Any other profile
+    (``rig-sim``: a bench start at 5°, a 2.4 A drive) keeps its own start: only the
+    scenario's disturbances are the paper's.
+    """
+    from hil.config import load_config
+
+    cfg = load_config(profile)
+    if cfg.rig.profile != "paper":
+        return {}
+    theta0 = SCENARIOS[f"s{scenario}"].x0[0]  # rad
+    capture = max(cfg.supervisor.capture_window, abs(theta0) + CAPTURE_MARGIN)
+    return {"rig": {"theta0_deg": math.degrees(theta0), "x0": SCENARIOS[f"s{scenario}"].x0[2]},
+            "supervisor": {"capture_window": capture}}
+
+
+def _merged(*layers: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for layer in layers:
+        for section, values in layer.items():
+            out.setdefault(section, {}).update(values)
+    return out
+
+
 def make_jobs(out: Path, duration: float, profiles: tuple[str, ...] = PROFILES,
               scenarios: tuple[int, ...] = SCENARIO_NUMBERS,
               overrides: dict[str, dict[str, Any]] | None = None) -> list[BusJob]:
     """Every run of the study: per profile and scenario, each controller then the
-    ablation; logs in ``out`` as ``<profile>-s<k>-<controller>[-observer-off].mcap``."""
+    ablation, from :func:`scenario_start` (then ``overrides``); logs in ``out`` as
+    ``<profile>-s<k>-<controller>[-observer-off].mcap``."""
     jobs: list[BusJob] = []
     tag = f"{os.getpid()}-{time.monotonic_ns()}"  # channels private to this study
     for profile in profiles:
         stem = Path(profile).stem
         for k in scenarios:
+            start = _merged(scenario_start(profile, k), overrides or {})
             rows = [(name, "tanh") for name in NAMES] + [("doshftsm", "off")]
             for name, observer in rows:
                 suffix = "-observer-off" if observer == "off" else ""
                 jobs.append(BusJob(
                     profile, k, name, observer, duration,
                     str(out / f"{stem}-s{k}-{name}{suffix}.mcap"),
-                    f"paper-bus-{tag}-{len(jobs)}", overrides or {}))
+                    f"paper-bus-{tag}-{len(jobs)}", start))
     return jobs
 
 
@@ -217,7 +254,8 @@ def run_job(job: BusJob) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         cfg = load_config(job.profile, job.config_overrides())
-        row["current_limit_A"] = cfg.supervisor.current_limit
+        row.update(current_limit_A=cfg.supervisor.current_limit,
+                   start_deg=cfg.rig.theta0_deg, capture_window=cfg.supervisor.capture_window)
         session = build(cfg)
         run(session)
         row.update(analyse(job.log_path, cfg.supervisor.current_limit))
@@ -279,8 +317,11 @@ def study(out: Path, duration: float = 10.0, workers: int = 2,
     doc_profiles: dict[str, Any] = {}
     for job, row in zip(jobs, rows, strict=True):
         p = doc_profiles.setdefault(job.profile, {"current_limit_A": row.get("current_limit_A"),
-                                                  "scenarios": {}})
+                                                  "scenarios": {}, "start": {}})
         p["scenarios"].setdefault(f"s{job.scenario}", {})[job.label] = row
+        p["start"][f"s{job.scenario}"] = {
+            "theta0_deg": row.get("start_deg"), "capture_window": row.get("capture_window"),
+            "from": "scenario" if scenario_start(job.profile, job.scenario) else "profile"}
     written: list[str] = []
     if figures:
         written = _figures(doc_profiles, off_results, out, workers)
@@ -354,8 +395,11 @@ def format_table(doc: dict[str, Any]) -> str:
     lines: list[str] = []
     for profile, p in doc["profiles"].items():
         for scen, rows in p["scenarios"].items():
+            st = p["start"][scen]
+            where = (f"start {_f(st['theta0_deg'], 0, '.1f')}° ({st['from']}'s; capture"
+                     f" window {_f(st['capture_window'], 0, '.3g')} rad)")
             lines.append(f"Profile {profile}, scenario {scen[1:]}: lockstep over CAN,"
-                         f" {doc['settings']['duration_s']:g} s; current limit"
+                         f" {doc['settings']['duration_s']:g} s, {where}; current limit"
                          f" {_f(p['current_limit_A'], 0, 'g')} A")
             head = (f"  {'controller':<13}{'ISE x1':>8} {'ISE x3':>8} {'ITAE x1':>8}"
                     f" {'ITAE x3':>8} | offline:{'ISE x1':>8} {'ISE x3':>8} {'ITAE x1':>8}"

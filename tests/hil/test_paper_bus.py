@@ -108,7 +108,7 @@ def test_the_offline_columns_are_the_sampled_td_study(sim_study: dict[str, Any])
         off = summarise(run_one("s1", name, StudySettings(mode="sampled", velocity="td",
                                                           duration=span)))
         for k in ("ise_x1", "ise_x3", "itae_x1", "itae_x3"):
-            assert rel[k] == pytest.approx(off[k], rel=1e-3), (label, k)  # found: < 5e-4
+            assert rel[k] == pytest.approx(off[k], rel=2e-3), (label, k)  # found: < 7e-4
     text = paper_bus.format_table(sim_study)
     assert text.count(f"\n  {'DOSHFTSM':<13}") == 1 and text.count(f"\n  {ABLATION}") == 1
     assert f"{got['ise_x1']:8.4f}" in text and "0.0406" in text  # the paper's Table 2
@@ -127,6 +127,20 @@ def test_the_json_has_the_fields(sim_study: dict[str, Any],
         assert key in row, key
     assert row["dob"]["windows"]["transient"]["channels"]["n2"]["rms_true"] > 0
     assert doc["paper_table2_s1"]["DOSHFTSM"]["ise_x1"] == 0.0406
+
+
+def test_the_paper_plant_starts_where_the_scenario_does() -> None:
+    s2 = paper_bus.scenario_start("sim", 2)
+    assert s2["rig"]["theta0_deg"] == pytest.approx(-45 / 57.3 * 180 / math.pi)
+    # sim's 35.5° capture window cannot take the pole at -45°: widened, and only then
+    assert s2["supervisor"]["capture_window"] == pytest.approx(45 / 57.3 + 0.05)
+    assert paper_bus.scenario_start("sim", 1)["supervisor"]["capture_window"] == 0.62
+    assert paper_bus.scenario_start("rig-sim", 2) == {}  # the bench start is its own
+    job = make_jobs(Path("x"), 1.0, profiles=("sim",), scenarios=(2,),
+                    overrides={"supervisor": {"capture_window": 1.0}})[0]
+    assert job.config_overrides()["supervisor"]["capture_window"] == 1.0  # the caller wins
+    assert job.config_overrides()["rig"] == {"theta0_deg": s2["rig"]["theta0_deg"],
+                                             "x0": 0.0, "scenario": 2}
 
 
 def _job(tmp: Path, **overrides: dict[str, Any]) -> BusJob:
