@@ -53,6 +53,11 @@ PROFILES: tuple[str, ...] = ("sim", "rig-sim")
 SCENARIO_NUMBERS: tuple[int, ...] = (1, 2)
 #: The ablation row: DOSHFTSM with n̂ held at 0.
 ABLATION = "DOSHFTSM n̂=0"
+#: The departure row: DOSHFTSM with its rates and n̂ from the extended state observers
+#: (``[controller] observer = "eso"``; not the paper's, README "The observer on the bus").
+ESO_ROW = "DOSHFTSM ESO"
+#: A row's label by the observer it runs with (DOSHFTSM only for the last two).
+_LABELS = {"off": ABLATION, "eso": ESO_ROW}
 #: The controller whose DOB accuracy and Figure 6 the study reports.
 DOB_CONTROLLER = "DOSHFTSM"
 
@@ -83,7 +88,7 @@ class BusJob:
         profile: a shipped profile's name or a TOML path.
         scenario: the rig's scenario number (1 or 2).
         controller: a registry name (``doshftsm``).
-        observer: ``tanh`` or ``off`` (the ablation).
+        observer: ``tanh``, ``off`` (the ablation) or ``eso`` (the departure row).
         duration: the run's length in s of simulated time.
         log_path: the MCAP file this run writes.
         channel: the virtual bus channel of this run alone.
@@ -102,7 +107,7 @@ class BusJob:
     @property
     def label(self) -> str:
         """The row's name in the table: ``HSM`` ... ``LQR``, or :data:`ABLATION`."""
-        return ABLATION if self.observer == "off" else self.controller.upper()
+        return _LABELS.get(self.observer, self.controller.upper())
 
     def config_overrides(self) -> dict[str, dict[str, Any]]:
         """The config overrides of this run, as ``hil sim --lockstep`` would give them."""
@@ -155,17 +160,17 @@ def make_jobs(out: Path, duration: float, profiles: tuple[str, ...] = PROFILES,
               scenarios: tuple[int, ...] = SCENARIO_NUMBERS,
               overrides: dict[str, dict[str, Any]] | None = None) -> list[BusJob]:
     """Every run of the study: per profile and scenario, each controller then the
-    ablation, from :func:`scenario_start` (then ``overrides``); logs in ``out`` as
-    ``<profile>-s<k>-<controller>[-observer-off].mcap``."""
+    ablation and the ESO row, from :func:`scenario_start` (then ``overrides``); logs in
+    ``out`` as ``<profile>-s<k>-<controller>[-observer-off|-observer-eso].mcap``."""
     jobs: list[BusJob] = []
     tag = f"{os.getpid()}-{time.monotonic_ns()}"  # channels private to this study
     for profile in profiles:
         stem = Path(profile).stem
         for k in scenarios:
             start = _merged(scenario_start(profile, k), overrides or {})
-            rows = [(name, "tanh") for name in NAMES] + [("doshftsm", "off")]
+            rows = [(name, "tanh") for name in NAMES] + [("doshftsm", o) for o in _LABELS]
             for name, observer in rows:
-                suffix = "-observer-off" if observer == "off" else ""
+                suffix = f"-observer-{observer}" if observer in _LABELS else ""
                 jobs.append(BusJob(
                     profile, k, name, observer, duration,
                     str(out / f"{stem}-s{k}-{name}{suffix}.mcap"),
@@ -276,17 +281,19 @@ def run_jobs(jobs: list[BusJob], workers: int = 2) -> list[dict[str, Any]]:
 
 def offline_study(settings: StudySettings, workers: int = 2) -> tuple[dict[str, Any], Any]:
     """The offline comparison: :func:`hil.paper.run_study` with ``settings`` (summaries by
-    scenario and controller) and the ablation (DOSHFTSM, observer off) under the same
-    settings; also the raw results, for the offline figures."""
+    scenario and controller), the ablation (DOSHFTSM, observer off) and the ESO row under
+    the same settings; also the raw results, for the offline figures."""
     results = run_study(settings, workers)
     summary = {s: {c: summarise(r) for c, r in rows.items()} for s, rows in results.items()}
     plant = CartPoleParams.paper()
     period = settings.control_period if settings.mode == "sampled" else settings.dt
     for scen in summary:
-        ctrl = make_controller("doshftsm", plant, period, settings.velocity, observer="off")
-        r = simulate(ctrl, SCENARIOS[scen], mode=settings.mode, dt=settings.dt,
-                     duration=settings.duration, control_period=settings.control_period)
-        summary[scen][ABLATION] = summarise(r)
+        for observer, label in _LABELS.items():
+            ctrl = make_controller("doshftsm", plant, period, settings.velocity,
+                                   observer=observer)
+            r = simulate(ctrl, SCENARIOS[scen], mode=settings.mode, dt=settings.dt,
+                         duration=settings.duration, control_period=settings.control_period)
+            summary[scen][label] = summarise(r)
     return summary, results
 
 
