@@ -262,8 +262,12 @@ def run_job(job: BusJob) -> dict[str, Any]:
         row.update(current_limit_A=cfg.supervisor.current_limit,
                    start_deg=cfg.rig.theta0_deg, capture_window=cfg.supervisor.capture_window)
         session = build(cfg)
+        # the file the log created: beside an existing one of the job's name, the run
+        # log never overwrites, it writes <stem>-1.mcap (hil.runlog.files.create_exclusive)
+        log_path = str(session.log.path) if session.log is not None else job.log_path
+        row["log"] = log_path
         run(session)
-        row.update(analyse(job.log_path, cfg.supervisor.current_limit))
+        row.update(analyse(log_path, cfg.supervisor.current_limit))
     except Exception as exc:  # the study reports it and goes on with the other runs
         row["error"] = f"{type(exc).__name__}: {exc}"
         row["traceback"] = traceback.format_exc(limit=4)

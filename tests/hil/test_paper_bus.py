@@ -208,3 +208,15 @@ def test_the_command_line_runs_both_profiles_and_draws_figure_6(tmp_path: Path) 
                  "fig06_s1_dob.png"):
         assert (tmp_path / name).stat().st_size > 10_000, name
         assert str(tmp_path / name) in doc["figures"]
+
+
+def test_a_rerun_into_the_same_folder_reads_its_own_log_not_the_old_one(tmp_path: Path) -> None:
+    # the run log never overwrites: a second run of the same name writes <stem>-1.mcap,
+    # and the row must be measured from that file
+    rows = []
+    for observer in ("tanh", "off"):
+        job = BusJob("sim", 1, "doshftsm", observer, 0.6, str(tmp_path / "same.mcap"),
+                     f"paper-bus-rerun-{observer}")
+        rows.append(run_job(job))
+    assert [Path(r["log"]).name for r in rows] == ["same.mcap", "same-1.mcap"]
+    assert rows[1]["dob"]["estimate_zero"] is True and rows[0]["dob"]["estimate_zero"] is False
