@@ -86,14 +86,23 @@ class ControllerBase(ABC):
         self._fresh = True
         self._reset_law(m.x1, x2, m.x3, x4)
 
-    def update(self, m: Measurement) -> Command:
+    def update(self, m: Measurement, periods: int = 1) -> Command:
         """Advance one sample (none on the first call after ``reset``); return the command.
+
+        ``periods``: how many sample periods lie between this sample and the last one
+        (more than 1 when the caller missed periods or refused samples). The estimators
+        then predict over the periods without a sample (the TDs and the ESOs with their
+        rates and the force applied, the DOB with its model, the integrals with this
+        sample) before they take this one, instead of reading a gap's motion as one
+        period's.
 
         Raises:
             ValueError: with ``VelocitySource.MEASURED`` when m carries no rates.
         """
         propagate = not self._fresh
         self._fresh = False
+        if propagate and periods > 1:
+            self._coast(periods - 1)
         if self._use_td:
             if propagate:
                 x2 = self._td1.rate(m.x1)
@@ -117,6 +126,20 @@ class ControllerBase(ABC):
                     " pass them, or configure velocity source 'td'"
                 )
         return self._step(m.x1, x2, m.x3, x4, propagate)
+
+    def _coast(self, n: int) -> None:
+        """Predict the estimators over n periods without a sample (see ``update``)."""
+        h = n * self.dt
+        if self._use_td:
+            for td in (self._td1, self._td3):  # rate held: the TD has no model
+                td.x1 += h * td.x2
+        elif self._eso is not None:
+            self._eso.predict(n)
+        self._coast_law(n)
+
+    def _coast_law(self, n: int) -> None:
+        """The law's own prediction over n periods without a sample (default: none)."""
+        return None
 
     def report_applied(self, u: float) -> None:
         """Report the force actually applied from this sample on (N): the ESOs (if any)

@@ -105,8 +105,9 @@ class Controller(Protocol):
         """Initialise all internal state from the measurement m."""
         ...
 
-    def update(self, m: Measurement) -> Command:
-        """Advance one sample and return the command for it."""
+    def update(self, m: Measurement, periods: int = 1) -> Command:
+        """Advance one sample, ``periods`` sample periods after the last one, and return
+        the command for it."""
         ...
 
     def report_applied(self, u: float) -> None:

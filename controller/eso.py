@@ -108,6 +108,14 @@ class _Channel:
         e = y - z[0]
         return [z[1] + self.l1 * e, a + z[2] + self.l2 * e, z[3] + self.l3 * e, self.l4 * e]
 
+    def predict(self, n: int) -> None:
+        """Advance n periods with the model alone (no sample: no correction)."""
+        dt = self.dt
+        for _ in range(n):
+            self.z1 += dt * self.z2
+            self.z2 += dt * (self.a + self.z3)
+            self.z3 += dt * self.z4
+
     def update(self, y: float) -> float:
         """Advance one sample with the measured position y; return the rate z2."""
         dt = self.dt
@@ -168,6 +176,11 @@ class ExtendedStateObserver:
         self.th.update(x1)
         self.x.update(x3)
         self._outputs(x1)
+
+    def predict(self, n: int) -> None:
+        """Advance n periods without a sample, with the force last applied."""
+        self.th.predict(n)
+        self.x.predict(n)
 
     def set_applied(self, u: float) -> None:
         """The force applied from this sample on, N: both channels predict with it, the

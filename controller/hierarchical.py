@@ -92,6 +92,7 @@ class HierarchicalSMC(ControllerBase):
         self._n1 = 0.0
         self._n2 = 0.0
         self._fb = (0.0, 0.0, 0.0, 0.0)
+        self._gap = 0  # periods without a sample before the coming one (_coast_law)
 
     def law(
         self,
@@ -142,6 +143,7 @@ class HierarchicalSMC(ControllerBase):
         self._I3 = 0.0
         self._n1 = 0.0
         self._n2 = 0.0
+        self._gap = 0
         if self._dob1 is not None and self._dob2 is not None:
             self._dob1.reset(x2)
             self._dob2.reset(x4)
@@ -151,6 +153,9 @@ class HierarchicalSMC(ControllerBase):
         dob2 = self._dob2
         if propagate:
             dt = self.dt
+            if self._gap:  # the periods without a sample, at this sample's value
+                dt *= 1 + self._gap
+                self._gap = 0
             self._I1 += dt * x1  # ∫x1 dt, backward rectangle
             self._I3 += dt * x3
             if dob1 is not None and dob2 is not None:
@@ -166,6 +171,14 @@ class HierarchicalSMC(ControllerBase):
             dob1.set_model(f1 + b1 * u)
             dob2.set_model(f2 + b2 * u)
         return cmd
+
+    def _coast_law(self, n: int) -> None:
+        """Over n periods without a sample: the DOB predicts with its model and n̂ held,
+        the integrals take the coming sample's value for them too."""
+        self._gap = n
+        for dob in (self._dob1, self._dob2):
+            if dob is not None:
+                dob.predict(n)
 
     def report_applied(self, u: float) -> None:
         """Predict the DOB with the force actually applied (N), not the commanded one."""

@@ -196,6 +196,10 @@ class TanhDOB(_TanhRHS):
         """Record ``f'(x_k) + b(x_k)·u_k`` (u_k: the force applied from sample k on)."""
         self._model = f_plus_bu
 
+    def predict(self, n: int) -> None:
+        """Advance n periods without a sample: x̂ with the model, n̂ held."""
+        self.x_hat += n * self.dt * (self._model + self.n_hat)
+
     def update(self, x: float) -> float:
         """Advance one sample with the newest rate x; return n̂ (same unit as ẋ)."""
         n_hat = self.n_hat

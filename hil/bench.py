@@ -434,7 +434,7 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
                       u_eq2=0.0, u_sw=0.0, n1_hat=0.0, n2_hat=0.0, x2=0.0, x4=0.0,
                       denom=0.5, singular=False)
 
-        def update(self, m: Measurement) -> Any:
+        def update(self, m: Measurement, periods: int = 1) -> Any:
             return self.cmd
 
         def reset(self, m: Measurement) -> None:

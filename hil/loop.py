@@ -317,6 +317,7 @@ class Bridge:
         self._model = (model_observer if model_observer is not None else make_model_observer(
             self.sup.config, self.cal, self.controller.plant, self.clock.realtime))
         self._k_model = 0  # the cycle of the observer's last step
+        self._k_ctrl = 0  # the cycle of the controller's last sample
         self._overran = False  # the last cycle ended after the next deadline
 
     @property
@@ -569,7 +570,10 @@ class Bridge:
         c.finite = True
         c.ran = False
         if c.d.use_controller and c.sample_ok:
-            cmd = c.cmd = self.controller.update(c.m)
+            # the periods since its last sample: more than 1 after missed periods or
+            # refused samples, which its estimators then predict over
+            cmd = c.cmd = self.controller.update(c.m, c.k - self._k_ctrl)
+            self._k_ctrl = c.k
             c.finite = math.isfinite(cmd.u)
             c.ran = True
 
@@ -599,6 +603,7 @@ class Bridge:
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)
+            self._k_ctrl = c.k
             c.ran = True
             if not math.isfinite(cmd.u):
                 c.d = sup.trip_now(Trip.NON_FINITE_OUTPUT, "controller output is not finite",

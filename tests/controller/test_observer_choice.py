@@ -99,3 +99,39 @@ def test_the_command_lines_offer_exactly_the_registrys_observers() -> None:
                    if a.choices and command in a.choices).choices[command]
         opt = next(a for a in sub._actions if "--observer" in a.option_strings)
         assert tuple(opt.choices) == OBSERVERS, command
+
+
+@pytest.mark.parametrize("observer", ["tanh", "eso"])
+def test_a_sample_after_a_gap_is_taken_as_that_many_periods_late(observer: str) -> None:
+    # A closed loop on the nominal plant (34) with a constant push on the cart, run by
+    # `full`, which sees every sample. Two more controllers get the same samples and the
+    # same applied force, but not samples 298 and 299: the one told of the gap
+    # (periods = 3) estimates at sample 300 close to `full`; the one not told reads three
+    # periods' motion as one.
+    from controller.model import NominalModel
+
+    model = NominalModel(PLANT)
+    full, told, naive = (make_controller("doshftsm", PLANT, 1e-3, "td", observer=observer)
+                         for _ in range(3))
+    th, om, x, v = 0.1, 0.0, 0.0, 0.0
+    for c in (full, told, naive):
+        c.reset(Measurement(th, x))
+    for k in range(300):
+        meas = Measurement(th, x)
+        u = full.update(meas).u
+        full.report_applied(u)
+        if k not in (298, 299):
+            for c in (told, naive):
+                c.update(meas)
+                c.report_applied(u)
+        for _ in range(10):  # the plant, 0.1 ms Euler steps, the force held
+            f1, b1, f2, b2 = model.terms(th, om)
+            a1, a2 = f1 + b1 * (u + 2.0), f2 + b2 * (u + 2.0)
+            th, om, x, v = th + 1e-4 * om, om + 1e-4 * a1, x + 1e-4 * v, v + 1e-4 * a2
+    meas = Measurement(th, x)
+    ref = full.update(meas)
+    got = {"told": told.update(meas, periods=3), "naive": naive.update(meas)}
+    for key in ("x2", "x4", "n1_hat", "n2_hat"):
+        r = getattr(ref, key)
+        err = {name: abs(getattr(cmd, key) - r) for name, cmd in got.items()}
+        assert err["told"] < 0.3 * err["naive"], (key, r, err)

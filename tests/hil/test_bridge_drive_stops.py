@@ -75,8 +75,8 @@ def _runaway(s: app.Session, force: float) -> dict[str, bool]:
     update = ctrl.update
     on = {"on": False}
 
-    def pushed(m: Any) -> Any:
-        cmd = update(m)
+    def pushed(m: Any, periods: int = 1) -> Any:
+        cmd = update(m, periods)
         return cmd._replace(u=force) if on["on"] else cmd
 
     ctrl.update = pushed  # type: ignore[method-assign]

@@ -247,8 +247,8 @@ def _push(s: app.Session, force: Callable[[float], float | None]) -> list[float]
     update = ctrl.update
     now = [0.0]
 
-    def driven(m: Any) -> Any:
-        cmd = update(m)
+    def driven(m: Any, periods: int = 1) -> Any:
+        cmd = update(m, periods)
         u = force(now[0] + PERIOD)  # the cycle after the last status: this one
         return cmd if u is None else cmd._replace(u=u)
 

@@ -235,9 +235,9 @@ def test_an_encoder_error_is_no_sample_the_command_holds_then_trips(bits: int) -
     seen: list[Any] = []
     update = ctrl.update
 
-    def spy(m: Any) -> Any:
+    def spy(m: Any, periods: int = 1) -> Any:
         seen.append(m)
-        return update(m)
+        return update(m, periods)
 
     ctrl.update = spy  # type: ignore[method-assign]
     calls_before: list[int] = []
@@ -353,8 +353,8 @@ def test_non_finite_controller_output_trips() -> None:
     update = ctrl.update
     calls = itertools.count()
 
-    def bad_update(m: Any) -> Any:
-        cmd = update(m)
+    def bad_update(m: Any, periods: int = 1) -> Any:
+        cmd = update(m, periods)
         return cmd._replace(u=math.nan) if next(calls) == 700 else cmd
 
     ctrl.update = bad_update  # type: ignore[method-assign]
@@ -562,10 +562,10 @@ def test_an_exception_in_the_loop_ends_safe_and_is_raised() -> None:
     update = ctrl.update
     calls = itertools.count()
 
-    def failing(m: Any) -> Any:
+    def failing(m: Any, periods: int = 1) -> Any:
         if next(calls) == 500:
             raise RuntimeError("boom")
-        return update(m)
+        return update(m, periods)
 
     ctrl.update = failing  # type: ignore[method-assign]
     with pytest.raises(RuntimeError, match="boom"):

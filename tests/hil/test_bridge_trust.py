@@ -351,9 +351,9 @@ def test_one_forged_encoder_frame_is_refused_and_never_reaches_the_controller() 
     seen: dict[int, float] = {}  # cycle → the angle the controller was given
     update, clock = s.bridge.controller.update, s.bridge.clock
 
-    def spy(m: Any) -> Any:
+    def spy(m: Any, periods: int = 1) -> Any:
         seen[round(clock.now() / 1e-3)] = m.x1
-        return update(m)
+        return update(m, periods)
 
     s.bridge.controller.update = spy  # type: ignore[method-assign]
     rec = run(s, 2.5)
