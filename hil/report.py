@@ -195,6 +195,22 @@ class Run:
         return self.data.metadata.get("parameters", {}).get("controller", "?")
 
     @property
+    def observer(self) -> str:
+        """How the controller estimated its disturbance (``[controller] observer`` of the
+        effective configuration: ``tanh``, ``off``, ``eso``); ``tanh`` for a log from
+        before the key existed, or without the configuration."""
+        att = self.data.attachments.get(EFFECTIVE_CONFIG)
+        if att is None:
+            return "tanh"
+        try:
+            cfg = json.loads(att.text)
+        except json.JSONDecodeError:
+            return "tanh"
+        ctrl = cfg.get("controller") if isinstance(cfg, dict) else None
+        value = ctrl.get("observer") if isinstance(ctrl, dict) else None
+        return value if isinstance(value, str) else "tanh"
+
+    @property
     def lockstep(self) -> bool:
         """Whether the run used the lockstep clock (no wall-clock deadlines)."""
         return self.data.metadata.get("parameters", {}).get("clock") == "lockstep"

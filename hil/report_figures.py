@@ -169,18 +169,27 @@ def command(run: Run, s: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
+#: ``[controller] observer`` → (the DOB figure's title, the estimate's legend name)
+_OBSERVER_NAMES = {
+    "tanh": ("Disturbance observer (5)", "DOB"),
+    "off": ("Disturbance estimate held at 0 (observer off: the ablation)", "held at 0"),
+    "eso": ("Extended state observers (observer = eso, not the paper's)", "ESO"),
+}
+
+
 def dob(run: Run, s: dict[str, Any], path: Path) -> Path:
     """DOB estimates n1_hat, n2_hat against the virtual rig's true disturbance, each axis
     captioned with the accuracy ratios of the summary (:mod:`hil.dob_accuracy`)."""
     c = run.col("/controller")
     truth = run.col("/truth/disturbance")
+    title, short = _OBSERVER_NAMES.get(run.observer, _OBSERVER_NAMES["tanh"])
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for i, (ax, unit) in enumerate(zip(axes, ("rad/s²", "m/s²"), strict=True)):
         if len(truth):
             ax.plot(truth.t, truth[f"n{i + 1}"], "tab:red", lw=1.1, label=f"n{i + 1} (true)")
         if len(c):
             ax.plot(c.t, c[f"n{i + 1}_hat"], "tab:green", lw=0.9, ls="--",
-                    label=f"n{i + 1}_hat (DOB)")
+                    label=f"n{i + 1}_hat ({short})")
             est = c[f"n{i + 1}_hat"]
             if not np.any(np.isfinite(est) & (est != 0)):
                 _note(ax, f"n{i + 1}_hat is 0 throughout: {run.controller} has no"
@@ -203,7 +212,7 @@ def dob(run: Run, s: dict[str, Any], path: Path) -> Path:
     if not len(truth) and not len(c):
         axes[0].set_xlim(0.0, max(run.t_end(), 1e-3))
     axes[-1].set_xlabel("t (s)")
-    fig.suptitle(f"Disturbance observer (5), {run.label}", fontsize=9)
+    fig.suptitle(f"{title}, {run.label}", fontsize=9)
     return _save(fig, path)
 
 

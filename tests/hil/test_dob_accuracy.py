@@ -161,3 +161,14 @@ def test_a_controller_without_observer_has_ratio_one(tmp_path: Path) -> None:
         for row in w["channels"].values():
             assert row["ratio"] == pytest.approx(1.0, rel=1e-12)
     assert "n̂ is 0 throughout" in "\n".join(format_lines(acc))
+
+
+def test_the_run_says_which_observer_estimated(tmp_path: Path) -> None:
+    from hil.report_figures import _OBSERVER_NAMES
+
+    assert Run(read_run(_sim(tmp_path / "eso.mcap", "--observer", "eso"))).observer == "eso"
+    assert Run(read_run(_sim(tmp_path / "tanh.mcap"))).observer == "tanh"
+    # every observer the registry offers has its name on the DOB figure
+    from controller.registry import OBSERVERS
+
+    assert set(_OBSERVER_NAMES) == set(OBSERVERS)
