@@ -180,7 +180,10 @@ def main(
         s = settings
         cp = f", control period {s.control_period * 1e3:g} ms" if s.mode == "sampled" else ""
         print(f"Paper study: mode {s.mode}, RK4 dt {s.dt * 1e3:g} ms{cp}, "
-              f"{s.duration:g} s, velocities {s.velocity}, observer {s.observer}\n")
+              f"{s.duration:g} s, " + ("rates and n̂ from the extended state observers"
+                                       " (observer eso, not the paper's)" if s.observer == "eso"
+                                       else f"velocities {s.velocity}, observer {s.observer}")
+              + "\n")
         print(format_table(summary))
         if written:
             print(f"figures: {len(written)} PNG files in {out}")
