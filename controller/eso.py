@@ -33,8 +33,11 @@ pole's alone (the pivot's friction, the paper's d1 and Δf1). The law gets
 would have to follow a cart's dry friction, which flips at every reversal, through the
 angle's quantum (README: on ``rig-sim`` that left n̂1 no better than 0).
 
-Discrete form (as the DOB's, ``controller.observer``): forward Euler over one period with
-the force applied over it; the sample's output is the updated state.
+Discrete form: per period, the chain of integrators is stepped exactly for the force
+applied over it (zero-order hold, the transition Φ), then corrected with the innovation on
+that predicted position ("current" estimator, x̂ = x̄ + K·(y − x̄1)); K places the four
+poles of the error map (I − K·C)·Φ at e^(−ω·dt), the discrete image of (s + ω)⁴
+(Ackermann's formula, once at construction).
 """
 
 from __future__ import annotations
@@ -86,15 +89,35 @@ class ESOGains:
                 )
 
 
+def _discrete_gains(omega: float, dt: float) -> tuple[float, float, float, float]:
+    """K of the current estimator with all four error poles at e^(−ω·dt) (Ackermann's
+    formula for the pair (Φ, C·Φ): K = p(Φ)·O⁻¹·e4, O the observability matrix of C·Φ)."""
+    import numpy as np  # once per observer; the hot path is plain floats
+
+    h = dt
+    phi = np.array([[1.0, h, h * h / 2, h**3 / 6], [0.0, 1.0, h, h * h / 2],
+                    [0.0, 0.0, 1.0, h], [0.0, 0.0, 0.0, 1.0]])
+    c = np.array([[1.0, 0.0, 0.0, 0.0]])
+    obs = np.vstack([c @ np.linalg.matrix_power(phi, k) for k in range(1, 5)])
+    pole = np.exp(-omega * dt)
+    eye = np.eye(4)
+    p_phi = np.linalg.matrix_power(phi - pole * eye, 4)
+    k = p_phi @ np.linalg.solve(obs, np.array([0.0, 0.0, 0.0, 1.0]))
+    return float(k[0]), float(k[1]), float(k[2]), float(k[3])
+
+
 class _Channel:
     """One channel's four states and gains (module docstring), forward Euler."""
 
-    __slots__ = ("a", "dt", "l1", "l2", "l3", "l4", "z1", "z2", "z3", "z4")
+    __slots__ = ("a", "dt", "k1", "k2", "k3", "k4", "l1", "l2", "l3", "l4", "z1", "z2", "z3",
+                 "z4")
 
     def __init__(self, omega: float, dt: float) -> None:
         w = omega
         self.dt = dt
+        #: the continuous gains of (s + ω)⁴, for the continuous realisation (rhs)
         self.l1, self.l2, self.l3, self.l4 = 4.0 * w, 6.0 * w * w, 4.0 * w**3, w**4
+        self.k1, self.k2, self.k3, self.k4 = _discrete_gains(omega, dt)
         self.z1 = self.z2 = self.z3 = self.z4 = 0.0
         self.a = 0.0  # the model's acceleration over the coming period
 
@@ -110,24 +133,33 @@ class _Channel:
 
     def predict(self, n: int) -> None:
         """Advance n periods with the model alone (no sample: no correction)."""
-        dt = self.dt
         for _ in range(n):
-            self.z1 += dt * self.z2
-            self.z2 += dt * (self.a + self.z3)
-            self.z3 += dt * self.z4
+            self.z1, self.z2, self.z3 = self._predicted()
+
+    def _predicted(self) -> tuple[float, float, float]:
+        """z1..z3 one period on: the chain of integrators stepped exactly for the force
+        held over the period (zero-order hold), the disturbance's rate z4 held."""
+        dt = self.dt
+        z2, z3, z4 = self.z2, self.z3, self.z4
+        acc = self.a + z3
+        h2 = 0.5 * dt * dt
+        return (self.z1 + dt * z2 + h2 * acc + h2 * dt / 3.0 * z4,
+                z2 + dt * acc + h2 * z4,
+                z3 + dt * z4)
 
     def update(self, y: float) -> float:
-        """Advance one sample with the measured position y; return the rate z2."""
-        dt = self.dt
-        z1 = self.z1
-        z2 = self.z2
-        z3 = self.z3
-        z4 = self.z4
-        e = y - z1
-        self.z1 = z1 + dt * (z2 + self.l1 * e)
-        self.z2 = z2 = z2 + dt * (self.a + z3 + self.l2 * e)
-        self.z3 = z3 + dt * (z4 + self.l3 * e)
-        self.z4 = z4 + dt * self.l4 * e
+        """Advance one sample with the measured position y; return the rate z2.
+
+        Predict, then correct with the innovation on the predicted position. (Forward
+        Euler, which innovates on the last estimate and steps the position by dt·z2
+        alone, misses ½·dt²·a of a hard push every period: with it the first second of
+        a run was 17 / 8 times RMS(n) offline, with this 0.65 / 0.01.)"""
+        p1, p2, p3 = self._predicted()
+        e = y - p1
+        self.z1 = p1 + self.k1 * e
+        self.z2 = z2 = p2 + self.k2 * e
+        self.z3 = p3 + self.k3 * e
+        self.z4 += self.k4 * e
         return z2
 
 

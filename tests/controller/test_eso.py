@@ -16,8 +16,9 @@ DT = 1e-3
 MODEL = NominalModel(CartPoleParams.paper())
 
 
-def _euler_map(ch: _Channel) -> np.ndarray:
-    """The channel's one-step map of (z1..z4) with the measurement y = 0 and a = 0."""
+def _error_map(ch: _Channel) -> np.ndarray:
+    """The channel's one-step map of (z1..z4) with the measurement y = 0 and a = 0: the
+    error dynamics (I − K·C)·Φ."""
     cols = []
     for j in range(4):
         z = [0.0] * 4
@@ -29,11 +30,17 @@ def _euler_map(ch: _Channel) -> np.ndarray:
     return np.array(cols).T
 
 
-@pytest.mark.parametrize("omega", [4.0, 8.0, 100.0])
-def test_a_channels_poles_are_all_at_minus_omega(omega: float) -> None:
-    # Euler of ż = (A − L·C)·z is I + dt·(A − L·C): eigenvalues 1 − ω·dt, four times
-    eig = np.linalg.eigvals(_euler_map(_Channel(omega, DT)))
-    assert np.allclose(eig, 1.0 - omega * DT, atol=2e-3 * omega * DT)  # a 4-fold root
+@pytest.mark.parametrize("omega", [4.0, 8.0, 100.0, 300.0])
+def test_a_channels_poles_are_all_at_the_image_of_minus_omega(omega: float) -> None:
+    # the discrete image of (s + ω)⁴: four poles at e^(−ω·dt) (a 4-fold root, so the
+    # computed eigenvalues scatter by ~ε^(1/4) around it)
+    ch = _Channel(omega, DT)
+    eig = np.linalg.eigvals(_error_map(ch))
+    assert np.allclose(eig, math.exp(-omega * DT), atol=1e-3)
+    # and the gains tend to the continuous ones times dt as ω·dt → 0
+    if omega * DT < 0.01:
+        assert ch.k1 == pytest.approx(ch.l1 * DT, rel=0.02)
+        assert ch.k2 == pytest.approx(ch.l2 * DT, rel=0.02)
 
 
 def test_a_constant_and_a_ramp_disturbance_are_followed_without_steady_error() -> None:

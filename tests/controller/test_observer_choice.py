@@ -84,7 +84,7 @@ def test_the_eso_supplies_rates_and_estimate_and_follows_n_on_a_quantised_encode
     m = r.t >= 2.0
     for i, k in ((0, "n1_hat"), (1, "n2_hat")):
         err = np.sqrt(np.mean((r.diag[k][m] - r.n_true[m, i]) ** 2))
-        # measured 0.15 / 0.09 sampled on the encoder, 0.10 / 0.09 continuous
+        # measured 0.13 / 0.03 sampled on the encoder, 0.04 / 0.001 continuous
         assert err < 0.25 * np.sqrt(np.mean(r.n_true[m, i] ** 2)), (k, err)
     # its rates are the law's: x2 in the diagnostics follows the true rate
     assert np.sqrt(np.mean((r.diag["x2"][m] - r.x[m, 1]) ** 2)) < 0.02

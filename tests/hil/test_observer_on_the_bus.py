@@ -30,7 +30,7 @@ def _ratios(tmp_path: Path, profile: str, observer: str,
 @pytest.mark.parametrize("profile", ["sim", "rig-sim"])
 def test_the_eso_meets_the_accuracy_target_on_both_profiles(tmp_path: Path, profile: str) -> None:
     n1, n2 = _ratios(tmp_path, profile, "eso")
-    # measured 2026-12-17: sim 0.22 / 0.12, rig-sim 0.16 / 0.16
+    # measured 2026-12-18: sim 0.13 / 0.02, rig-sim 0.15 / 0.15
     assert n1 <= MARGIN * TARGET[profile] and n2 <= MARGIN * TARGET[profile], (n1, n2)
 
 
