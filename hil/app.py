@@ -25,6 +25,7 @@ from controller.model import CartPoleParams
 from controller.observer import TanhGains
 from controller.registry import make_controller
 from drivers.adapters import create_drive, drive_protocol
+from drivers.bus_hints import open_hint
 from drivers.drive import DriveAdapter
 from drivers.protocol import BITRATE, dbc_path
 from drivers.secoc import HostAuth, KeyFileError, read_key
@@ -76,10 +77,7 @@ def open_bus(cfg: Config) -> can.BusABC:
     try:
         return can.Bus(**kwargs)
     except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:
-        hint = ""
-        if b.interface == "socketcan":
-            hint = (" (is the interface up? `ip link set can0 up type can bitrate 1000000`;"
-                    " on a kernel without SocketCAN use ../shared/tools/vcan-vm/run-in-vcan-vm)")
+        hint = open_hint(b.interface, b.channel, exc)
         raise HilError(f"cannot open the {b.interface} bus {b.channel!r}: {exc}{hint}") from exc
 
 

@@ -38,3 +38,14 @@ def test_package_imports_follow_the_design(package: str) -> None:
     offenders = [f"{p.relative_to(ROOT)} imports {n}" for p in sources for n in imports(p)
                  if n.split(".")[0] in FORBIDDEN[package]]
     assert not offenders
+
+
+def test_the_product_names_no_path_of_a_machine() -> None:
+    # shared tools are found relative to the checkout (drivers/bus_hints.py) or by an option
+    roots = [ROOT / d for d in ("controller", "drivers", "virtual_rig", "hil")]
+    files = [p for r in roots for p in r.rglob("*") if p.suffix in {".py", ".toml", ".md"}]
+    files += [ROOT / "README.md", ROOT / "pyproject.toml"]
+    bad = [f"{p.relative_to(ROOT)}:{i}" for p in files
+           for i, line in enumerate(p.read_text().splitlines(), 1)
+           if any(m in line for m in ("/work/", "/home/", "/root/", "/Users/"))]
+    assert not bad, bad

@@ -32,14 +32,13 @@ from typing import Any, TextIO
 
 import can
 
+from drivers.bus_hints import open_hint
 from drivers.protocol import CONTROL_PERIOD_S, DriveState
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults.schedule import FaultSchedule, ScheduleError, load_schedule
 from virtual_rig.profiles import ProfileError, load_profile
 from virtual_rig.rig import VirtualRig
 from virtual_rig.truth_log import TruthLog
-
-VCAN_TOOL = "/work/shared/tools/vcan-vm/run-in-vcan-vm"
 
 
 class RigStartError(RuntimeError):
@@ -117,18 +116,13 @@ def open_bus(interface: str, channel: str, **options: Any) -> can.BusABC:
     """Open a python-can bus without reading any python-can config file.
 
     Raises:
-        RigStartError: naming the interface and channel, and for SocketCAN on a kernel
-            without it, the tool that provides one.
+        RigStartError: naming the interface and channel, and what to do
+            (:func:`drivers.bus_hints.open_hint`).
     """
     try:
         return can.Bus(interface=interface, channel=channel, ignore_config=True, **options)
     except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:
-        hint = ""
-        if interface == "socketcan":
-            hint = (
-                f"; this kernel may have no SocketCAN or no {channel!r} interface: run "
-                f"inside {VCAN_TOOL} -- ..., which provides vcan0"
-            )
+        hint = open_hint(interface, channel, exc)
         raise RigStartError(f"cannot open {interface} bus {channel!r}: {exc}{hint}") from exc
 
 
@@ -320,9 +314,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ProfileError, ScheduleError, ValueError) as exc:
         print(f"virtual_rig: error: {exc}", file=sys.stderr)
         return 2
-    except RigStartError as exc:
+    except RigStartError as exc:  # a bus that will not open: a user's error, as in hil
         print(f"virtual_rig: error: {exc}", file=sys.stderr)
-        return 1
+        return 2
     print(
         f"virtual_rig: stopped ({summary.reason}) after {summary.cycles} cycles, "
         f"rig time {summary.rig_time:.3f} s, {summary.frames} frames received, "
