@@ -74,8 +74,15 @@ def open_bus(cfg: Config) -> can.BusABC:
         kwargs["channel"] = b.channel
     if b.bitrate:
         kwargs["bitrate"] = b.bitrate
+    if not b.interface and b.ignore_config:
+        raise HilError("no CAN interface: give --interface (socketcan, virtual, pcan, kvaser,"
+                       " ...) and --channel, or set [bus] interface in the profile, or let"
+                       " python-can's configuration choose (without --ignore-can-config)")
     try:
         return can.Bus(**kwargs)
+    except KeyError as exc:  # python-can's configuration named no interface either
+        raise HilError(f"no CAN interface: python-can's configuration has no {exc}; give"
+                       " --interface and --channel, or set [bus] interface") from exc
     except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:
         hint = open_hint(b.interface, b.channel, exc)
         raise HilError(f"cannot open the {b.interface} bus {b.channel!r}: {exc}{hint}") from exc
@@ -260,6 +267,10 @@ def _run_log(cfg: Config, clock: Clock, clock_name: str, use_rig: bool,
     from hil.runlog import RunLog
 
     path = log_path if log_path is not None else (cfg.log.path or None)
+    folder = Path(cfg.log.dir)
+    if path is None and folder.exists() and not folder.is_dir():
+        raise HilError(f"the log folder {folder} ([log] dir, --log-dir) is a file: give a"
+                       " folder (it is created), or --log FILE.mcap, or --no-log")
     source = Path(cfg.source)
     log = RunLog(path, profile=cfg.run.profile, directory=cfg.log.dir,
                  config=source if source.is_file() else None, dbc=dbc_path(),

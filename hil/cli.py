@@ -32,6 +32,9 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         observer=args.observer,
     )
     out = None if args.no_figures else Path(args.out)
+    if out is not None and out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out {out} is a file: give a folder for the figures"
+                                 " (it is created), or --no-figures")
     if args.over_bus:
         from hil import paper_bus
 
@@ -173,11 +176,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cmd_rig(argv[1:])
     args = parser.parse_args(argv)
     from hil.app import HilError
+    from hil.runlog.errors import RunLogError
 
     try:
         status: int = args.func(args)
         return status
-    except (ValueError, HilError, FileNotFoundError, IsADirectoryError,
+    except (ValueError, HilError, RunLogError, FileNotFoundError, FileExistsError,
+            IsADirectoryError, NotADirectoryError,
             PermissionError) as exc:  # user errors: one clear line, no traceback
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
         return 2

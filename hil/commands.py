@@ -194,6 +194,17 @@ def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
     return session, stats
 
 
+def exit_status(stats: LoopStats, cfg: Config, out: TextIO) -> int:
+    """0 for a run that ended in a controlled stop, 1 for a trip, and 1, said in words,
+    for a run in which no encoder sample ever came: no rig answered on the bus."""
+    if stats.cycles and stats.encoder_timeouts >= stats.cycles:
+        out.write(f"no rig answered on {cfg.bus.interface} {cfg.bus.channel!r}: "
+                  f"{stats.cycles} SYNCs and not one encoder sample; is the rig on this bus,"
+                  " powered, and at the same bitrate? (`hil check` tests the link)\n")
+        return 1
+    return 0 if stats.final_state == "STOPPED" else 1
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     """``hil sim``: the in-process virtual rig, real time at 1 kHz (or ``--lockstep``)."""
     extra: dict[str, dict[str, Any]] = {"run": {"target": "virtual"}}
@@ -207,7 +218,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     out.write(f"hil sim: profile {cfg.run.profile}, rig {cfg.rig.profile}, controller "
               f"{cfg.controller.name}, {cfg.run.clock}, {cfg.run.duration:g} s\n")
     _, stats = _execute(cfg, out)
-    return 0 if stats.final_state == "STOPPED" else 1
+    return exit_status(stats, cfg, out)
 
 
 def _operator_keys(session: Session, stream: TextIO | None,
@@ -260,7 +271,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             _operator_keys(session, sys.stdin, out)
 
     _, stats = _execute(cfg, out, with_rig=False, prepare=prepare)
-    return 0 if stats.final_state == "STOPPED" else 1
+    return exit_status(stats, cfg, out)
 
 
 def cmd_check(args: argparse.Namespace) -> int:

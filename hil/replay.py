@@ -263,6 +263,12 @@ def setup(path: str | os.PathLike[str]) -> ReplaySetup:
     """
     data = read_run(path)
     att = data.attachments.get(EFFECTIVE_CONFIG)
+    bridge_channels = ("/timing", "/measurement", "/command")
+    if att is None and not any(data.channels.get(c) for c in bridge_channels):
+        found = ", ".join(sorted(data.channels)) or "no channels"
+        raise ReplayError(f"{path}: not a pendulum-hil run log (no {', '.join(bridge_channels)}"
+                          f" messages; found {found}); `hil replay` reads the .mcap files"
+                          " that hil sim/run write")
     if att is None:
         raise ReplayError(f"{path}: no {EFFECTIVE_CONFIG} attachment; it was written by an "
                           "older bridge, which a replay cannot rebuild exactly")
