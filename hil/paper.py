@@ -20,6 +20,7 @@ from controller.model import CartPoleParams
 from controller.registry import NAMES, make_controller
 from controller.scenarios import SCENARIOS
 from controller.simulate import Mode, SimResult, simulate
+from hil.progress import progress
 
 #: Table 2 of the paper (scenario 1): ISE x1, ISE x3, ITAE x1, ITAE x3.
 PAPER_TABLE2: dict[str, tuple[float, float, float, float]] = {
@@ -98,9 +99,9 @@ def run_study(settings: StudySettings, workers: int = 2) -> dict[str, dict[str, 
     jobs = [(s, c, settings) for s in SCENARIOS for c in NAMES]
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(_run_star, jobs))
+            results = list(progress(pool.map(_run_star, jobs), len(jobs), "hil paper"))
     else:
-        results = [_run_star(j) for j in jobs]
+        results = list(progress(map(_run_star, jobs), len(jobs), "hil paper"))
     out: dict[str, dict[str, SimResult]] = {}
     for (s, _c, _), r in zip(jobs, results, strict=True):
         out.setdefault(s, {})[r.controller] = r

@@ -46,6 +46,7 @@ from controller.simulate import simulate
 from drivers.codec import decode_drive_status
 from drivers.protocol import DRIVE_STATUS_ID
 from hil.paper import PAPER_TABLE2, StudySettings, run_study, summarise
+from hil.progress import progress
 
 #: The profiles the study runs on (README: `sim` the paper's plant, `rig-sim` a bench).
 PROFILES: tuple[str, ...] = ("sim", "rig-sim")
@@ -279,8 +280,8 @@ def run_jobs(jobs: list[BusJob], workers: int = 2) -> list[dict[str, Any]]:
     """Every job's row, in the jobs' order; ``workers`` processes (1: in this process)."""
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            return list(pool.map(run_job, jobs))
-    return [run_job(j) for j in jobs]
+            return list(progress(pool.map(run_job, jobs), len(jobs), "bus runs"))
+    return list(progress(map(run_job, jobs), len(jobs), "bus runs"))
 
 
 def offline_study(settings: StudySettings, workers: int = 2) -> tuple[dict[str, Any], Any]:

@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 
 from hil.dob_accuracy import ratios_caption
 from hil.loop import OPERATOR_PREFIX
+from hil.progress import progress
 from hil.report import STATES, Run
 
 #: Files of one run's report, in the order they are written.
@@ -334,8 +335,10 @@ _RUN_KINDS = (theta_x, sliding, phase, command, dob, timing, supervisor)
 
 def run_figures(run: Run, summary: dict[str, Any], out: Path) -> list[Path]:
     """Write every figure of one run into ``out`` (:data:`RUN_FIGURES`)."""
+    kinds = zip(_RUN_KINDS, RUN_FIGURES, strict=True)
     return [fn(run, summary, out / name)
-            for fn, name in zip(_RUN_KINDS, RUN_FIGURES, strict=True)]
+            for fn, name in progress(kinds, len(RUN_FIGURES), f"figures of {run.label}",
+                                     unit="figure")]
 
 
 def _legend_labels(a: Run, b: Run) -> tuple[str, str]:
