@@ -18,6 +18,13 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _figure_flags(p: argparse.ArgumentParser) -> None:
+    # literal here, checked against hil.figure_style (tests): the CLI imports no matplotlib
+    p.add_argument("--dpi", type=int, default=150, help="figure resolution (default: 150)")
+    p.add_argument("--format", choices=("png", "pdf", "svg"), default="png",
+                   help="figure file format (default: png)")
+
+
 def _cmd_paper(args: argparse.Namespace) -> int:
     from hil.paper import StudySettings, main
 
@@ -31,6 +38,9 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         velocity=args.velocity or ("td" if args.over_bus else "measured"),
         observer=args.observer,
     )
+    from hil import figure_style
+
+    figure_style.use(figure_style.FigureStyle(args.dpi, args.format))
     out = None if args.no_figures else Path(args.out)
     if out is not None and out.exists() and not out.is_dir():
         raise NotADirectoryError(f"--out {out} is a file: give a folder for the figures"
@@ -52,8 +62,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from hil import figure_style
     from hil.report import main
 
+    figure_style.use(figure_style.FigureStyle(args.dpi, args.format))
     return main(args.runs, args.out, bool(args.json))
 
 
@@ -93,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--out", default="paper-out", help="folder for the PNG figures"
                     " (default: ./paper-out)")
     pp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _figure_flags(pp)
     pp.add_argument("--json", action="store_true", help="print machine-readable results")
     pp.add_argument("--workers", type=int, default=2, help="processes to use (default: 2)")
     pp.add_argument("--over-bus", action="store_true",
@@ -148,6 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
                       " (default: ./report-<run> or ./report-<A>-vs-<B>)")
     prep.add_argument("--json", action="store_true",
                       help="print the summary (or the comparison) as JSON")
+    _figure_flags(prep)
     prep.set_defaults(func=_cmd_report)
 
     pk = sub.add_parser("keygen", help="a new authentication key file (mode 0600) for"

@@ -187,6 +187,6 @@ def main(
               + "\n")
         print(format_table(summary))
         if written:
-            print(f"figures: {len(written)} PNG files in {out}")
+            print(f"figures: {len(written)} files in {out}")
         print(f"elapsed: {doc['elapsed_s']:.1f} s")
     return doc

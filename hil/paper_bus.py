@@ -476,6 +476,6 @@ def _print(doc: dict[str, Any], as_json: bool) -> dict[str, Any]:
           f" {o['velocity']}\n")
     print(format_table(doc))
     if doc["figures"]:
-        print(f"figures: {len(doc['figures'])} PNG files beside the run logs")
+        print(f"figures: {len(doc['figures'])} files beside the run logs")
     print(f"elapsed: {doc['elapsed_s']:.1f} s (bus runs {doc['bus_elapsed_s']:.1f} s)")
     return doc

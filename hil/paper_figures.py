@@ -1,4 +1,5 @@
-"""PNG figures of the paper study, matching the paper's Figures 2-10 (headless, Agg)."""
+"""Figures of the paper study, matching the paper's Figures 2-10 (headless, Agg; PNG,
+PDF or SVG: :mod:`hil.figure_style`)."""
 
 from __future__ import annotations
 
@@ -11,9 +12,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.figure import Figure
 
 from controller.simulate import SimResult
+from hil import figure_style
 
 if TYPE_CHECKING:
     from hil.report import Run
@@ -22,11 +23,7 @@ STYLE = {"HSM": "tab:blue", "HFTSM": "tab:orange", "DOSHFTSM": "tab:green", "LQR
 SCENARIO_TITLE = {"s1": "scenario 1", "s2": "scenario 2 (different conditions)"}
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+_save = figure_style.save
 
 
 def _states(rows: dict[str, SimResult], title: str, path: Path) -> Path:
@@ -136,10 +133,18 @@ def write_figures(
     """Write every figure into ``out``; one process per scenario when ``workers`` > 1."""
     out = Path(out)
     if workers > 1:
+        style = figure_style.current()  # the workers write in this process's style
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(scenario_figures, s, rows, out) for s, rows in results.items()]
+            futures = [pool.submit(_styled_scenario_figures, style, s, rows, out)
+                       for s, rows in results.items()]
             return [p for f in futures for p in f.result()]
     return [p for s, rows in results.items() for p in scenario_figures(s, rows, out)]
+
+
+def _styled_scenario_figures(style: figure_style.FigureStyle, scenario: str,
+                             rows: dict[str, SimResult], out: Path) -> list[Path]:
+    figure_style.use(style)
+    return scenario_figures(scenario, rows, out)
 
 
 def bus_dob_figure(run: Run, accuracy: dict[str, Any], profile: str, path: Path) -> Path:

@@ -17,8 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 
+from hil import figure_style
 from hil.dob_accuracy import ratios_caption
 from hil.loop import OPERATOR_PREFIX
 from hil.progress import progress
@@ -38,11 +38,7 @@ _NOTE: dict[str, Any] = {"ha": "center", "va": "center", "fontsize": 9,
          "bbox": {"boxstyle": "round", "fc": "lightyellow", "ec": "0.6"}}
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+_save = figure_style.save
 
 
 def _note(ax: Axes, text: str, y: float = 0.5) -> None:
@@ -291,11 +287,11 @@ def supervisor(run: Run, s: dict[str, Any], path: Path) -> Path:
         ax.step(ts, [*ys_, ys_[-1]], where="post", color="tab:blue", lw=1.5)
     else:
         _note(ax, "no /supervisor/state messages")
+    x_lo = min(0.0, changes[0][0]) if changes else 0.0
+    x_hi = max(t_end, 1e-3) * 1.02
     for e in s["estops"]:
         ax.axvline(e["t_s"], color="tab:red", ls="--", lw=1.0)
-        ax.annotate(f"trip {e['trip']}\n{e['detail'][:60]}", (e["t_s"], ys["ESTOP"]),
-                    xytext=(-6, -26), textcoords="offset points", ha="right", fontsize=7,
-                    color="tab:red")
+        trip_label(ax, e["t_s"], ys["ESTOP"], f"trip {e['trip']}: {e['detail']}", x_lo, x_hi)
     for f in s["estop_frames"]:
         if f["direction"] == "rx":
             ax.plot([f["first_s"]], [ys["ESTOP"] + 0.25], "v", color="darkred", ms=7)
@@ -319,7 +315,7 @@ def supervisor(run: Run, s: dict[str, Any], path: Path) -> Path:
         ax.legend(loc="lower right", fontsize=7)
     ax.set_yticks(range(len(STATES)), STATES)
     ax.set_ylim(-1.0, len(STATES) - 0.3)
-    ax.set_xlim(min(0.0, changes[0][0]) if changes else 0.0, max(t_end, 1e-3) * 1.02)
+    ax.set_xlim(x_lo, x_hi)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("supervisor state (name)")
     ax.grid(True, alpha=0.3)
@@ -328,6 +324,18 @@ def supervisor(run: Run, s: dict[str, Any], path: Path) -> Path:
                  + (f"; {n} trip{'s' if n != 1 else ''} (red)" if n else "; no trips"),
                  fontsize=9)
     return _save(fig, path)
+
+
+def trip_label(ax: Axes, t: float, y: float, text: str, x_lo: float, x_hi: float) -> None:
+    """A trip's label beside its line, on the side with room (right of an early trip,
+    left of a late one), wrapped, so that it stays inside the axes and clear of the
+    tick labels."""
+    import textwrap
+
+    early = t - x_lo < 0.5 * (x_hi - x_lo)
+    wrapped = "\n".join(textwrap.wrap(text, 48)[:4])
+    ax.annotate(wrapped, (t, y), xytext=(6 if early else -6, -8), textcoords="offset points",
+                ha="left" if early else "right", va="top", fontsize=7, color="tab:red")
 
 
 _RUN_KINDS = (theta_x, sliding, phase, command, dob, timing, supervisor)

@@ -54,3 +54,57 @@ def test_a_run_with_no_rig_on_the_bus_fails_and_says_so() -> None:
     assert p.returncode == 1, (p.returncode, p.stderr[-2000:])
     assert "no rig answered on virtual 'pendulum-hil-lonely-test'" in p.stderr
     assert "not one encoder sample" in p.stderr
+
+
+@pytest.mark.parametrize("fmt", ["svg", "pdf"])
+def test_report_figures_in_the_format_and_resolution_asked(tmp_path: Path, fmt: str) -> None:
+    log = tmp_path / "run.mcap"
+    assert _hil("sim", "--lockstep", "--duration", "0.6", "--log", str(log),
+                "--ignore-can-config").returncode == 0
+    p = _hil("report", str(log), "--out", str(tmp_path / "rep"), "--format", fmt,
+             "--dpi", "72")
+    assert p.returncode == 0, p.stderr
+    from hil.report_figures import RUN_FIGURES
+
+    written = sorted(x.name for x in (tmp_path / "rep").iterdir() if x.suffix == f".{fmt}")
+    assert written == sorted(Path(n).with_suffix(f".{fmt}").name for n in RUN_FIGURES)
+    head = (tmp_path / "rep" / f"dob.{fmt}").read_bytes()[:64]
+    assert (b"<svg" in head or b"<?xml" in head) if fmt == "svg" else head.startswith(b"%PDF")
+
+
+def test_the_figure_flags_are_the_styles_choices_and_bad_ones_are_refused() -> None:
+    from hil.cli import build_parser
+    from hil.figure_style import FORMATS, FigureStyle
+
+    for command in ("paper", "report"):
+        sub = next(a for a in build_parser()._subparsers._group_actions  # type: ignore[union-attr]
+                   if a.choices and command in a.choices).choices[command]
+        fmt = next(a for a in sub._actions if "--format" in a.option_strings)
+        assert tuple(fmt.choices) == FORMATS
+    with pytest.raises(ValueError, match=r"figure dpi 5: give a whole number in \[30, 1200\]"):
+        FigureStyle(5)
+    p = _hil("paper", "--duration", "0.1", "--no-figures", "--dpi", "5")
+    assert p.returncode == 2 and "figure dpi 5" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("t", [0.02, 1.5, 2.95])
+def test_a_trip_label_stays_inside_the_axes_wherever_the_trip_is(t: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hil.report_figures import trip_label
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    ax.set_xlim(0.0, 3.0)
+    ax.set_ylim(-1.0, 7.0)
+    trip_label(ax, t, 6.0, "trip STOPPING_DISTANCE: the cart at x = -0.289 m, 0.65 m/s"
+               " towards -x, would stop at |x| = 0.300 m > 0.3 (quick stop 29.9 m/s²)", 0.0, 3.0)
+    fig.canvas.draw()
+    box = ax.texts[0].get_window_extent()
+    frame = ax.get_window_extent()
+    assert frame.x0 <= box.x0 and box.x1 <= frame.x1, (box, frame)
+    assert frame.y0 <= box.y0 and box.y1 <= frame.y1, (box, frame)
+    assert "0.300 m" in ax.texts[0].get_text()  # the whole reason, wrapped, not cut
+    plt.close(fig)
