@@ -191,5 +191,7 @@ class SchedulingWatch:
                 nice = f" nice +{self._nice}"
         if during_run:
             self.priority = f"SCHED_IDLE, then SCHED_OTHER{nice} ({why} at {at})"
-            _log.warning("run log %s: the writer was %s under SCHED_IDLE: raised to "
-                         "SCHED_OTHER%s for the rest of the run", self._name, why, nice)
+            # info, not a warning: nothing is lost (the writer catches up; a record that
+            # is dropped all the same is counted in the summary, which says so)
+            _log.info("run log %s: the writer was %s under SCHED_IDLE: raised to "
+                      "SCHED_OTHER%s for the rest of the run", self._name, why, nice)

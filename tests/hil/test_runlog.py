@@ -1021,6 +1021,7 @@ def test_a_starved_idle_writer_is_raised_once_it_falls_behind(
     if not _may_leave_sched_idle():
         pytest.skip("this process may not lift a SCHED_IDLE process (no CAP_SYS_NICE, "
                     "RLIMIT_NICE too low); the refusal has its own test")
+    caplog.set_level(logging.INFO, logger="hil.runlog.scheduling")
     log, pid = _stalled_writer_log(tmp_path, "starved.mcap")
     nice0 = os.getpriority(os.PRIO_PROCESS, pid)
     try:
@@ -1033,7 +1034,9 @@ def test_a_starved_idle_writer_is_raised_once_it_falls_behind(
     assert st.complete and st.total_dropped == 0
     assert re.fullmatch(r"SCHED_IDLE, then SCHED_OTHER nice \+5 \(\d+ ms behind at [\d.]+ s\)",
                         st.writer_priority), st.writer_priority
-    assert any("raised to SCHED_OTHER" in r.getMessage() for r in caplog.records)
+    # said at info level only (issue 15: not noise in every run), since nothing was lost
+    lifts = [r for r in caplog.records if "raised to SCHED_OTHER" in r.getMessage()]
+    assert lifts and all(r.levelno == logging.INFO for r in lifts)
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
