@@ -110,6 +110,27 @@ class StatusLine:
         self.out.flush()
 
 
+#: Trips that a starved host causes itself: the loop over its deadline, the drive's
+#: watchdog (no command in time), a sample that came too late.
+HOST_TRIPS = ("OVERRUN", "STALE_ENCODER", "DRIVE_FAULT")
+
+
+def host_starved(stats: LoopStats, realtime: bool) -> str:
+    """In words, when a real-time run's trip may be the host's own: it fell behind (""
+    otherwise: a lockstep run has no deadlines, a clean run nothing to explain)."""
+    late = stats.overruns + stats.missed_cycles
+    if not realtime or not stats.trip or not late:
+        return ""
+    what = (f"this machine could not keep up: {stats.overruns} overruns, "
+            f"{stats.missed_cycles} missed periods, the latest wake {stats.jitter_max_us / 1e3:.1f}"
+            " ms late")
+    if stats.trip in HOST_TRIPS:
+        return (f"{what}; the trip {stats.trip} is the host's own, and stopping was right."
+                " On a shared machine run --lockstep, or give the loop a core of its own"
+                " ([realtime] cpu_affinity and sched_fifo_priority in the profile)")
+    return f"{what}; the trip {stats.trip} may have come from that"
+
+
 def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
     """The end-of-run table and the log's path."""
     realtime = session.bridge.clock.realtime
@@ -148,6 +169,9 @@ def summary(stats: LoopStats, session: Session, out: TextIO) -> None:
     out.write("\nRun summary\n")
     for name, value, note in rows:
         out.write(f"  {name:<32} {value:<28} {note}\n")
+    starved = host_starved(stats, realtime)
+    if starved:
+        out.write(f"  {'':<32} {starved}\n")
     ls = session.log_stats
     if ls is not None:
         dropped = sum(ls.dropped.values()) if ls.dropped else 0
@@ -181,7 +205,13 @@ AFTER_RUN: Any = None
 def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
              prepare: Callable[[Session], None] | None = None) -> tuple[Session, LoopStats]:
     """Build, run and print the summary. Ctrl-C, SIGTERM and SIGHUP stop the run safely
-    and are harmless after it (in the safe stop, the log's close, the summary)."""
+    and are harmless after it (in the safe stop, the log's close, the summary). A
+    real-time run first checks the clock (:mod:`hil.clock_probe`) and says when this
+    machine cannot hold the rate."""
+    if cfg.run.clock == "realtime":
+        from hil.clock_probe import probe
+
+        out.write(probe(cfg.run.period, cfg.realtime.spin).verdict() + "\n")
     session = build(cfg, with_rig=with_rig)
     with stop_on_signals(session.bridge.stop_event, after=AFTER_RUN):
         status = StatusLine(out)

@@ -108,3 +108,41 @@ def test_a_trip_label_stays_inside_the_axes_wherever_the_trip_is(t: float) -> No
     assert frame.y0 <= box.y0 and box.y1 <= frame.y1, (box, frame)
     assert "0.300 m" in ax.texts[0].get_text()  # the whole reason, wrapped, not cut
     plt.close(fig)
+
+
+def test_a_trip_of_a_starved_host_is_said_in_words() -> None:
+    from hil.commands import host_starved
+    from hil.loop_stats import LoopStats
+
+    starved = LoopStats(cycles=900, overruns=40, missed_cycles=12, jitter_max_us=8300.0,
+                        trip="OVERRUN", final_state="ESTOP")
+    text = host_starved(starved, realtime=True)
+    assert "could not keep up: 40 overruns, 12 missed periods" in text and "8.3 ms" in text
+    assert "the host's own" in text and "--lockstep" in text
+    other = LoopStats(cycles=900, overruns=3, trip="THETA_LIMIT", final_state="ESTOP")
+    assert "may have come from that" in host_starved(other, realtime=True)
+    assert host_starved(starved, realtime=False) == ""  # lockstep has no deadlines
+    clean = LoopStats(cycles=900, trip="OVERRUN", final_state="ESTOP")
+    assert host_starved(clean, realtime=True) == ""
+
+
+def test_the_clock_probe_says_plainly_when_the_rate_cannot_be_held() -> None:
+    from hil.clock_probe import ClockProbe, probe
+
+    bad = ClockProbe(1e-3, 300, 4, 650e-6, 3.2e-3)
+    assert not bad.holds
+    assert "CANNOT HOLD 1000 Hz RIGHT NOW" in bad.verdict() and "--lockstep" in bad.verdict()
+    good = ClockProbe(1e-3, 300, 0, 8e-6, 40e-6)
+    assert good.holds and "can hold the rate now" in good.verdict()
+    late = ClockProbe(1e-3, 300, 0, 300e-6, 900e-6)  # no period skipped, but late at p99
+    assert not late.holds
+    # the real clock: it waited the periods and measured them (whatever this machine does)
+    seen = probe(1e-3, seconds=0.05)
+    assert seen.periods == 50 and 0.0 <= seen.late_p99 <= seen.late_max
+
+
+def test_a_real_time_run_prints_the_clock_check_first() -> None:
+    p = _hil("sim", "--duration", "0.3", "--no-log", "--ignore-can-config")
+    assert p.returncode in (0, 1), p.stderr  # 1: a loaded machine may trip, safely
+    assert "clock check at 1000 Hz: 300 periods" in p.stderr
+    assert p.stderr.index("clock check") < p.stderr.index("CHECKING")
