@@ -45,6 +45,7 @@ class LiveView:
         self._channels: dict[str, Any] = {}
         self.published = 0
         self.unknown = 0  # messages on topics outside the channel table (not served)
+        self._server: Any = None
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port,
                                                  context=self._ctx,
