@@ -281,7 +281,8 @@ def _run_log(cfg: Config, clock: Clock, clock_name: str, use_rig: bool,
                  now_ns=lambda: int(clock.now() * 1e9),
                  # the bridge ships after each cycle's command: no thread takes the GIL in
                  # the middle of a cycle
-                 shipper="caller")
+                 shipper="caller",
+                 live=(cfg.log.live_host, cfg.log.live_port) if cfg.log.live else None)
     log.attach(EFFECTIVE_CONFIG, json.dumps(cfg.to_mapping(), indent=1).encode(),
                "application/json")
     return log

@@ -44,6 +44,12 @@ def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
     p.add_argument("--log", metavar="FILE.mcap", help="write the run log here")
     p.add_argument("--log-dir", help="folder for automatic log names (default: the profile's)")
     p.add_argument("--no-log", action="store_true", help="do not write a run log")
+    p.add_argument("--live", action="store_true",
+                   help="serve the run live on a Foxglove WebSocket server (the log's channels;"
+                        " open it in Foxglove with docs/foxglove-layout.json)")
+    p.add_argument("--live-port", type=int, help="its port (default: the profile's, 8765)")
+    p.add_argument("--live-host", help="the address it binds (default: 127.0.0.1, this"
+                                       " machine only: it has no authentication)")
 
 
 #: The flag behind each override of :func:`overrides`, named in a config error.
@@ -52,7 +58,8 @@ FLAGS: dict[str, dict[str, str]] = {
     "controller": {"name": "--controller", "observer": "--observer"},
     "bus": {"interface": "--interface", "channel": "--channel", "bitrate": "--bitrate",
             "ignore_config": "--ignore-can-config"},
-    "log": {"dir": "--log-dir", "path": "--log", "enabled": "--no-log"},
+    "log": {"dir": "--log-dir", "path": "--log", "enabled": "--no-log", "live": "--live",
+            "live_port": "--live-port", "live_host": "--live-host"},
 }
 
 
@@ -63,7 +70,9 @@ def overrides(args: argparse.Namespace, **extra: dict[str, Any]) -> dict[str, di
         "controller": {"name": args.controller, "observer": args.observer},
         "bus": {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate,
                 "ignore_config": True if args.ignore_can_config else None},
-        "log": {"dir": args.log_dir, "path": args.log, "enabled": False if args.no_log else None},
+        "log": {"dir": args.log_dir, "path": args.log, "enabled": False if args.no_log else None,
+                "live": True if args.live else None, "live_port": args.live_port,
+                "live_host": args.live_host},
     }
     for section, values in extra.items():
         o.setdefault(section, {}).update(values)
@@ -213,6 +222,9 @@ def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
 
         out.write(probe(cfg.run.period, cfg.realtime.spin).verdict() + "\n")
     session = build(cfg, with_rig=with_rig)
+    if cfg.log.live:
+        out.write(f"live view: ws://{cfg.log.live_host}:{cfg.log.live_port} (Foxglove: Open"
+                  " connection, Foxglove WebSocket; the layout docs/foxglove-layout.json)\n")
     with stop_on_signals(session.bridge.stop_event, after=AFTER_RUN):
         status = StatusLine(out)
         if prepare is not None:

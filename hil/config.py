@@ -231,11 +231,28 @@ class LogSection:
         enabled: write a log.
         dir: folder of ``<timestamp>-<profile>.mcap`` files.
         path: an explicit file path instead (empty: automatic name in ``dir``).
+        live: also serve the log's channels live on a Foxglove WebSocket server
+            (:mod:`hil.live`), from the log's writer process.
+        live_host: the address it binds (``127.0.0.1``: this machine only; it has no
+            authentication).
+        live_port: its TCP port (0: any free one).
     """
 
     enabled: bool = True
     dir: str = "runs"
     path: str = ""
+    live: bool = False
+    live_host: str = "127.0.0.1"
+    live_port: int = 8765
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.live_port <= 65535:
+            raise ValueError(f"[log] live_port = {self.live_port!r}: a TCP port, 0-65535")
+        if self.live and not self.enabled:
+            raise ValueError("[log] live = true needs the run log (enabled = true; drop"
+                             " --no-log): the live view is served from the log's writer")
+        if self.live and not self.live_host:
+            raise ValueError("[log] live_host is empty: give an address (127.0.0.1)")
 
 
 @dataclass(frozen=True, slots=True)

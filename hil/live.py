@@ -14,6 +14,7 @@ nothing for a live view it would not pay for its log.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 from typing import Any
 
@@ -23,6 +24,8 @@ from hil.runlog.channels import CHANNELS, ChannelSpec
 DEFAULT_PORT = 8765
 #: Messages a client may lag behind before the server drops its oldest.
 CLIENT_BACKLOG = 4096
+#: How long a closing server still sends what is queued, s.
+LINGER_S = 0.3
 
 
 class LiveView:
@@ -80,8 +83,11 @@ class LiveView:
         self._channel(topic).log(data, log_time=log_time_ns)
         self.published += 1
 
-    def close(self) -> None:
-        """Stop the server (idempotent)."""
+    def close(self, linger_s: float = LINGER_S) -> None:
+        """Stop the server (idempotent), after ``linger_s`` in which the last messages (a
+        run's controlled stop) still reach the clients: stopping drops what is queued."""
         server, self._server = self._server, None
         if server is not None:
+            if self.published and linger_s > 0:
+                time.sleep(linger_s)
             server.stop()

@@ -188,6 +188,8 @@ class RunLog:
             has worked off half (:attr:`RunStats.held_back_s` says how long), so that a
             long lockstep run holds a bounded backlog (~10 MB in the writer by default)
             instead of one that grows with the run until ``max_queue`` drops records.
+        live: ``(host, port)``: the writer also serves every message on a Foxglove
+            WebSocket server there (:mod:`hil.live`); None: no live view.
 
     Raises:
         RunLogError: if the file cannot be created or the writer process cannot start.
@@ -220,6 +222,7 @@ class RunLog:
         shipper: str = "thread",
         lift_after_s: float | None = 0.1,
         max_backlog: int = 1 << 17,
+        live: tuple[str, int] | None = None,
     ) -> None:
         comp = _check_settings(flush_interval_s, poll_interval_s, startup_timeout_s,
                                max_queue, lift_after_s, ship_batch, shipper, compression)
@@ -260,6 +263,7 @@ class RunLog:
             flush_interval_s=flush_interval_s, fsync_interval_s=fsync_interval_s,
             nice=writer_nice, idle=writer_idle, cpus=cpus_for_writer(writer_cpus),
             sys_path=tuple(sys.path),
+            live_host=live[0] if live is not None else "", live_port=live[1] if live else 0,
         )
         try:
             self._proc = WriterProcess(cfg, SLOT_CHANNELS + len(self._specs),

@@ -76,6 +76,8 @@ class WriterConfig:
         cpus: the CPUs the writer may run on; None: all (undoing a loop's pinning).
         sys_path: the parent's ``sys.path``, appended to the writer's, so that values of
             the parent's importable classes (Enums, numpy scalars) unpickle.
+        live_host, live_port: serve every message also on a Foxglove WebSocket server
+            there (:mod:`hil.live`); an empty host: no live view.
     """
 
     path: str
@@ -95,6 +97,8 @@ class WriterConfig:
     idle: bool = False
     cpus: tuple[int, ...] | None = None
     sys_path: tuple[str, ...] = ()
+    live_host: str = ""
+    live_port: int = 0
 
 
 def shared_counters(fd: int, slots: int) -> tuple[mmap.mmap, memoryview]:

@@ -134,6 +134,15 @@ class _Writer:
             self.stream.close()
             raise
         self.last_fsync = time.monotonic()
+        self.live: Any = None
+        if cfg.live_host:
+            from hil.live import LiveView  # only in a live run
+
+            try:
+                self.live = LiveView(cfg.live_host, cfg.live_port, cfg.specs)
+            except BaseException:
+                self.stream.close()
+                raise
 
     def _preamble(self) -> None:
         w, cfg = self.w, self.cfg
@@ -156,6 +165,7 @@ class _Writer:
         channels = self.channels
         add = self.w.add_message
         off = self.offset
+        live = self.live
         for k in range(lo, hi):
             topic, t, rec = items[k]
             try:
@@ -184,6 +194,8 @@ class _Writer:
                 continue
             add(ch.cid, log_time, data, ch.seq)
             ch.seq += 1
+            if live is not None:  # the same bytes, to the live view's clients
+                live.publish(topic, log_time, data)
 
     def _bad_record(self, ch: _Channel, rec: object, e: Exception) -> None:
         if isinstance(rec, tuple):
@@ -281,6 +293,10 @@ class _Writer:
             held_back_s=p.held_back_s,
         )
         self.w.add_metadata("runlog", result.as_metadata())
+        if self.live is not None:
+            self.w.add_metadata("live", {"published": str(self.live.published),
+                                         "port": str(self.live.port)})
+            self.live.close()
         self.w.finish()
         if self.cfg.fsync_interval_s is not None:
             os.fsync(self.stream.fileno())

@@ -20,6 +20,8 @@ def _hil(*argv: str) -> subprocess.CompletedProcess[str]:
      "is a file: give a folder"),
     (["check", "--interface", "", "--channel", "", "--ignore-can-config"],
      "no CAN interface: give --interface"),
+    (["sim", "--lockstep", "--live", "--no-log"], "live = true needs the run log"),
+    (["sim", "--lockstep", "--live", "--live-port", "70000"], "a TCP port, 0-65535"),
 ])
 def test_a_bad_input_is_one_clear_line_and_exit_2(tmp_path: Path, argv: list[str],
                                                  needle: str) -> None:
