@@ -45,8 +45,9 @@ over the last one to two ``quick_stop_rest_time`` is at or below
 ``quick_stop_rest_speed`` (a mean, so that a coarse encoder's one-period speed, a whole
 number of counts, cannot look like rest; a cart at rest is confirmed after one to two
 rest times), or after ``quick_stop_timeout``, the current goes to 0 and the drive to
-SWITCH_ON_DISABLED by itself. Faults while braking (watchdog, end
-stop, e-stop, second sender, ...) are STO as ever: current off at once, FAULT.
+SWITCH_ON_DISABLED by itself (the braking is ``quick_stop.py``'s ``QuickStopBrake``,
+which the CiA 402 drive shares). Faults while braking (watchdog, end stop, e-stop,
+second sender, ...) are STO as ever: current off at once, FAULT.
 
 Faults (latched bits of ``DRIVE_STATUS``; each trip also enters FAULT with zero current,
 STO):
@@ -118,6 +119,7 @@ from drivers.protocol import (
     EstopReason,
 )
 from virtual_rig.nodes.base import TIME_EPS, Node, PlantPort
+from virtual_rig.nodes.quick_stop import QuickStopBrake
 from virtual_rig.nodes.session import DriveSession, Verdict
 from virtual_rig.profiles.schema import NodeParams
 
@@ -191,7 +193,6 @@ class DriveNode(Node):
         self._plant = plant
         self._measured = plant.measured_current
         self._in_contact = plant.in_contact
-        self._motor_position = plant.motor_position
         self._period = period
         self.trip_level = i_peak + params.overcurrent_margin
         self.watchdog_timeout = params.watchdog_periods * period
@@ -219,19 +220,9 @@ class DriveNode(Node):
         self._event_sent = -math.inf  # rig time of the last change-triggered status
         self._event_pending = False
         self.commands = 0
-        # the motor encoder, read at every poll while the drive can make force: the last
-        # position (m), its time, the speed over the last period
-        self._rest_time = params.quick_stop_rest_time
-        self._pos = 0.0
-        self._pos_t = -math.inf
-        self.speed = 0.0
-        self._speed_ok = False  # two readings taken: the speed means something
-        # a reading kept every rest time, and the one before it: the rest test's mean
-        # speed is taken from the older, between one and two rest times back
-        self._mark_t = self._old_t = -math.inf
-        self._mark_x = self._old_x = 0.0
-        self._brake_start = -math.inf  # the quick stop began (rig time)
-        self._brake_t = -math.inf  # the last braking step
+        # the motor encoder, read at every poll while the drive can make force, and the
+        # quick stop's braking from it (shared with the CiA 402 drive)
+        self.brake = QuickStopBrake(params, plant.motor_position)
         self.quick_stops: list[str] = []
 
     # -- public controls (fault injection, tests) -----------------------------------------
@@ -255,6 +246,11 @@ class DriveNode(Node):
     def faults(self) -> DriveFault:
         """The latched fault bits."""
         return DriveFault(self._faults)
+
+    @property
+    def speed(self) -> float:
+        """The drive's own cart speed estimate, m/s (from its motor encoder)."""
+        return self.brake.speed
 
     @property
     def demand(self) -> float:
@@ -333,7 +329,7 @@ class DriveNode(Node):
                 new = _ENABLED
         if new == _ENABLED:
             if state != _ENABLED:
-                self._forget_motor()
+                self.brake.forget()
             current = cmd.current_mA * 0.001
             if abs(current) > self.trip_level:
                 self._trip(_OVERCURRENT, t, from_frame=True)
@@ -344,7 +340,7 @@ class DriveNode(Node):
             # next period boundary, from the drive's own speed
             self._set_demand(0.0, from_frame=True)
             if new == _QUICK_STOP:
-                self._brake_start = self._brake_t = t
+                self.brake.begin(t)
         if new != state:
             self.state = new
             self._changed(t)
@@ -431,48 +427,13 @@ class DriveNode(Node):
 
     # -- the quick stop --------------------------------------------------------------------
 
-    def _forget_motor(self) -> None:
-        """A new enable: no reading of the motor encoder yet."""
-        self._pos_t = self._mark_t = self._old_t = -math.inf
-        self._speed_ok = False
-
-    def _read_motor(self, t: float) -> None:
-        """Read the motor encoder; the speed over the time since the last reading."""
-        dt = t - self._pos_t
-        if dt > TIME_EPS:
-            pos = self._motor_position()
-            if dt < math.inf:
-                self.speed = (pos - self._pos) / dt
-                self._speed_ok = True
-            self._pos, self._pos_t = pos, t
-            if t - self._mark_t >= self._rest_time - TIME_EPS:
-                self._old_t, self._old_x = self._mark_t, self._mark_x
-                self._mark_t, self._mark_x = t, pos
-
-    def _at_rest(self) -> bool:
-        """The mean speed over the last one to two ``quick_stop_rest_time`` is the rest
-        speed or less."""
-        span = self._pos_t - self._old_t
-        return span < math.inf \
-            and abs(self._pos - self._old_x) <= self.params.quick_stop_rest_speed * span
-
     def _brake(self, t: float) -> None:
         """One braking step of the quick stop, from the drive's own speed estimate."""
-        p = self.params
-        v = self.speed
-        if self._at_rest():
-            self._quick_stop_done(t, "rest")
-            return
-        if t - self._brake_start >= p.quick_stop_timeout - TIME_EPS:
-            self._quick_stop_done(t, "timeout")
-            return
-        limit = p.quick_stop_current
-        target = -p.quick_stop_gain * v if self._speed_ok else 0.0
-        target = min(max(target, -limit), limit)
-        step = p.quick_stop_ramp * (t - self._brake_t)
-        demand = self._demand
-        self._brake_t = t
-        self._set_demand(demand + min(max(target - demand, -step), step), from_frame=False)
+        demand, done = self.brake.step(t, self._demand)
+        if done is not None:
+            self._quick_stop_done(t, done)
+        else:
+            self._set_demand(demand, from_frame=False)
 
     def _quick_stop_done(self, t: float, how: str) -> None:
         self.quick_stops.append(how)
@@ -486,7 +447,7 @@ class DriveNode(Node):
         """Motor encoder and braking, watchdog, measured overcurrent, end stop, and the
         DRIVE_STATUS schedule."""
         if self.state in _POWERED:
-            self._read_motor(t)
+            self.brake.read(t)
         if (
             self._armed
             and self.state in _POWERED
@@ -498,7 +459,7 @@ class DriveNode(Node):
             self._trip(_OVERCURRENT, t)
         if self.state in _POWERED and self._in_contact():
             self._trip(_END_STOP, t)
-        if self.state == _QUICK_STOP and t > self._brake_t + TIME_EPS:
+        if self.state == _QUICK_STOP and t > self.brake.last_step + TIME_EPS:
             self._brake(t)
         status_period = self.params.status_period
         if t >= self._status_k * status_period - TIME_EPS:
@@ -517,7 +478,7 @@ class DriveNode(Node):
         if self._event_pending:
             due = min(due, self._event_sent + self._period)
         if self.state == _QUICK_STOP:
-            due = min(due, self._brake_t + self._period)
+            due = min(due, self.brake.last_step + self._period)
         if self._armed and self.state in _POWERED and not self._faults & _WATCHDOG:
             due = min(due, self._last_valid + self.watchdog_timeout)
         return due
