@@ -60,10 +60,9 @@ from virtual_rig.clocks import RigClock, make_rig_clock
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults.schedule import FaultEntry, FaultSchedule
 from virtual_rig.faults.stage import FaultStage
+from virtual_rig.node_sets import NodeContext, build_nodes
 from virtual_rig.nodes.babbler import BabblingNode
 from virtual_rig.nodes.base import TIME_EPS, Node
-from virtual_rig.nodes.drive import DriveNode
-from virtual_rig.nodes.encoder import EncoderNode
 from virtual_rig.nodes.estop import EstopButtonNode
 from virtual_rig.nodes.session import DriveSession
 from virtual_rig.plant import CartPolePlant
@@ -173,6 +172,9 @@ class VirtualRig:
             the profile's ``[auth]`` says (its key file is read here). The session nonces
             come from ``secrets`` in real time and, in lockstep, from a generator seeded
             with ``seed``, so that lockstep runs repeat bit for bit.
+        protocol: the encoder and drive nodes, by name (``virtual_rig.node_sets``):
+            ``"rig"`` (``drivers/pendulum_rig.dbc``) or ``"cia402"`` (CANopen: a CiA 402
+            drive and a CiA 406 encoder; ``nodes/canopen_node.py``).
 
     Attributes:
         plant: the physics.
@@ -207,10 +209,11 @@ class VirtualRig:
         hold: bool = False,
         max_wait: float = 0.002,
         auth_key: bytes | None = None,
+        protocol: str = "rig",
     ) -> None:
         try:
             self._build(bus, profile, clock, faults, seed, period, initial, scenario, own_bus,
-                        auth_key)
+                        auth_key, protocol)
         except BaseException:
             if own_bus:
                 bus.shutdown()
@@ -232,6 +235,7 @@ class VirtualRig:
         scenario: PaperScenario | None,
         own_bus: bool,
         auth_key: bytes | None = None,
+        protocol: str = "rig",
     ) -> None:
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period = {period!r} s must be finite and > 0")
@@ -277,11 +281,9 @@ class VirtualRig:
         self.nodes: dict[str, Node] = {}
         self._timed: list[Node] = []
 
-        self.encoder = EncoderNode(self.profile.sensors, self.plant.pose, seed=seed)
-        self.drive = DriveNode(
-            nodes_params, self._link, i_peak=self.profile.actuator.i_peak, period=self.period,
-            session=self._session(auth_key, seed),
-        )
+        self.encoder, self.drive = build_nodes(protocol, NodeContext(
+            self.profile, self._link, self.plant.pose, self.period, seed,
+            self._session(auth_key, seed)))
         self.button = EstopButtonNode(nodes_params.button_repeat)
         self.babbler = BabblingNode()
         for node in (self.encoder, self.drive, self.button, self.babbler):
@@ -329,8 +331,8 @@ class VirtualRig:
             raise ValueError(f"the rig already has a node named {node.name!r}")
         node.attach(self._link)
         self.nodes[node.name] = node
-        for name in node.listens:
-            frame_id = MESSAGES_BY_NAME[name].frame_id
+        ids = [MESSAGES_BY_NAME[name].frame_id for name in node.listens]
+        for frame_id in (*ids, *node.listen_ids):
             self._handlers.setdefault(frame_id, []).append(node.on_frame)
         if type(node).poll is not Node.poll:
             self._timed.append(node)
@@ -420,8 +422,9 @@ class VirtualRig:
             "encoder": self.encoder.health.as_dict(),
             "drive": self.drive.health.as_dict(),
         }
-        if self.drive.session is not None:
-            report["drive_auth"] = self.drive.session.as_dict()
+        session = getattr(self.drive, "session", None)  # the rig protocol's drive only
+        if isinstance(session, DriveSession):
+            report["drive_auth"] = session.as_dict()
         return report
 
     # -- driving it ------------------------------------------------------------------------
@@ -556,6 +559,10 @@ class VirtualRig:
     def _begin(self) -> None:
         self._started = True
         self._clock.start(self._t)
+        for node in list(self.nodes.values()):
+            node.begin(self._t)
+        if self._local:
+            self._drain_local(self._t)
 
     def _loop(self) -> None:
         self._thread_id = threading.get_ident()

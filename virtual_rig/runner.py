@@ -32,7 +32,7 @@ from typing import Any, TextIO
 
 import can
 
-from drivers.protocol import CONTROL_PERIOD_S, DriveState
+from drivers.protocol import CONTROL_PERIOD_S
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults.schedule import FaultSchedule, ScheduleError, load_schedule
 from virtual_rig.profiles import ProfileError, load_profile
@@ -228,7 +228,7 @@ def run(
             rig_time=rig.time,
             frames=frames,
             truth_records=log.records if log is not None else 0,
-            drive_state=DriveState(rig.drive.state).name,
+            drive_state=rig.drive.state.name,
             health=rig.health_report(),
             faults_affected=stage.affected if stage is not None else {},
         )

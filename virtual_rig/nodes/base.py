@@ -92,10 +92,13 @@ class Node:
         name: short name, for logs and the rig's ``nodes`` mapping.
         listens: DBC message names this node's acceptance filter passes; the rig
             dispatches only those identifiers to :meth:`on_frame`.
+        listen_ids: more identifiers it passes, by number (a CANopen node's COB-IDs,
+            which the DBC does not name).
     """
 
     name: str = "node"
     listens: tuple[str, ...] = ()
+    listen_ids: tuple[int, ...] = ()
 
     def __init__(self) -> None:
         self._link: NodeLink | None = None
@@ -114,6 +117,9 @@ class Node:
         if self._link is None:
             raise RuntimeError(f"{self.name} node is not attached to a rig")
         return self._link
+
+    def begin(self, t: float) -> None:
+        """The rig starts at rig time ``t`` (s): power-on (e.g. a CANopen boot-up)."""
 
     def on_frame(self, msg: can.Message, t: float) -> None:
         """React to one received frame of an identifier in :attr:`listens`.

@@ -13,6 +13,7 @@ from virtual_rig.profiles.loader import (
 from virtual_rig.profiles.schema import (
     ActuatorParams,
     AuthParams,
+    CanopenParams,
     FrictionParams,
     IntegratorParams,
     MechanicsParams,
@@ -25,6 +26,7 @@ from virtual_rig.profiles.schema import (
 __all__ = [
     "ActuatorParams",
     "AuthParams",
+    "CanopenParams",
     "FrictionParams",
     "IntegratorParams",
     "MechanicsParams",

@@ -23,6 +23,7 @@ from typing import Any, cast
 from virtual_rig.profiles.schema import (
     ActuatorParams,
     AuthParams,
+    CanopenParams,
     FrictionParams,
     IntegratorParams,
     MechanicsParams,
@@ -42,6 +43,7 @@ _SECTIONS = (
     "integrator",
     "nodes",
     "auth",
+    "canopen",
 )
 
 
@@ -216,6 +218,7 @@ class _Validator:
             actuator=actuator, track=track, sensors=sensors, integrator=integrator,
             nodes=nodes,
             auth=self.auth(self._section(data, "auth") if "auth" in data else {}),
+            canopen=self.canopen(self._section(data, "canopen") if "canopen" in data else {}),
             source=self.source,
         )
 
@@ -399,6 +402,25 @@ class _Validator:
             base = source.parent if source.is_file() else Path.cwd()
             key_file = str(base.resolve() / key_file)
         return AuthParams(enabled=enabled, key_file=key_file)
+
+    def canopen(self, sec: Mapping[str, Any]) -> CanopenParams:
+        """The optional ``[canopen]`` section (the ``cia402`` rig's commissioning)."""
+        n = "canopen"
+        self._no_extra(sec, n, tuple(f.name for f in fields(CanopenParams)))
+        values: dict[str, Any] = {}
+        if "rated_torque_mNm" in sec:
+            values["rated_torque_mNm"] = self._int(
+                sec, n, "rated_torque_mNm", lambda v: 1 <= v <= 0xFFFFFFFF,
+                "must be between 1 and 4294967295 (mN: the motor's rated force, 0x6076)")
+        for key in ("drive_node_id", "encoder_node_id"):
+            if key in sec:
+                values[key] = self._int(sec, n, key, lambda v: 1 <= v <= 127,
+                                        "must be a CANopen node ID, 1..127")
+        result = replace(CanopenParams(), **values)
+        if result.drive_node_id == result.encoder_node_id:
+            raise self._fail(n, "encoder_node_id", result.encoder_node_id,
+                             "must differ from drive_node_id (two nodes cannot share an ID)")
+        return result
 
     def nodes(self, sec: Mapping[str, Any]) -> NodeParams:
         """The optional ``[nodes]`` section; every key has the DBC's default."""

@@ -309,6 +309,31 @@ class AuthParams:
 
 
 @dataclass(frozen=True, slots=True)
+class CanopenParams:
+    """The CANopen nodes' commissioning values (section ``[canopen]``, optional; used only
+    by the rig's ``cia402`` protocol).
+
+    Attributes:
+        rated_torque_mNm: the drive's 0x6076, the linear motor's rated force in mN
+            (CiA 402's "motor rated torque"): target and actual torque are per-mille of
+            it. 0: not set (the ``cia402`` rig then refuses to start, naming the key).
+        drive_node_id, encoder_node_id: the nodes' CANopen IDs (1..127).
+    """
+
+    rated_torque_mNm: int = 0
+    drive_node_id: int = 1
+    encoder_node_id: int = 2
+
+    def __post_init__(self) -> None:
+        _require(0 <= self.rated_torque_mNm <= 0xFFFFFFFF,
+                 "CanopenParams.rated_torque_mNm must be 0..4294967295 (mN)")
+        for name in ("drive_node_id", "encoder_node_id"):
+            _require(1 <= getattr(self, name) <= 127, f"CanopenParams.{name} must be 1..127")
+        _require(self.drive_node_id != self.encoder_node_id,
+                 "CanopenParams: the drive and the encoder need different node IDs")
+
+
+@dataclass(frozen=True, slots=True)
 class RigProfile:
     """A complete description of one virtual rig.
 
@@ -319,6 +344,7 @@ class RigProfile:
         mechanics, friction, actuator, track, sensors, integrator: the sections.
         nodes: the bus nodes' parameters (optional section; DBC defaults).
         auth: the drive's authentication (optional section; off).
+        canopen: the CANopen nodes' commissioning values (optional section).
     """
 
     name: str
@@ -331,6 +357,7 @@ class RigProfile:
     integrator: IntegratorParams
     nodes: NodeParams = field(default_factory=NodeParams)
     auth: AuthParams = field(default_factory=AuthParams)
+    canopen: CanopenParams = field(default_factory=CanopenParams)
     source: str = field(default="<code>")
 
     def __post_init__(self) -> None:
