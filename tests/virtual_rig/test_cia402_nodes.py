@@ -10,6 +10,7 @@ import math
 import os
 import struct
 import threading
+import time
 
 import can
 import canopen
@@ -17,6 +18,7 @@ import pytest
 from canopen.profiles.p402 import State402
 
 from drivers.cia402_map import EmcyCode
+from virtual_rig.faults.schedule import FaultSchedule
 from virtual_rig.nodes.cia402_drive import Cia402DriveNode
 from virtual_rig.probe import LockstepSession
 from virtual_rig.rig import VirtualRig
@@ -350,3 +352,63 @@ def test_a_lockstep_run_twice_gives_identical_frames_and_no_thread() -> None:
     assert first == scripted_run()
     assert first[-1] == (-1, bytes((before,)))
     assert len(first) > 900  # boot-ups, heartbeats, 3 TPDOs a cycle, EMCYs
+
+
+# -- the fault schedule's control faults ---------------------------------------------------
+
+
+def test_a_scheduled_drive_fault_trips_the_cia402_drive_with_its_emcy() -> None:
+    schedule = FaultSchedule.from_entries([
+        {"fault": "drive_fault", "cause": "UNDERVOLTAGE", "start_cycle": 20, "duration": 30}])
+    h = Host(faults=schedule)
+    try:
+        started(h)
+        h.enable()
+        states = [h.state(h.cycle(0x0F, 100)) for _ in range(25)]  # to rig cycle 28
+        assert "FAULT" in states and h.emcy() == [(0x3220, 0x05)]
+        h.cycle(0x80)  # the cause is still present (to cycle 50): no reset
+        assert h.state(h.cycle(0x00)) == "FAULT"
+        while h.rig.cycle < 50:
+            h.cycle(0x00)
+        h.cycle(0x80)
+        assert h.state(h.cycle(0x00)) == "SWITCH ON DISABLED"
+        assert h.emcy()[-1] == (0x0000, 0x00)
+    finally:
+        h.close()
+
+
+def test_silence_keeps_every_canopen_frame_off_the_bus() -> None:
+    schedule = FaultSchedule.from_entries([
+        {"fault": "silence", "start_cycle": 5, "duration": 10}])
+    h = Host(faults=schedule)
+    try:
+        started(h)
+        counts = [len(h.cycle(0x06)) for _ in range(20)]
+        assert counts[1:4] == [3, 3, 3] and set(counts[6:14]) == {0}
+    finally:
+        h.close()
+
+
+# -- real time ---------------------------------------------------------------------------
+
+
+@pytest.mark.realtime
+def test_in_real_time_the_heartbeat_follows_the_rig_clock_on_the_rig_thread() -> None:
+    name = f"cia402-rt-{os.getpid()}-{next(_channels)}"
+    host_bus = can.Bus(interface="virtual", channel=name, ignore_config=True)
+    rig_bus = can.Bus(interface="virtual", channel=name, ignore_config=True)
+    rig = VirtualRig(rig_bus, "rig", clock="realtime", protocol="cia402", own_bus=True)
+    rig.start()
+    try:
+        beats = []
+        deadline = time.monotonic() + 2.0
+        while len(beats) < 6 and time.monotonic() < deadline:
+            msg = host_bus.recv(0.1)
+            if msg is not None and msg.arbitration_id == 0x701:
+                beats.append(msg.timestamp)
+    finally:
+        rig.close()
+        host_bus.shutdown()
+    assert len(beats) == 6
+    gaps = [b - a for a, b in itertools.pairwise(beats[1:])]  # after the boot-up
+    assert all(0.010 < g < 0.060 for g in gaps), gaps  # 20 ms, loosely (two CPU hogs)

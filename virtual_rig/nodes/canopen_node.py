@@ -30,6 +30,16 @@ it, with rig time standing still between SYNCs. So here:
   stay in the predefined connection set (the rig's dispatch table is fixed when the
   node is added).
 
+**Why EDS files** (``virtual_rig/eds/``) rather than a dictionary built in code: an EDS
+is what a real drive ships and what a user's tools read (and a commissioned DCF
+replaces it, ``eds=``), so the host adapter can be pointed at the virtual drive's file
+exactly as at a vendor's, and what the rig serves is readable without reading Python.
+The risk of an EDS - a typo that no one sees - is closed by
+``tests/virtual_rig/test_cia402_eds.py``, which checks each file object by object
+against ``drivers/cia402_map.py``. Values a profile decides (the rated torque, the
+encoder's resolution) are commissioned into the loaded dictionary
+(:meth:`CanopenNode.commission`), as a DCF's ``ParameterValue`` would be.
+
 Times are rig time, s (see ``base.py``).
 """
 
