@@ -412,3 +412,12 @@ def test_in_real_time_the_heartbeat_follows_the_rig_clock_on_the_rig_thread() ->
     assert len(beats) == 6
     gaps = [b - a for a, b in itertools.pairwise(beats[1:])]  # after the boot-up
     assert all(0.010 < g < 0.060 for g in gaps), gaps  # 20 ms, loosely (two CPU hogs)
+
+
+def test_a_sync_without_the_counter_byte_is_no_period(host: Host) -> None:
+    """The rig's clock takes DLC-1 SYNCs only (CiA 301 allows DLC 0 too): a host must send
+    the counter (this is what the host adapter has to know)."""
+    started(host)
+    assert host.send(0x080, b"") == []
+    assert host.rig.cycle == -1 and host.rig.health.streams["SYNC"].wrong_dlc == 1
+    assert len(host.sync()) == 3
