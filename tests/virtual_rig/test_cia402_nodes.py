@@ -5,12 +5,14 @@ with ``struct``, the statusword by ``canopen``'s own CiA 402 table) or by ``cano
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import os
 import struct
 import threading
 import time
+from pathlib import Path
 
 import can
 import canopen
@@ -21,6 +23,7 @@ from drivers.cia402_map import EmcyCode
 from virtual_rig.faults.schedule import FaultSchedule
 from virtual_rig.nodes.cia402_drive import Cia402DriveNode
 from virtual_rig.probe import LockstepSession
+from virtual_rig.profiles import CanopenParams, ProfileError, load_profile
 from virtual_rig.rig import VirtualRig
 from virtual_rig.state import RigState
 
@@ -210,6 +213,11 @@ def test_pdos_only_in_operational(host: Host) -> None:
     assert [m.arbitration_id for m in host.sync()] == [0x182]  # the encoder's alone
     host.send(0x200 + DRIVE, struct.pack("<Hh", 0x0F, 500))
     assert host.drive.health.dropped_by_state == 4 and host.drive.demand <= 0.0
+    for _ in range(100):  # the quick stop ends at rest
+        host.sync()
+    assert host.drive.state.name == "SWITCH_ON_DISABLED"
+    host.nmt(0x01, DRIVE)  # operational again: RPDO1 acts as before
+    assert host.enable()[-1] == "OPERATION ENABLED"
 
 
 def pushed(states: list[RigState]) -> list[float]:
@@ -421,3 +429,67 @@ def test_a_sync_without_the_counter_byte_is_no_period(host: Host) -> None:
     assert host.send(0x080, b"") == []
     assert host.rig.cycle == -1 and host.rig.health.streams["SYNC"].wrong_dlc == 1
     assert len(host.sync()) == 3
+
+
+def sdo_write(h: Host, index: int, sub: int, value: int, size: int) -> bytes:
+    """An expedited SDO download in raw frames (CiA 301); the server's answer."""
+    ccs = {1: 0x2F, 2: 0x2B, 4: 0x23}[size]
+    req = struct.pack("<BHB", ccs, index, sub) + value.to_bytes(size, "little") \
+        + bytes(4 - size)
+    answer = [m for m in h.send(0x600 + DRIVE, req) if m.arbitration_id == 0x580 + DRIVE]
+    assert len(answer) == 1
+    return bytes(answer[0].data)
+
+
+def test_a_mapping_written_by_sdo_in_pre_operational_is_what_the_drive_sends(
+        host: Host) -> None:
+    """The 8-byte TPDO1 (statusword, position actual, torque actual) and TPDO2 off: one
+    drive frame a cycle instead of two (the bus-load remedy the host may choose)."""
+    assert sdo_write(host, 0x1801, 1, 0x8000_0281, 4)[0] == 0x60  # TPDO2 not valid
+    assert sdo_write(host, 0x1A00, 0, 0, 1)[0] == 0x60
+    for sub, value in ((1, 0x6041_0010), (2, 0x6064_0020), (3, 0x6077_0010)):
+        assert sdo_write(host, 0x1A00, sub, value, 4)[0] == 0x60
+    assert sdo_write(host, 0x1A00, 0, 3, 1)[0] == 0x60
+    started(host)
+    host.rig.place(0.0, x=0.1)
+    got = {m.arbitration_id: bytes(m.data) for m in host.sync()}
+    assert sorted(got) == [0x181, 0x182]
+    statusword, position, torque = struct.unpack("<HiH", got[0x181])
+    assert sw_state(statusword) == "SWITCH ON DISABLED" and torque == 0
+    assert position == round(0.1 * 1e6)  # [nodes] motor_counts_per_m
+
+
+def test_a_refused_quick_stop_option_is_an_sdo_abort(host: Host) -> None:
+    answer = sdo_write(host, 0x605A, 0, 5, 2)  # option 5 (stay in quick stop): not built
+    assert answer[0] == 0x80 and struct.unpack_from("<I", answer, 4)[0] == 0x06090030
+    assert sdo_write(host, 0x605A, 0, 0, 2)[0] == 0x60  # 0: disable drive function
+    started(host)
+    host.enable()
+    host.cycle(0x0B)
+    assert host.state(host.cycle(0x0B)) == "SWITCH ON DISABLED"  # no braking: off at once
+
+
+def test_the_cia402_rig_needs_a_rated_torque_and_a_known_protocol_name() -> None:
+    base = load_profile("rig")
+    profile = dataclasses.replace(base, canopen=CanopenParams())
+    bus = can.Bus(interface="virtual", channel=f"cia402-bad-{os.getpid()}", ignore_config=True)
+    try:
+        with pytest.raises(ValueError, match=r"\[canopen\] rated_torque_mNm"):
+            VirtualRig(bus, profile, protocol="cia402")
+        with pytest.raises(ValueError, match="unknown rig protocol 'canopen'; known: cia402, rig"):
+            VirtualRig(bus, base, protocol="canopen")
+    finally:
+        bus.shutdown()
+
+
+def test_the_canopen_profile_section_is_validated(tmp_path: Path) -> None:
+    text = (Path(load_profile("rig").source)).read_text(encoding="utf-8")
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("rated_torque_mNm = 28200",
+                                "rated_torque_mNm = 28200\nencoder_node_id = 1"), encoding="utf-8")
+    with pytest.raises(ProfileError, match=r"\[canopen\] encoder_node_id = 1.*drive_node_id"):
+        load_profile(str(bad))
+    bad.write_text(text.replace("rated_torque_mNm = 28200", "rated_torque_mNm = -1"),
+                   encoding="utf-8")
+    with pytest.raises(ProfileError, match="rated_torque_mNm"):
+        load_profile(str(bad))

@@ -416,11 +416,13 @@ class _Validator:
             if key in sec:
                 values[key] = self._int(sec, n, key, lambda v: 1 <= v <= 127,
                                         "must be a CANopen node ID, 1..127")
-        result = replace(CanopenParams(), **values)
-        if result.drive_node_id == result.encoder_node_id:
-            raise self._fail(n, "encoder_node_id", result.encoder_node_id,
-                             "must differ from drive_node_id (two nodes cannot share an ID)")
-        return result
+        defaults = CanopenParams()
+        drive = values.get("drive_node_id", defaults.drive_node_id)
+        encoder = values.get("encoder_node_id", defaults.encoder_node_id)
+        if drive == encoder:
+            raise self._fail(n, "encoder_node_id", encoder, f"must differ from drive_node_id"
+                             f" = {drive} (two nodes cannot share an ID)")
+        return replace(defaults, **values)
 
     def nodes(self, sec: Mapping[str, Any]) -> NodeParams:
         """The optional ``[nodes]`` section; every key has the DBC's default."""
