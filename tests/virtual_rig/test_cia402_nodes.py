@@ -20,8 +20,10 @@ import pytest
 from canopen.profiles.p402 import State402
 
 from drivers.cia402_map import EmcyCode
+from drivers.protocol import EncoderStatus
 from virtual_rig.faults.schedule import FaultSchedule
 from virtual_rig.nodes.cia402_drive import Cia402DriveNode
+from virtual_rig.nodes.cia406_encoder import Cia406EncoderNode
 from virtual_rig.probe import LockstepSession
 from virtual_rig.profiles import CanopenParams, ProfileError, load_profile
 from virtual_rig.rig import VirtualRig
@@ -493,3 +495,17 @@ def test_the_canopen_profile_section_is_validated(tmp_path: Path) -> None:
                    encoding="utf-8")
     with pytest.raises(ProfileError, match="rated_torque_mNm"):
         load_profile(str(bad))
+
+
+def test_an_angle_error_is_a_position_sensor_emcy_from_the_encoder(host: Host) -> None:
+    started(host)
+    encoder = host.rig.encoder
+    assert isinstance(encoder, Cia406EncoderNode)
+    host.rig.place(0.2)
+    encoder.sensor.status = int(EncoderStatus.ANGLE_ERROR)  # what a diverged plant gives
+    got = host.cycle(0x00)
+    assert struct.unpack("<I", got[0x182])[0] == 0
+    assert host.emcy(ENCODER) == [(0x7305, 0x01)]
+    encoder.sensor.status = 0
+    host.cycle(0x00)
+    assert host.emcy(ENCODER) == [(0x7305, 0x01), (0x0000, 0x00)]

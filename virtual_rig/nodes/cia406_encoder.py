@@ -71,7 +71,12 @@ class Cia406EncoderNode(CanopenNode):
             self.samples += 1
 
     def _value_now(self, index: int, subindex: int) -> int | None:
-        return self._position if index == 0x6004 else None
+        """0x6004, the last sample; 0x1001, generic error while the sample is bad."""
+        if index == 0x6004:
+            return self._position
+        if index == 0x1001:
+            return 0x01 if self.sensor_error else 0x00
+        return None
 
     def _on_read(self, index: int, subindex: int, od: object) -> int | None:
         return self._value_now(index, subindex)
