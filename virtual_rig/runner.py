@@ -35,6 +35,7 @@ import can
 from drivers.protocol import CONTROL_PERIOD_S
 from virtual_rig.disturbance import PaperScenario
 from virtual_rig.faults.schedule import FaultSchedule, ScheduleError, load_schedule
+from virtual_rig.node_sets import RIG_PROTOCOLS
 from virtual_rig.profiles import ProfileError, load_profile
 from virtual_rig.rig import VirtualRig
 from virtual_rig.truth_log import TruthLog
@@ -69,6 +70,7 @@ class RigRunConfig:
         period: the host's SYNC period, s (lockstep integrates this much per SYNC; the
             drive's watchdog counts in these periods).
         bus_options: more keyword arguments for ``can.Bus``.
+        protocol: the rig's protocol (``rig`` or ``cia402``; ``virtual_rig.node_sets``).
     """
 
     interface: str
@@ -86,6 +88,7 @@ class RigRunConfig:
     period: float = CONTROL_PERIOD_S
     idle_timeout: float | None = None
     bus_options: Mapping[str, Any] = field(default_factory=dict)
+    protocol: str = "rig"
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,6 +185,7 @@ def run(
             own_bus=True,
             hold=config.hold,
             period=config.period,
+            protocol=config.protocol,
         )
         if config.truth_log:
             log = TruthLog(
@@ -281,6 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the host's SYNC period in s (default: 0.001)")
     parser.add_argument("--hold", action="store_true",
                         help="hold the pole at --theta0 until the drive first pushes")
+    parser.add_argument("--protocol", choices=sorted(RIG_PROTOCOLS), default="rig",
+                        help="rig: drivers/pendulum_rig.dbc; cia402: CANopen (CiA 402 drive,"
+                             " CiA 406 encoder)")
     parser.add_argument(
         "--idle-timeout", type=float, metavar="S", help="stop after S wall s without a frame"
     )
@@ -314,6 +321,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         hold=args.hold,
         period=args.period,
         bus_options=dict(args.bus_option),
+        protocol=args.protocol,
     )
     try:
         summary = run(config)

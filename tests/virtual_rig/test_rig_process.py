@@ -158,3 +158,47 @@ def test_duration_ends_a_real_time_run(tmp_path: Path) -> None:
     child = _start_child("--interface", "virtual", "--channel", "alone2", "--duration", "0.2")
     _, err = child.communicate(timeout=WAIT)
     assert child.returncode == 0 and "stopped (duration)" in err
+
+
+def test_run_serves_a_canopen_host_with_protocol_cia402() -> None:
+    """``python -m virtual_rig --protocol cia402``: the CANopen nodes on the bus."""
+    channel = "test_rig_process-cia402"
+    config = RigRunConfig(interface="virtual", channel=channel, clock="lockstep",
+                          protocol="cia402")
+    host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    stop = threading.Event()
+    result: list[RunSummary] = []
+    out = open(os.devnull, "w")  # noqa: SIM115 - closed below
+    worker = threading.Thread(target=lambda: result.append(run(config, stop=stop, out=out)))
+    worker.start()
+    tpdos: list[int] = []
+    try:
+        deadline = time.monotonic() + WAIT
+        booted: set[int] = set()
+        while booted != {0x701, 0x702} and time.monotonic() < deadline:
+            msg = host.recv(0.2)
+            if msg is not None and bytes(msg.data) == b"\x00":
+                booted.add(msg.arbitration_id)
+        host.send(can.Message(arbitration_id=0x000, data=b"\x01\x00", is_extended_id=False))
+        for k in range(20):
+            host.send(can.Message(arbitration_id=0x080, data=bytes((k + 1,)),
+                                  is_extended_id=False))
+            while (msg := host.recv(0.5)) is not None:
+                tpdos.append(msg.arbitration_id)
+                if msg.arbitration_id == 0x281:  # the drive's TPDO2 is the last of a cycle
+                    break
+    finally:
+        stop.set()
+        worker.join(WAIT)
+        host.shutdown()
+        out.close()
+    assert booted == {0x701, 0x702}
+    assert tpdos.count(0x181) == tpdos.count(0x281) == tpdos.count(0x182) == 20
+    assert result[0].drive_state == "SWITCH_ON_DISABLED" and result[0].cycles == 20
+    assert result[0].health["drive"]["sync"] == 20
+
+
+def test_the_protocol_flag_names_the_known_protocols(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["--interface", "virtual", "--channel", "x", "--protocol", "canopen"])
+    assert "choose from 'cia402', 'rig'" in capsys.readouterr().err
