@@ -115,10 +115,11 @@ def _socketcan_missing() -> bool:
 
 
 @pytest.mark.skipif(not _socketcan_missing(), reason="this kernel has SocketCAN")
-def test_an_unavailable_bus_exits_1_and_says_what_to_do(
+def test_an_unavailable_bus_exits_2_and_says_what_to_do(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    assert main(["--interface", "socketcan", "--channel", "vcan0", "--duration", "0.1"]) == 1
+    # 2 since 4746bd2: a bus that will not open is a user's error, as in hil
+    assert main(["--interface", "socketcan", "--channel", "vcan0", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err
     assert "cannot open socketcan bus 'vcan0'" in err and "run-in-vcan-vm" in err
 
