@@ -242,7 +242,8 @@ def bare_exchange(cycles: int, interface: str = "virtual") -> float:
         node.shutdown()
 
 
-def _session(profile: str, clock: str, log_dir: str | None, interface: str = "virtual") -> Any:
+def _session(profile: str, clock: str, log_dir: str | None, interface: str = "virtual",
+             live: bool = False) -> Any:
     from hil import app
     from hil.config import load_config
 
@@ -250,7 +251,8 @@ def _session(profile: str, clock: str, log_dir: str | None, interface: str = "vi
         "run": {"clock": clock, "duration": 0.0},
         "bus": {"interface": interface, "channel": f"bench-{os.getpid()}-{time.monotonic_ns()}",
                 "ignore_config": True},
-        "log": {"enabled": log_dir is not None, "dir": log_dir or "runs"},
+        "log": {"enabled": log_dir is not None, "dir": log_dir or "runs", "live": live,
+                "live_port": 0},
     }
     return app.build(load_config(profile, o))
 
@@ -472,12 +474,14 @@ def loop_bookkeeping(cycles: int, with_log: bool) -> float:
     return 1e6 / st.cycles_per_s
 
 
-def _full_stack_run(interface: str, seconds: float, log_dir: str) -> tuple[Any, str]:
+def _full_stack_run(interface: str, seconds: float, log_dir: str,
+                    live: bool = False) -> tuple[Any, str]:
     """One lockstep run of the ``sim`` profile on ``interface``, logging every channel
-    into ``log_dir``. Returns its :class:`~hil.loop.LoopStats` and the log's path."""
+    into ``log_dir`` (and serving it live, with ``live``). Returns its
+    :class:`~hil.loop.LoopStats` and the log's path."""
     from hil import app
 
-    s = _session("sim", "lockstep", log_dir, interface)
+    s = _session("sim", "lockstep", log_dir, interface, live)
     assert s.log is not None
     path = str(s.log.path)
     return app.run(s, duration=seconds), path
@@ -608,6 +612,31 @@ def bare_clock_jitter(spin: float, seconds: float) -> list[float]:
     return [clock.wait().jitter * 1e6 for _ in range(round(seconds / 1e-3))]
 
 
+def bench_live(quick: bool) -> list[BenchResult]:
+    """The loop's cycle cost with and without the live view (``--live``), lockstep full
+    stack on ``inproc``, runs interleaved in pairs; issue 15's goal: <= 2 µs added. The
+    server runs in the log's writer process, so what the loop can feel is only a writer
+    that falls behind (a lockstep run waits for a writer 128 Ki records behind)."""
+    seconds = 2.0 if quick else 6.0
+    pairs = 1 if quick else 3
+    us: dict[bool, list[float]] = {False: [], True: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(pairs):
+            for live in ((False, True) if i % 2 == 0 else (True, False)):
+                st, _ = _full_stack_run("inproc", seconds / pairs, tmp, live)
+                us[live].append(1e6 / st.cycles_per_s)
+    off, on = sorted(us[False]), sorted(us[True])
+    mid_off, mid_on = off[len(off) // 2], on[len(on) // 2]
+    return [
+        BenchResult("lockstep full stack on inproc, logging: µs per cycle", "us", mid_off,
+                    off[-1], None, 0, 0),
+        BenchResult("  the same with --live (no client connected)", "us", mid_on, on[-1],
+                    None, 0, 0),
+        BenchResult("  added by --live (median of each; goal <= 2 µs)", "us", mid_on - mid_off,
+                    on[-1] - off[0], 2.0, 0, 0),
+    ]
+
+
 def bench_logging(quick: bool) -> list[BenchResult]:
     """The run log's costs on the loop's process and in its writer process."""
     from hil.runlog.bench import bench_handoff
@@ -708,6 +737,7 @@ BENCHES: dict[str, Callable[[bool], list[BenchResult]]] = {
     "auth": bench_auth,
     "rig": bench_rig,
     "logging": bench_logging,
+    "live": bench_live,
     "full_stack": bench_full_stack,
     "realtime": bench_realtime,
     "memory": bench_memory,
