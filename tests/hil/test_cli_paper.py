@@ -117,8 +117,10 @@ def test_bench_quick_json_reports_every_target() -> None:
     assert any(n.startswith("auth: sign") for n in names)
     for r in doc["results"]:
         # a share of cycles (overruns, %) may be 0; a memory growth (MB) may be 0 or below
-        # (RSS moves by pages, either way); every time and rate is positive
-        if r["unit"] == "MB":
+        # (RSS moves by pages, either way), and so may what --live adds (a difference of
+        # two noisy timings); every other time and rate is positive
+        if r["unit"] == "MB" or r["name"].lstrip().startswith("added by"):
+            # a growth or a difference of two timings may be 0 or below
             assert r["median"] == r["median"] and abs(r["median"]) < 1e6, r  # a number
         else:
             assert (r["median"] >= 0 if r["unit"] == "%" else r["median"] > 0), r
