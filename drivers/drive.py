@@ -71,6 +71,11 @@ class Lifecycle(Enum):
     ACTIVE = "ACTIVE"
 
 
+#: ACTIVE, read once for the every-cycle tests: a member read off its class is a Python-level
+#: lookup in 3.11 (``EnumType.__getattr__``'s hook)
+_ACTIVE = Lifecycle.ACTIVE
+
+
 class LifecycleError(RuntimeError):
     """A lifecycle call out of order (e.g. ``write`` before ``activate``)."""
 
@@ -473,7 +478,7 @@ class DriveAdapter(ABC):
         Raises:
             LifecycleError: if the adapter is not ACTIVE.
         """
-        if self.lifecycle is not Lifecycle.ACTIVE:
+        if self.lifecycle is not _ACTIVE:
             self._require_active("sync")
         self.sample = None
         self.estop_frame = None
@@ -498,7 +503,7 @@ class DriveAdapter(ABC):
         Raises:
             LifecycleError: if the adapter is not ACTIVE.
         """
-        if self.lifecycle is not Lifecycle.ACTIVE:
+        if self.lifecycle is not _ACTIVE:
             self._require_active("write")
         estop = request.estop
         if estop is not None:

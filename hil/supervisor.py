@@ -113,6 +113,10 @@ ACTIVE = frozenset({State.ARMING, State.RUNNING})
 #: the same for the every-cycle test: ``in`` a tuple compares identities, ``in`` a set
 #: hashes the state first (``Enum.__hash__``, a Python call)
 _ACTIVE = tuple(ACTIVE)
+#: the states the every-cycle step tests, read once: a member read off its class
+#: (``State.ESTOP``) is a Python-level lookup in 3.11 (the class's ``EnumType.__getattr__``
+#: hook, ~0.5 k instructions each; six a running cycle)
+_ESTOP, _STOPPED, _ARMING, _RUNNING = State.ESTOP, State.STOPPED, State.ARMING, State.RUNNING
 
 
 @dataclass(frozen=True, slots=True)
@@ -564,9 +568,9 @@ class Supervisor:
         state = self.state
         reset = self._reset_requested
         self._reset_requested = False  # a reset acts in the cycle it arrives, or never
-        if reset and state is not State.ESTOP and state is not State.STOPPED:
+        if reset and state is not _ESTOP and state is not _STOPPED:
             self._event(t, WARNING, f"operator reset ignored: nothing latched in {state.value}")
-        if o.estop_frame is not None and state is not State.ESTOP:
+        if o.estop_frame is not None and state is not _ESTOP:
             try:
                 reason = EstopReason(o.estop_frame)
             except ValueError:
@@ -574,7 +578,7 @@ class Supervisor:
             self._enter_estop(Trip.ESTOP_FRAME, f"ESTOP frame from another node, reason"
                               f" {reason.name}", t, reason)
             return self._decide(t, False, False)
-        if state is State.ESTOP or state is State.STOPPED:
+        if state is _ESTOP or state is _STOPPED:
             if self.braking:
                 return self._step_braking(o, reset)
             return self._step_latched(t, reset)
@@ -660,7 +664,7 @@ class Supervisor:
             self._enter_estop(finding.trip, finding.detail, t)
             return self._decide(t, False, False)
         reset_controller = False
-        if self.state is State.ARMING:
+        if self.state is _ARMING:
             if self._ramp_start is None:
                 if o.drive_enabled:
                     self._ramp_start = t
@@ -778,9 +782,9 @@ class Supervisor:
 
     def _limit(self, t: float) -> float:
         cfg = self.config
-        if self.state is State.RUNNING:
+        if self.state is _RUNNING:
             return cfg.current_limit
-        if self.state is State.ARMING and self._ramp_start is not None:
+        if self.state is _ARMING and self._ramp_start is not None:
             frac = cfg.ramp_start_fraction + (1 - cfg.ramp_start_fraction) * min(
                 1.0, (t - self._ramp_start) / cfg.ramp_time if cfg.ramp_time > 0 else 1.0)
             return cfg.current_limit * frac
@@ -788,10 +792,10 @@ class Supervisor:
 
     def _decide(self, t: float, reset_controller: bool, fault_reset: bool) -> Decision:
         s = self.state
-        use = s is State.RUNNING or (s is State.ARMING and self._ramp_start is not None)
+        use = s is _RUNNING or (s is _ARMING and self._ramp_start is not None)
         limit = self._limit(t) if use else 0.0
         braking = self.braking
-        estop = self._estop_reason if s is State.ESTOP and not braking else None
+        estop = self._estop_reason if s is _ESTOP and not braking else None
         last = self._last_decision
         # most cycles decide what the last one did: the same (immutable) decision again
         if last is not None and last.state is s and last.current_limit == limit \
