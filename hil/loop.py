@@ -171,9 +171,10 @@ class _Cycle:
 
     __slots__ = ("angle_counts", "cart_counts", "cmd", "counter", "cycle", "d", "f_req",
                  "finite", "frame_ok", "have_meas", "i_out", "i_req", "jitter_us", "k",
-                 "late", "limited", "m", "pending", "period_us", "ran", "sample_ok", "status", "t",
-                 "t_compute", "t_enc", "t_log", "t_logged", "t_ns", "t_prev_wake", "t_read",
-                 "t_wake", "t_write", "theta", "theta_dot", "tick", "u_force", "x", "x_dot")
+                 "late", "limit_A", "limited", "m", "pending", "period_us", "ran", "sample_ok",
+                 "status", "t", "t_compute", "t_enc", "t_log", "t_logged", "t_ns",
+                 "t_prev_wake", "t_read", "t_wake", "t_write", "theta", "theta_dot", "tick",
+                 "u_force", "use_controller", "x", "x_dot")
 
     def __init__(self, decision: Decision) -> None:
         self.tick: Tick | None = None
@@ -195,9 +196,17 @@ class _Cycle:
         self.cmd: Command | None = None
         self.ran = False  # the controller computed a command this cycle
         self.finite = True
-        self.d = decision
+        self.take(decision)
         self.i_req = self.i_out = self.f_req = self.u_force = 0.0
         self.limited = False
+
+    def take(self, decision: Decision) -> None:
+        """The supervisor's decision (a new one: it returns the same object while nothing
+        changes), with the two fields the phases read every cycle kept beside it (a
+        NamedTuple's field read is a generic attribute lookup, these slots are not)."""
+        self.d = decision
+        self.use_controller = decision.use_controller
+        self.limit_A = decision.current_limit
 
 
 def _plausibility(sc: SupervisorConfig, cal: RigCalibration, period: float,
@@ -565,7 +574,7 @@ class Bridge:
         c.m = _new_tuple(Measurement, (c.theta, c.x, _NAN, _NAN))
         c.finite = True
         c.ran = False
-        if c.d.use_controller and c.sample_ok:
+        if c.use_controller and c.sample_ok:
             cmd = c.cmd = self.controller.update(c.m)
             c.finite = math.isfinite(cmd.u)
             c.ran = True
@@ -577,7 +586,7 @@ class Bridge:
         drive = self.drive
         sup = self.sup
         mo = self._model
-        d = c.d = sup.step(observation_from(
+        d = sup.step(observation_from(
             head=observation_head(
                 t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
                 theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
@@ -593,23 +602,25 @@ class Bridge:
             theta_dot_bound=mo.theta_dot_bound, x_dot_bound=mo.x_dot_bound,
             theta_accel=mo.theta_accel, x_accel=mo.x_accel,
             theta_accel_tol=mo.theta_accel_tol, x_accel_tol=mo.x_accel_tol, late=c.late))
+        if d is not c.d:
+            c.take(d)
         if d.reset_controller:
             self.controller.reset(c.m)
             cmd = c.cmd = self.controller.update(c.m)
             c.ran = True
             if not math.isfinite(cmd.u):
-                c.d = sup.trip_now(Trip.NON_FINITE_OUTPUT, "controller output is not finite",
-                                   c.t)
+                c.take(sup.trip_now(Trip.NON_FINITE_OUTPUT, "controller output is not finite",
+                                    c.t))
 
     def _limit(self, c: _Cycle) -> None:
         """The current for the controller's force, saturated and slew-limited; 0 A when
         the supervisor does not let the controller command (the log then keeps what the
         controller asked, if it ran, with the supervisor's 0 A as the limit)."""
-        d, cmd = c.d, c.cmd
-        if d.use_controller and cmd is not None:
+        cmd = c.cmd
+        if c.use_controller and cmd is not None:
             c.f_req = cmd.u
             c.i_req = self._current_for_force(cmd.u)
-            c.i_out, c.limited = self.limiter.apply(c.i_req, d.current_limit)
+            c.i_out, c.limited = self.limiter.apply(c.i_req, c.limit_A)
         else:
             c.i_out = self.limiter.stop()
             c.u_force = 0.0
@@ -627,7 +638,7 @@ class Bridge:
         sent (the wire's quantum), and the observer hears it for its next step."""
         res = self.drive.write(c.d, c.i_out)
         c.t_write = _perf()
-        if c.d.use_controller and c.cmd is not None:
+        if c.use_controller and c.cmd is not None:
             c.i_out = res.current_A
             c.u_force = self._force_for_current(c.i_out)
             self.controller.report_applied(c.u_force)  # for its next step (the DOB)
@@ -655,7 +666,7 @@ class Bridge:
                 theta_dot_model=self._model.theta_dot, x_dot_model=self._model.x_dot))
             if c.ran and c.cmd is not None:
                 log.put("/controller", t_ns, controller_record(c.cmd))
-            limit_a = c.d.current_limit
+            limit_a = c.limit_A
             log.put("/command", t_ns, command(
                 force_cmd=c.f_req, force=c.u_force, current_cmd=c.i_req, current=c.i_out,
                 limited=c.limited, force_limit=abs(self._force_for_current(limit_a)),

@@ -17,7 +17,15 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from hil.monitors import Finding, Monitor, Observation, Trip
+from hil.monitors import Finding, Monitor, Observation, Trip, fields_of
+
+#: what :class:`ModelConsistency` judges each cycle, and :class:`StoppingDistance`, read at
+#: once (:func:`~hil.monitors.fields_of`)
+_CONSISTENCY_FIELDS = fields_of(
+    "t", "encoder_ok", "overrun", "late", "theta", "x", "theta_dot_model", "theta_dot_bound",
+    "theta_accel", "theta_accel_tol", "x_dot_model", "x_dot_bound", "x_accel", "x_accel_tol")
+_STOPPING_FIELDS = fields_of("encoder_ok", "x", "x_dot_model", "x_dot_bound", "x_accel",
+                             "x_accel_tol")
 
 
 class ModelFacts(NamedTuple):
@@ -237,35 +245,37 @@ class ModelConsistency(Monitor):
 
     def check(self, o: Observation) -> Finding | None:
         """Extend or restart each channel's run; trip when one cannot be still."""
+        (t, encoder_ok, overrun, late, theta, x, theta_dot_model, theta_dot_bound,
+         theta_accel, theta_accel_tol, x_dot_model, x_dot_bound, x_accel,
+         x_accel_tol) = _CONSISTENCY_FIELDS(o)
         if self._t_armed != self._t_armed:  # NaN: the first cycle since reset()
-            self._t_armed = o.t
-        th, x = self._theta, self._x
+            self._t_armed = t
+        run_th, run_x = self._theta, self._x
         st_th, st_x = self._still_th, self._still_x
-        t = o.t
-        irregular = o.overrun or t - self._t_prev > self._gap or o.late > self._jitter
+        irregular = overrun or t - self._t_prev > self._gap or late > self._jitter
         self._t_prev = t
-        if not o.encoder_ok:  # the runs end; the next valid sample starts them
-            th.ref = x.ref = st_th.ref = st_x.ref = math.nan
+        if not encoder_ok:  # the runs end; the next valid sample starts them
+            run_th.ref = run_x.ref = st_th.ref = st_x.ref = math.nan
             return None
-        d_th = st_th.seen(o.theta, t)
-        d_x = st_x.seen(o.x, t)
+        d_th = st_th.seen(theta, t)
+        d_x = st_x.seen(x, t)
         if irregular:  # no model window starts or goes on at it: the next regular sample
-            th.ref = x.ref = math.nan  # starts them (this one may be up to a period off)
+            run_th.ref = run_x.ref = math.nan  # starts them (this one may be up to a period off)
             m_th = m_x = -1.0
         else:
-            m_th = th.margin(o.theta, o.theta_dot_model, o.theta_dot_bound, o.theta_accel,
-                             o.theta_accel_tol)
-            m_x = x.margin(o.x, o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol)
+            m_th = run_th.margin(theta, theta_dot_model, theta_dot_bound, theta_accel,
+                             theta_accel_tol)
+            m_x = run_x.margin(x, x_dot_model, x_dot_bound, x_accel, x_accel_tol)
         limit = self.still_limit
         if (m_th <= 0.0 and m_x <= 0.0 and (d_th < limit or d_x < limit)
                 and d_x < self.x_still_limit):
             return None
-        if o.t - self._t_armed < self.holdoff:
+        if t - self._t_armed < self.holdoff:
             return None
         if m_x > 0.0:
-            return Finding(Trip.MODEL_MISMATCH, x.explain("x", "m"))
+            return Finding(Trip.MODEL_MISMATCH, run_x.explain("x", "m"))
         if m_th > 0.0:
-            return Finding(Trip.MODEL_MISMATCH, th.explain("theta", "rad"))
+            return Finding(Trip.MODEL_MISMATCH, run_th.explain("theta", "rad"))
         if d_th >= limit and d_x >= limit:
             return Finding(Trip.MODEL_MISMATCH,
                            f"theta and x both read still for {min(d_th, d_x):.2f} s (theta"
@@ -319,18 +329,18 @@ class StoppingDistance(Monitor):
     def check(self, o: Observation) -> Finding | None:
         """Judge both directions (first both at once, with the larger speed and
         acceleration: the usual cycle, far from the limits, ends there)."""
-        if not o.encoder_ok:
+        encoder_ok, x, v, e, a, g = _STOPPING_FIELDS(o)
+        if not encoder_ok:
             return None
-        v, e, a, g = o.x_dot_model, o.x_dot_bound, o.x_accel, o.x_accel_tol
-        if self.reach(abs(o.x), abs(v) + e, abs(a) + g) <= self.cart_soft_limit:
+        if self.reach(abs(x), abs(v) + e, abs(a) + g) <= self.cart_soft_limit:
             return None
-        up = self.reach(o.x, v + e, a + g)
-        down = self.reach(-o.x, e - v, g - a)
+        up = self.reach(x, v + e, a + g)
+        down = self.reach(-x, e - v, g - a)
         limit = self.cart_soft_limit
         if up <= limit and down <= limit:
             return None
         side, r, vt = ("+", up, v + e) if up > limit else ("-", down, e - v)
         return Finding(Trip.STOPPING_DISTANCE,
-                       f"the cart at x = {o.x:.3f} m, {vt:.2f} m/s towards {side}x, would stop"
+                       f"the cart at x = {x:.3f} m, {vt:.2f} m/s towards {side}x, would stop"
                        f" at |x| = {r:.3f} m > {limit} (quick stop {self.brake_decel:.3g}"
                        f" m/s² after {self.latency * 1e3:.3g} ms)")

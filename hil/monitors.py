@@ -41,7 +41,9 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from enum import Enum
+from operator import itemgetter
 from typing import Any, NamedTuple
 
 from drivers.protocol import EstopReason, encoder_status_names
@@ -208,6 +210,25 @@ def observation(*, t: float, encoder_ok: bool, encoder_status: int, theta: float
 assert (*observation_head.__code__.co_varnames[:14],
         *observation_from.__code__.co_varnames[1:16]) == Observation._fields, (
     "observation_head / observation_from do not name Observation's fields in order")
+
+
+def fields_of(*names: str) -> Callable[[Observation], tuple[Any, ...]]:
+    """A getter of the named fields of an :class:`Observation`, in the order given, as one
+    tuple: for a monitor that reads many of them each cycle (a NamedTuple's field read as
+    an attribute is a generic attribute lookup in 3.11, ~0.1 k instructions; the getter
+    reads them all in one C call).
+
+    Raises:
+        ValueError: for a name that is not an Observation field.
+    """
+    unknown = [n for n in names if n not in Observation._fields]
+    if unknown:
+        raise ValueError(f"fields_of: {unknown} are not Observation fields"
+                         f" ({', '.join(Observation._fields)})")
+    getter = itemgetter(*(Observation._fields.index(n) for n in names))
+    if len(names) == 1:  # (itemgetter of one index returns the value, not a 1-tuple)
+        return lambda o: (getter(o),)
+    return getter  # type: ignore[no-any-return]
 
 
 class Finding(NamedTuple):

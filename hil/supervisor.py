@@ -513,6 +513,7 @@ class Supervisor:
         self._capture_t: float | None = None
         self._estop_reason = EstopReason.OTHER
         self._last_decision: Decision | None = None
+        self._last_key: tuple[object, ...] | None = None  # what it was made of (_decide)
         #: every CHECKING condition has held for ``check_time`` (pre-flight result)
         self.checks_ok = False
 
@@ -796,14 +797,13 @@ class Supervisor:
         limit = self._limit(t) if use else 0.0
         braking = self.braking
         estop = self._estop_reason if s is _ESTOP and not braking else None
-        last = self._last_decision
-        # most cycles decide what the last one did: the same (immutable) decision again
-        if last is not None and last.state is s and last.current_limit == limit \
-                and last.use_controller is use and last.estop is estop \
-                and last.fault_reset is fault_reset \
-                and last.reset_controller is reset_controller \
-                and last.quick_stop is braking:
-            return last
+        # most cycles decide what the last one did: the same (immutable) decision again,
+        # found by one comparison of what it is made of (not field by field: each field of
+        # a NamedTuple read is a generic attribute lookup)
+        key = (s, use, limit, estop, fault_reset, reset_controller, braking)
+        if key == self._last_key:
+            return self._last_decision  # type: ignore[return-value]
+        self._last_key = key
         d = self._last_decision = Decision(
             state=s, enable=s in ACTIVE, use_controller=use, current_limit=limit,
             estop=estop, fault_reset=fault_reset, reset_controller=reset_controller,
