@@ -184,12 +184,13 @@ class StreamHealth:
             look for it; refused except on event streams).
     """
 
-    __slots__ = _STREAM_FIELDS
+    __slots__ = (*(f for f in _STREAM_FIELDS if f != "rejected"), "_link", "_rejected")
 
     def __init__(self) -> None:
         """Start every count at zero."""
+        self._link: LinkHealth | None = None  # whose total of refusals this count is in
+        self._rejected = 0
         self.good = 0
-        self.rejected = 0
         self.wrong_dlc = 0
         self.bad_crc = 0
         self.repeated_counter = 0
@@ -198,6 +199,20 @@ class StreamHealth:
         self.invalid_value = 0
         self.implausible = 0
         self.second_sender = 0
+
+    @property
+    def rejected(self) -> int:
+        """Frames refused for any reason (see the class)."""
+        return self._rejected
+
+    @rejected.setter
+    def rejected(self, n: int) -> None:
+        # (a refusal is rare: the link's total follows here, so that reading it, once a
+        # control cycle, is one attribute; see LinkHealth.rejected)
+        link = self._link
+        if link is not None:
+            link.refused += n - self._rejected
+        self._rejected = n
 
     def as_dict(self) -> dict[str, int]:
         """Return the counts by name."""
@@ -220,28 +235,55 @@ class LinkHealth:
             Not in ``rejected``: the supervisor judges them on their own.
         tx_failed: frames the bus refused to send.
         streams: one :class:`StreamHealth` per message name.
+        refused: :attr:`rejected` as a plain attribute, for the every-cycle read (the
+            supervisor's link-error count): kept up to date by the counts that make it up
+            whenever they change (a refusal is rare), so that reading it is one attribute
+            instead of a sum over the streams. Read it; never assign it.
     """
 
-    __slots__ = (*_LINK_FIELDS, "_all", "streams")
+    __slots__ = ("_bad_frame_type", "_unknown_id", "foreign", "ignored", "refused",
+                 "streams", "tx_failed")
 
     def __init__(self, names: Iterable[str] | None = None) -> None:
         """Create zero counts for ``names`` (default: every message of the DBC)."""
-        self.unknown_id = 0
-        self.bad_frame_type = 0
+        self.refused = 0
+        self._unknown_id = 0
+        self._bad_frame_type = 0
         self.ignored = 0
         self.foreign = 0
         self.tx_failed = 0
         chosen = [m.name for m in MESSAGES] if names is None else list(names)
-        self.streams: dict[str, StreamHealth] = {name: StreamHealth() for name in chosen}
-        self._all = tuple(self.streams.values())  # for the per-cycle sum, see rejected
+        self.streams: dict[str, StreamHealth] = {}
+        for name in chosen:
+            self.stream(name)
 
     def stream(self, name: str) -> StreamHealth:
         """Return the counts of message ``name``, creating them on first use."""
         health = self.streams.get(name)
         if health is None:
             health = self.streams[name] = StreamHealth()
-            self._all = tuple(self.streams.values())
+            health._link = self
         return health
+
+    @property
+    def unknown_id(self) -> int:
+        """Frames whose identifier is not in the DBC."""
+        return self._unknown_id
+
+    @unknown_id.setter
+    def unknown_id(self, n: int) -> None:
+        self.refused += n - self._unknown_id
+        self._unknown_id = n
+
+    @property
+    def bad_frame_type(self) -> int:
+        """Extended-identifier, remote, error or CAN FD frames."""
+        return self._bad_frame_type
+
+    @bad_frame_type.setter
+    def bad_frame_type(self, n: int) -> None:
+        self.refused += n - self._bad_frame_type
+        self._bad_frame_type = n
 
     def total(self, counter: str) -> int:
         """Sum one :class:`StreamHealth` counter over all messages.
@@ -261,12 +303,8 @@ class LinkHealth:
     @property
     def rejected(self) -> int:
         """Frames refused, all messages plus unknown identifiers and bad frame types."""
-        # read once a control cycle (the supervisor's link-error count): a plain loop over
-        # a tuple of the streams, a third of the cost of a sum over the dict's values
-        n = self.unknown_id + self.bad_frame_type
-        for s in self._all:
-            n += s.rejected
-        return n
+        return self.refused
+
 
     def as_dict(self) -> dict[str, int]:
         """Return a flat snapshot for logs and reports.

@@ -590,7 +590,7 @@ class Bridge:
             head=observation_head(
                 t=c.t, encoder_ok=c.sample_ok, encoder_status=c.status if c.frame_ok else 0,
                 theta=c.theta, x=c.x, theta_dot=c.theta_dot, x_dot=c.x_dot,
-                link_errors=self._health.rejected,  # all refused frames (unknown ids too)
+                link_errors=self._health.refused,  # all refused frames (unknown ids too)
                 overrun=overran, drive_seen=drive.fresh(),
                 drive_enabled=drive.reported_enabled, drive_fault=drive.reported_fault,
                 estop_frame=drive.estop_frame, output_finite=c.finite),

@@ -353,6 +353,31 @@ def test_link_health_as_dict_is_flat_and_consistent() -> None:
         health.total("nonsense")
 
 
+def test_link_health_refused_is_the_sum_the_rejected_count_stands_for() -> None:
+    # `refused` (the loop's every-cycle read) is kept by the counts that make it up; it
+    # must always equal unknown_id + bad_frame_type + every stream's rejected
+    health = LinkHealth(["ENCODER"])
+
+    def total() -> int:
+        return (health.unknown_id + health.bad_frame_type
+                + sum(s.rejected for s in health.streams.values()))
+
+    assert health.refused == health.rejected == total() == 0
+    health.unknown_id += 2
+    health.bad_frame_type += 1
+    health.stream("ENCODER").rejected += 3
+    later = health.stream("DRIVE_STATUS")  # a stream made after the start counts too
+    later.rejected += 4
+    later.rejected -= 1  # (a count set back, e.g. by a test, moves the total back)
+    health.stream("ENCODER").good += 5  # not a refusal
+    health.foreign += 7  # not in rejected (the supervisor judges it on its own)
+    assert health.refused == health.rejected == total() == 2 + 1 + 3 + 3
+    assert health.as_dict()["rejected"] == health.refused
+    alone = StreamHealth()  # a stream of no link counts for itself only
+    alone.rejected += 1
+    assert alone.rejected == 1 and health.refused == 9
+
+
 def test_receiver_rejects_bad_arguments() -> None:
     with pytest.raises(ValueError, match="unknown message name"):
         FrameReceiver(["ENCODERS"])
