@@ -525,8 +525,11 @@ class Bridge:
             assert sample is not None
             theta = self._to_rad(sample.angle_counts)
             x = self._to_m(sample.cart_counts)
-            stamp = drive.sample_time if self._received_times else c.t
-            if not self.plausibility.accept(c.k, c.t, stamp, theta, x):
+            if self._received_times:
+                accepted = self.plausibility.accept(c.k, c.t, drive.sample_time, theta, x)
+            else:  # sampled at its deadline (lockstep): no lateness to keep
+                accepted = self.plausibility.accept_at_deadline(c.k, c.t, theta, x)
+            if not accepted:
                 drive.reject_sample()
                 ok = c.frame_ok = False
         else:

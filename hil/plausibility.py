@@ -147,7 +147,7 @@ class SamplePlausibility:
         where there is none to trust, lockstep): True to use it, False to refuse it
         (counted in :attr:`rejects` and as a missed cycle)."""
         # D and the least of the recent ones (this block's and the last one's)
-        T, v_th, v_x, ha_th, ha_x, e_th, e_x, step = self._bounds
+        step = self._bounds[7]
         big_d = stamp - deadline
         least_last, least_cur = self._least, self._least_cur
         least = least_last if least_last < least_cur else least_cur
@@ -164,20 +164,37 @@ class SamplePlausibility:
             n = self._least_n = self._least_n + 1
             if n >= _BLOCK:  # the block is full: it becomes the last one
                 self._least, self._least_cur, self._least_n = self._least_cur, _INF, 0
-        k_a, d_a, big_d_a, th_a, x_a, s_th, s_x, dt_b, big_d_b = self._ref
-        if k_a < 0 or self._misses > self._stale or k <= k_a:
-            self.reanchors += 1
-            self._ref = (k, deadline, big_d, theta, x, 0.0, 0.0, 0.0, 0.0)
-            self._misses = 0
-            return True
         # half of each sample's lateness beyond the least, at most 10 periods: its
-        # time's uncertainty
+        # time's uncertainty (this one's, the reference's, the one before it)
+        big_d_a, big_d_b = self._ref[2], self._ref[8]
         late = big_d - least
         u = 0.0 if not late > 0.0 else 0.5 * (late if late < step else step)
         late = big_d_a - least
         u_a = 0.0 if not late > 0.0 else 0.5 * (late if late < step else step)
         late = big_d_b - least
         u_b = 0.0 if not late > 0.0 else 0.5 * (late if late < step else step)
+        return self._judge(k, deadline, big_d, u, u_a, u_b, theta, x)
+
+    def accept_at_deadline(self, k: int, deadline: float, theta: float, x: float) -> bool:
+        """:meth:`accept` of a sample taken exactly at its deadline (lockstep: the stamp
+        is the deadline), for a check that is only ever asked so: every lateness is then
+        0 and so is every time's uncertainty, and the least lateness is not kept. The same
+        verdicts and counts as ``accept(k, deadline, deadline, theta, x)`` (the judgement
+        is the same code, on the same zeros), without the lateness's bookkeeping."""
+        return self._judge(k, deadline, 0.0, 0.0, 0.0, 0.0, theta, x)
+
+    def _judge(self, k: int, deadline: float, big_d: float, u: float, u_a: float, u_b: float,
+               theta: float, x: float) -> bool:
+        """The rate and acceleration bounds (module docstring) of a sample whose lateness
+        is ``big_d`` and whose time, the reference's and the one's before it are uncertain
+        by ``u``, ``u_a``, ``u_b`` s."""
+        T, v_th, v_x, ha_th, ha_x, e_th, e_x, _ = self._bounds
+        k_a, d_a, big_d_a, th_a, x_a, s_th, s_x, dt_b, _ = self._ref
+        if k_a < 0 or self._misses > self._stale or k <= k_a:
+            self.reanchors += 1
+            self._ref = (k, deadline, big_d, theta, x, 0.0, 0.0, 0.0, 0.0)
+            self._misses = 0
+            return True
         dt = deadline - d_a + u - u_a  # the mean of the deadlines' and stamps' steps
         cap = (k - k_a + 2) * T
         if not dt <= cap:  # (NaN too)

@@ -180,3 +180,32 @@ def test_bad_bounds_are_named() -> None:
     with pytest.raises(ValueError, match="stale_periods = 0"):
         SamplePlausibility(period=T, theta_rate_max=1.0, theta_accel_max=1.0, x_rate_max=1.0,
                            x_accel_max=1.0, theta_error=1e-3, x_error=1e-6, stale_periods=0)
+
+
+def test_a_sample_at_its_deadline_is_judged_as_accept_with_the_deadline_as_stamp() -> None:
+    # the loop's lockstep path: the same verdicts, counts and reference, bit for bit, as
+    # accept(k, d, d, ...) over a long stream of motion, forged steps, lost samples,
+    # skipped periods and gaps past the staleness limit (the least-lateness block's
+    # turnover, 500 samples, included)
+    r = random.Random(11)
+    a, b = check(), check()
+    k = 0
+    verdicts = 0
+    for _ in range(3000):
+        k += 1 if r.random() < 0.97 else r.randint(2, 6)  # skipped periods, now and then
+        if r.random() < 0.03:  # lost samples: now and then more than stale_periods
+            for _ in range(1 if r.random() < 0.8 else 4):
+                a.missed()
+                b.missed()
+            continue
+        th, x = motion(k)
+        th, x = quantised(th, Q_TH), quantised(x, Q_X)
+        if r.random() < 0.02:  # a forged step
+            th += r.choice((-1, 1)) * r.uniform(0.001, 0.2)
+        d = 12.5 + k * T
+        got = a.accept_at_deadline(k, d, th, x)
+        assert got is b.accept(k, d, d, th, x)
+        verdicts += got
+        assert (a.rejects, a.reanchors, a._ref, a._misses) == (
+            b.rejects, b.reanchors, b._ref, b._misses)
+    assert a.rejects > 20 and a.reanchors > 1 and verdicts > 2000  # every branch was taken
