@@ -24,6 +24,7 @@ from hil.monitors import (
     Overruns,
     StaleEncoder,
     Trip,
+    fields_of,
     observation,
     observation_from,
     observation_head,
@@ -75,6 +76,15 @@ def test_the_loops_two_part_builder_equals_the_class() -> None:
     short = {f: v for f, v in rest.items() if f != "x_accel_tol"}
     with pytest.raises(TypeError, match="x_accel_tol"):  # no field may be left out
         observation_from(head=observation_head(**head), **short)
+
+
+def test_fields_of_reads_the_named_fields_in_the_order_given() -> None:
+    o = obs(t=2.5, x=0.125, x_dot_model=-1.5, late=3e-4, encoder_ok=False)
+    assert fields_of("late", "x", "t", "encoder_ok", "x_dot_model")(o) == (
+        3e-4, 0.125, 2.5, False, -1.5)
+    assert fields_of("x")(o) == (0.125,)  # one field: still a tuple
+    with pytest.raises(ValueError, match=r"\['x_dott'\] are not Observation fields"):
+        fields_of("x", "x_dott")
 
 
 def test_stale_encoder_counts_cycles_without_a_valid_sample_and_names_the_flags() -> None:
