@@ -48,9 +48,11 @@ import array
 import collections
 import logging
 import math
+import operator
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
+from itertools import repeat
 
 from hil.runlog.channels import ChannelSpec
 from hil.runlog.encode import ChannelCodec
@@ -61,6 +63,9 @@ from hil.runlog.wire import SLOT_CONSUMED, Item, dumps
 
 _log = logging.getLogger(__name__)
 
+#: an item's record (its third member), and the one type of record shipped as it is
+_RECORD = operator.itemgetter(2)
+_PLAIN = {tuple}
 #: A wake-up that finds more records queued than this is at lockstep rates.
 _REALTIME_MAX = 1024
 #: A pipe write that took longer than this (s) had to wait for the GIL: lockstep rates.
@@ -159,13 +164,16 @@ class PipeFeed:
         (including getting the GIL back)."""
         start = self._hold_start
         bad = False
-        for i, item in enumerate(part):
-            if type(item[2]) is not tuple and item[0] is not None:
-                plain = self._plain_item(item)
-                if plain is None:
-                    bad = True
-                else:
-                    part[i] = plain
+        # the usual batch holds plain tuples only: found in one pass in C (the types of
+        # its records), the loop below is for the others
+        if set(map(type, map(_RECORD, part))) != _PLAIN:
+            for i, item in enumerate(part):
+                if type(item[2]) is not tuple and item[0] is not None:
+                    plain = self._plain_item(item)
+                    if plain is None:
+                        bad = True
+                    else:
+                        part[i] = plain
         if bad:  # records that could not be converted (counted as encode errors)
             part = [it for it in part if it[0] is None or type(it[2]) is tuple]
             if not part:
@@ -451,8 +459,9 @@ class Shipper:
             watch.check(consumed)
         if n:
             start = time.perf_counter()
-            pop = q.popleft
-            feed.ship([pop() for _ in range(n)], start)
+            # n pops, in C (not list(q) and clear(): put() may append meanwhile, on
+            # another thread)
+            feed.ship(list(map(operator.call, repeat(q.popleft, n))), start)
         if not self.closing and proc.dead is None:
             self._set_bound(max(0, self._capacity - (feed.shipped - proc.counter(SLOT_CONSUMED))
                                 - feed.pending_n))
