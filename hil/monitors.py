@@ -228,7 +228,7 @@ def fields_of(*names: str) -> Callable[[Observation], tuple[Any, ...]]:
     getter = itemgetter(*(Observation._fields.index(n) for n in names))
     if len(names) == 1:  # (itemgetter of one index returns the value, not a 1-tuple)
         return lambda o: (getter(o),)
-    return getter  # type: ignore[no-any-return]
+    return getter
 
 
 class Finding(NamedTuple):
