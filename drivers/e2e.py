@@ -208,7 +208,7 @@ class StreamHealth:
     @rejected.setter
     def rejected(self, n: int) -> None:
         # (a refusal is rare: the link's total follows here, so that reading it, once a
-        # control cycle, is one attribute; see LinkHealth.rejected)
+        # control cycle, is one attribute: LinkHealth.refused)
         link = self._link
         if link is not None:
             link.refused += n - self._rejected
@@ -304,7 +304,6 @@ class LinkHealth:
     def rejected(self) -> int:
         """Frames refused, all messages plus unknown identifiers and bad frame types."""
         return self.refused
-
 
     def as_dict(self) -> dict[str, int]:
         """Return a flat snapshot for logs and reports.
