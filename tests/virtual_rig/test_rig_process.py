@@ -3,6 +3,7 @@ clean stop on SIGINT/SIGTERM (bus shut down, log closed and readable)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -11,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -39,6 +41,27 @@ def _read_truth(path: Path) -> tuple[dict[str, list[dict[str, object]]], dict[st
     return by_topic, meta["virtual_rig"]
 
 
+@contextlib.contextmanager
+def rig_in_thread(config: RigRunConfig,
+                  channel: str) -> Iterator[tuple[can.BusABC, list[RunSummary]]]:
+    """``run(config)`` on a thread, with a host bus on ``channel``; stopped and joined (and
+    the bus shut) on the way out, the run's summary then in the list."""
+    host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    stop = threading.Event()
+    result: list[RunSummary] = []
+    out = open(os.devnull, "w")  # noqa: SIM115 - closed below
+    worker = threading.Thread(target=lambda: result.append(run(config, stop=stop, out=out)))
+    worker.start()
+    try:
+        yield host, result
+    finally:
+        stop.set()
+        worker.join(WAIT)
+        host.shutdown()
+        out.close()
+    assert not worker.is_alive()
+
+
 def test_run_serves_a_host_in_lockstep_and_logs_the_truth(tmp_path: Path) -> None:
     channel = "test_rig_process-run"
     log = tmp_path / "truth.mcap"
@@ -50,13 +73,7 @@ def test_run_serves_a_host_in_lockstep_and_logs_the_truth(tmp_path: Path) -> Non
         truth_log=str(log),
         theta0=0.2,
     )
-    host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    stop = threading.Event()
-    result: list[RunSummary] = []
-    out = open(os.devnull, "w")  # noqa: SIM115 - closed below
-    worker = threading.Thread(target=lambda: result.append(run(config, stop=stop, out=out)))
-    worker.start()
-    try:
+    with rig_in_thread(config, channel) as (host, result):
         probe = HostProbe(host)
         deadline = time.monotonic() + WAIT
         while time.monotonic() < deadline:  # wait for the rig to listen (first answer)
@@ -67,12 +84,6 @@ def test_run_serves_a_host_in_lockstep_and_logs_the_truth(tmp_path: Path) -> Non
             probe.sync()
             assert probe.wait_encoder(WAIT) is not None
             probe.command()
-    finally:
-        stop.set()
-        worker.join(WAIT)
-        host.shutdown()
-        out.close()
-    assert not worker.is_alive()
     summary = result[0]
     assert summary.reason == "stop"
     # SYNCs sent before the rig's bus existed went nowhere; every later one was answered.
@@ -166,14 +177,8 @@ def test_run_serves_a_canopen_host_with_protocol_cia402() -> None:
     channel = "test_rig_process-cia402"
     config = RigRunConfig(interface="virtual", channel=channel, clock="lockstep",
                           protocol="cia402")
-    host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    stop = threading.Event()
-    result: list[RunSummary] = []
-    out = open(os.devnull, "w")  # noqa: SIM115 - closed below
-    worker = threading.Thread(target=lambda: result.append(run(config, stop=stop, out=out)))
-    worker.start()
     tpdos: list[int] = []
-    try:
+    with rig_in_thread(config, channel) as (host, result):
         deadline = time.monotonic() + WAIT
         booted: set[int] = set()
         while booted != {0x701, 0x702} and time.monotonic() < deadline:
@@ -188,11 +193,6 @@ def test_run_serves_a_canopen_host_with_protocol_cia402() -> None:
                 tpdos.append(msg.arbitration_id)
                 if msg.arbitration_id == 0x281:  # the drive's TPDO2 is the last of a cycle
                     break
-    finally:
-        stop.set()
-        worker.join(WAIT)
-        host.shutdown()
-        out.close()
     assert booted == {0x701, 0x702}
     assert tpdos.count(0x181) == tpdos.count(0x281) == tpdos.count(0x182) == 20
     assert result[0].drive_state == "SWITCH_ON_DISABLED" and result[0].cycles == 20
