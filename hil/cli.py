@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 
 def _positive_float(text: str) -> float:
@@ -16,6 +17,27 @@ def _positive_float(text: str) -> float:
     if not v > 0 or v != v or v == float("inf"):
         raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
     return v
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pendulum-hil")
+    except PackageNotFoundError:  # run from a checkout that is not installed
+        return "(not installed)"
+
+
+def _verb(name: str) -> Any:
+    """``hil.commands.<name>``, imported when the verb runs (not for ``--help``)."""
+    def run(args: argparse.Namespace) -> int:
+        from hil import commands
+
+        status: int = getattr(commands, name)(args)
+        return status
+
+    run.__name__ = name
+    return run
 
 
 def _figure_flags(p: argparse.ArgumentParser) -> None:
@@ -81,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hil",
         description="pendulum-hil: the paper's controller on a (virtual) CAN inverted pendulum",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     pp = sub.add_parser("paper", help="reproduce the paper's simulation study (Table 2, Figs 2-10)")
@@ -116,32 +139,32 @@ def build_parser() -> argparse.ArgumentParser:
                          " and Figure 6 of each profile's bus run in --out")
     pp.set_defaults(func=_cmd_paper)
 
-    from hil import commands
+    from hil import cli_args
 
     ps = sub.add_parser("sim", help="the main job: the controller on the in-process virtual rig,"
                         " real time at 1 kHz, live status, summary and MCAP log")
-    commands.add_common(ps, "sim")
+    cli_args.add_common(ps, "sim")
     ps.add_argument("--lockstep", action="store_true",
                     help="lockstep clock: as fast as possible, bit-for-bit repeatable")
     ps.add_argument("--scenario", type=int, choices=(0, 1, 2),
                     help="the paper's disturbances on the virtual plant (default: the profile's)")
-    ps.set_defaults(func=commands.cmd_sim)
+    ps.set_defaults(func=_verb("cmd_sim"))
 
     pr = sub.add_parser("run", help="the physical rig (or a rig process) on the bus;"
                         " interactive arming")
-    commands.add_common(pr, "rig")
+    cli_args.add_common(pr, "rig")
     pr.add_argument("--auto-arm", action="store_true",
                     help="arm without an operator key once the checks pass and the pendulum"
                          " is captured (scripts and tests)")
-    pr.set_defaults(func=commands.cmd_run)
+    pr.set_defaults(func=_verb("cmd_run"))
 
     pc = sub.add_parser("check", help="pre-flight checks only; never enables the drive")
-    commands.add_common(pc, "rig")
+    cli_args.add_common(pc, "rig")
     pc.add_argument("--timeout", type=_positive_float, default=3.0,
                     help="give up after this many s (default: 3)")
     pc.add_argument("--external", action="store_true",
                     help="check a rig on the bus even if the profile names a virtual one")
-    pc.set_defaults(func=commands.cmd_check)
+    pc.set_defaults(func=_verb("cmd_check"))
 
     prg = sub.add_parser("rig", help="a standalone virtual rig on a bus"
                          " (arguments as python -m virtual_rig --help)", add_help=False)
@@ -168,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
                         " [auth] key_file; refuses to overwrite one")
     pk.add_argument("path", metavar="PATH", help="the key file to write")
     pk.add_argument("--force", action="store_true", help="replace an existing key file")
-    pk.set_defaults(func=commands.cmd_keygen)
+    pk.set_defaults(func=_verb("cmd_keygen"))
 
     pb = sub.add_parser("bench", help="benchmarks: per-update timings of each component")
     pb.add_argument("--json", action="store_true", help="print machine-readable results")
@@ -209,13 +232,13 @@ def entry() -> None:
     """The ``hil`` program: :func:`main`, then exit with its status. A SIGINT, SIGTERM or
     SIGHUP after the run of ``hil sim``, ``run`` or ``check`` has stopped safely (an
     impatient operator's last Ctrl-C) is ignored, so the exit status stays the run's
-    (:data:`hil.commands.AFTER_RUN`); ``main`` called as a function keeps the caller's
+    (:data:`hil.cli_args.AFTER_RUN`); ``main`` called as a function keeps the caller's
     handlers, and the other commands keep Python's Ctrl-C."""
     import signal
 
-    from hil import commands
+    from hil import cli_args
 
-    commands.AFTER_RUN = signal.SIG_IGN
+    cli_args.AFTER_RUN = signal.SIG_IGN
     sys.exit(main())
 
 

@@ -148,3 +148,29 @@ def test_a_real_time_run_prints_the_clock_check_first() -> None:
     assert p.returncode in (0, 1), p.stderr  # 1: a loaded machine may trip, safely
     assert "clock check at 1000 Hz: 300 periods" in p.stderr
     assert p.stderr.index("clock check") < p.stderr.index("CHECKING")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["sim", "--help"]])
+def test_help_and_version_import_none_of_the_heavy_packages(argv: list[str]) -> None:
+    # hil --help took 1.0 s, importing numpy, scipy and python-can for nothing
+    code = ("import sys\nfrom hil.cli import main\ntry:\n    main(" + repr(argv) + ")\n"
+            "except SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('numpy', 'scipy', 'can', 'cantools', 'mcap', 'matplotlib')"
+            " if m in sys.modules))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "[]", p.stdout
+
+
+def test_the_version_is_the_packages() -> None:
+    from importlib.metadata import version
+
+    p = _hil("--version")
+    assert p.returncode == 0 and p.stdout.strip() == f"hil {version('pendulum-hil')}"
+
+
+def test_the_parsers_choices_are_the_registrys() -> None:
+    from controller import registry
+    from hil.cli_args import CONTROLLERS, OBSERVERS
+
+    assert registry.names() == CONTROLLERS and OBSERVERS == registry.OBSERVERS
