@@ -268,6 +268,9 @@ def _run_log(cfg: Config, clock: Clock, clock_name: str, use_rig: bool,
 
     path = log_path if log_path is not None else (cfg.log.path or None)
     folder = Path(cfg.log.dir)
+    if path is not None and Path(path).is_dir():
+        raise HilError(f"--log {path} is a folder: give a file name (for instance"
+                       f" {Path(path) / 'run.mcap'}), or --log-dir {path} for automatic names")
     if path is None and folder.exists() and not folder.is_dir():
         raise HilError(f"the log folder {folder} ([log] dir, --log-dir) is a file: give a"
                        " folder (it is created), or --log FILE.mcap, or --no-log")

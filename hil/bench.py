@@ -755,15 +755,20 @@ def machine() -> dict[str, Any]:
     }
 
 
-def main(as_json: bool = False, quick: bool = False, only: list[str] | None = None) -> int:
+def main(as_json: bool = False, quick: bool = False, only: list[str] | None = None,
+         check: bool = False) -> int:
     """Run the benchmarks (all, or ``only`` those named) and print a table (or JSON).
-    Exit status 0 either way: targets are reported, not enforced, because the machine is
-    shared and noisy."""
+    Exit status 0: targets are reported, not enforced, because the machine is shared and
+    noisy; with ``check``, 1 when a row missed its target (a CI on a quiet machine)."""
+    from hil.progress import progress
+
     names = only or list(BENCHES)
     unknown = [n for n in names if n not in BENCHES]
     if unknown:
         raise ValueError(f"unknown benchmark(s) {unknown}; choose from {', '.join(BENCHES)}")
-    results = [r for n in names for r in BENCHES[n](quick)]
+    results = [r for n in progress(names, len(names), "hil bench", unit="group")
+               for r in BENCHES[n](quick)]
+    status = 1 if check and any(r.ok is False for r in results) else 0
     if "machine" in names and len(names) > 1:  # how the machine was when the rows ended
         again = bench_machine(quick)[0]
         results.append(dataclasses.replace(again, name=again.name + ", again at the end"))
@@ -774,7 +779,7 @@ def main(as_json: bool = False, quick: bool = False, only: list[str] | None = No
             "results": [{**asdict(r), "ok": r.ok} for r in results],
         }
         print(json.dumps(doc, indent=2))
-        return 0
+        return status
     m = machine()
     print(f"hil bench on {m['processor']}, {m['cpus']} CPUs, Python {m['python']}"
           + (" (quick)" if quick else ""))
@@ -784,4 +789,6 @@ def main(as_json: bool = False, quick: bool = False, only: list[str] | None = No
         verdict = {True: "ok", False: "MISSED", None: ""}[r.ok]
         print(f"  {r.name:<62} {r.median:10.2f}{r.unit:>2} {r.p90:10.2f}{r.unit:>2}"
               f" {tgt:>10}  {verdict}")
-    return 0
+    if status:
+        print("  some rows missed their targets (--check)")
+    return status

@@ -9,6 +9,16 @@ from pathlib import Path
 from typing import Any
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
 def _positive_float(text: str) -> float:
     try:
         v = float(text)
@@ -94,7 +104,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from hil.bench import main
 
-    return main(as_json=bool(args.json), quick=bool(args.quick), only=args.only)
+    return main(as_json=bool(args.json), quick=bool(args.quick), only=args.only,
+                check=bool(args.check))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -130,7 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--no-figures", action="store_true", help="skip the figures")
     _figure_flags(pp)
     pp.add_argument("--json", action="store_true", help="print machine-readable results")
-    pp.add_argument("--workers", type=int, default=2, help="processes to use (default: 2)")
+    pp.add_argument("--workers", type=_positive_int, default=2,
+                    help="processes to use (default: 2; 1: in this process)")
     pp.add_argument("--over-bus", action="store_true",
                     help="also run Table 2's scenarios through the lockstep HIL stack (virtual"
                          " rig, CAN bus, bridge, supervisor, run log) on the sim and rig-sim"
@@ -197,8 +209,11 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--json", action="store_true", help="print machine-readable results")
     pb.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
     pb.add_argument("--only", action="append", metavar="NAME",
-                    help="run only this benchmark (repeatable): controller, codecs, auth,"
-                         " rig, logging, full_stack, realtime, paper")
+                    help="run only this benchmark (repeatable): machine, controller, codecs,"
+                         " auth, rig, logging, live, full_stack, realtime, memory, paper")
+    pb.add_argument("--check", action="store_true",
+                    help="exit 1 when a row misses its target (for CI; the default only"
+                         " reports, since a shared machine is noisy)")
     pb.set_defaults(func=_cmd_bench)
     return p
 

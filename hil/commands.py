@@ -156,6 +156,10 @@ def _execute(cfg: Config, out: TextIO, *, with_rig: bool | None = None,
 
         out.write(probe(cfg.run.period, cfg.realtime.spin).verdict() + "\n")
     session = build(cfg, with_rig=with_rig)
+    asked = cfg.log.path
+    if asked and session.log is not None and str(session.log.path) != asked:
+        out.write(f"run log: {asked} exists, and a run log never overwrites one: this run"
+                  f" writes {session.log.path}\n")
     if cfg.log.live:
         out.write(f"live view: ws://{cfg.log.live_host}:{cfg.log.live_port} (Foxglove: Open"
                   " connection, Foxglove WebSocket; the layout docs/foxglove-layout.json)\n")
@@ -181,6 +185,25 @@ def exit_status(stats: LoopStats, cfg: Config, out: TextIO) -> int:
     return 0 if stats.final_state == "STOPPED" else 1
 
 
+def scenario_words(cfg: Config) -> str:
+    """The header's scenario and start, saying which start wins: the profile's ``[rig]
+    theta0_deg``, also where the paper's scenario starts elsewhere (its scenario 2 at
+    -45°); ``hil paper --over-bus`` runs each scenario from its own start."""
+    import math as _math
+
+    from controller.scenarios import SCENARIOS
+
+    k = cfg.rig.scenario
+    start = f"start {cfg.rig.theta0_deg:+.1f}° (the profile's [rig] theta0_deg)"
+    if not k:
+        return f"no scenario disturbances, {start}"
+    paper = _math.degrees(SCENARIOS[f"s{k}"].x0[0])
+    words = f"scenario {k} (the paper's disturbances), {start}"
+    if abs(paper - cfg.rig.theta0_deg) > 0.05:
+        words += f"; the paper's scenario {k} starts at {paper:+.1f}°"
+    return words
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     """``hil sim``: the in-process virtual rig, real time at 1 kHz (or ``--lockstep``)."""
     extra: dict[str, dict[str, Any]] = {"run": {"target": "virtual"}}
@@ -192,7 +215,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 **extra)
     out = sys.stderr
     out.write(f"hil sim: profile {cfg.run.profile}, rig {cfg.rig.profile}, controller "
-              f"{cfg.controller.name}, {cfg.run.clock}, {cfg.run.duration:g} s\n")
+              f"{cfg.controller.name}, {cfg.run.clock}, {cfg.run.duration:g} s, "
+              f"{scenario_words(cfg)}\n")
     _, stats = _execute(cfg, out)
     return exit_status(stats, cfg, out)
 

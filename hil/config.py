@@ -81,6 +81,10 @@ class RunSection:
         _choice("run", "clock", self.clock, tuple(CLOCKS))
         _positive("run", "period", self.period)
         _positive("run", "duration", self.duration, zero_ok=True)
+        if 0 < self.duration < self.period:
+            raise ValueError(f"[run] duration = {self.duration!r} s: shorter than one period"
+                             f" ({self.period} s), it would run no cycle; give at least a"
+                             " period, or 0 to run until stopped")
         _positive("run", "read_timeout", self.read_timeout, zero_ok=True)
         if self.read_timeout >= self.period:
             raise ValueError(f"[run] read_timeout = {self.read_timeout!r}: must be shorter than"

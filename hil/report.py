@@ -604,8 +604,9 @@ def _fmt(v: object) -> str:
 _ROWS = (
     ("ISE θ", "ise_theta", "rad²·s"), ("ITAE θ", "itae_theta", "rad·s²"),
     ("ISE x", "ise_x", "m²·s"), ("ITAE x", "itae_x", "m·s²"),
-    ("peak |current|", "peak_current_A", "A"), ("RMS current", "rms_current_A", "A"),
-    ("peak |force|", "peak_force_N", "N"),
+    ("peak |current| (RUNNING)", "peak_current_A", "A"),
+    ("RMS current (RUNNING)", "rms_current_A", "A"),
+    ("peak |force| (RUNNING)", "peak_force_N", "N"),
     ("saturation share", "saturation_share", "of RUNNING cycles"),
     ("chattering Σ|Δforce|", "chattering_total_N", "N"),
     ("chattering per s", "chattering_N_per_s", "N/s"),

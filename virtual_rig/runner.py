@@ -4,7 +4,7 @@
 
     python -m virtual_rig --interface socketcan --channel vcan0 --profile rig \\
         [--clock realtime|lockstep] [--truth-log FILE.mcap] [--faults FILE.toml] \\
-        [--duration S] [--seed N] [--theta0 RAD] [--x0 M] [--scenario 1|2] \\
+        [--duration S] [--seed N] [--theta0 RAD] [--x0 M] [--scenario 0|1|2] \\
         [--idle-timeout S] [--bus-option KEY=VALUE ...]
 
 It opens the bus, prints one ``virtual_rig: ready ...`` line on stdout when it listens
@@ -274,7 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     parser.add_argument("--theta0", type=float, default=0.0, help="initial angle, rad")
     parser.add_argument("--x0", type=float, default=0.0, help="initial cart position, m")
-    parser.add_argument("--scenario", type=int, choices=(1, 2), help="paper's disturbance")
+    parser.add_argument("--scenario", type=int, choices=(0, 1, 2),
+                        help="the paper's disturbances: 0 none (the default), 1 or 2, as"
+                             " hil sim --scenario")
     parser.add_argument("--period", type=float, default=CONTROL_PERIOD_S, metavar="S",
                         help="the host's SYNC period in s (default: 0.001)")
     parser.add_argument("--hold", action="store_true",

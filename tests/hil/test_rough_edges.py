@@ -174,3 +174,49 @@ def test_the_parsers_choices_are_the_registrys() -> None:
     from hil.cli_args import CONTROLLERS, OBSERVERS
 
     assert registry.names() == CONTROLLERS and OBSERVERS == registry.OBSERVERS
+
+
+def test_a_log_path_that_is_a_folder_is_refused_and_an_existing_file_is_kept(
+        tmp_path: Path) -> None:
+    p = _hil("sim", "--lockstep", "--duration", "0.1", "--log", str(tmp_path),
+             "--ignore-can-config")
+    assert p.returncode == 2 and "is a folder: give a file name" in p.stderr, p.stderr
+    old = tmp_path / "x.mcap"
+    old.write_bytes(b"an earlier run")
+    p = _hil("sim", "--lockstep", "--duration", "0.1", "--log", str(old), "--ignore-can-config")
+    assert p.returncode == 0, p.stderr
+    assert f"{old} exists" in p.stderr and str(tmp_path / "x-1.mcap") in p.stderr
+    assert old.read_bytes() == b"an earlier run" and (tmp_path / "x-1.mcap").stat().st_size
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["paper", "--workers", "0"], "--workers: 0 must be at least 1"),
+    (["paper", "--workers", "-1"], "--workers: -1 must be at least 1"),
+    (["sim", "--lockstep", "--duration", "0.0001"], "shorter than one period"),
+])
+def test_numbers_that_would_do_nothing_are_refused(argv: list[str], needle: str) -> None:
+    p = _hil(*argv)
+    assert p.returncode == 2 and needle in p.stderr, p.stderr
+
+
+def test_the_sim_header_says_the_scenario_and_whose_start_wins() -> None:
+    p = _hil("sim", "--lockstep", "--scenario", "2", "--duration", "0.05", "--no-log",
+             "--ignore-can-config")
+    head = p.stderr.splitlines()[0]
+    assert "scenario 2 (the paper's disturbances), start -30.0° (the profile's" in head
+    assert "the paper's scenario 2 starts at -45.0°" in head
+
+
+def test_bench_check_exits_1_on_a_missed_target_and_0_without_it(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from hil import bench
+
+    missed = bench.BenchResult("a row", "us", 50.0, 60.0, 10.0, 1, 1)
+    met = bench.BenchResult("another", "us", 5.0, 6.0, 10.0, 1, 1)
+    monkeypatch.setitem(bench.BENCHES, "fake", lambda quick: [missed, met])
+    assert missed.ok is False and met.ok is True
+    assert bench.main(only=["fake"]) == 0
+    assert bench.main(only=["fake"], check=True) == 1
+    assert "missed their targets" in capsys.readouterr().out
+    monkeypatch.setitem(bench.BENCHES, "fake", lambda quick: [met])
+    assert bench.main(only=["fake"], check=True) == 0

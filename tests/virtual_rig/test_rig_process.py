@@ -203,3 +203,12 @@ def test_the_protocol_flag_names_the_known_protocols(capsys: pytest.CaptureFixtu
     with pytest.raises(SystemExit):
         main(["--interface", "virtual", "--channel", "x", "--protocol", "canopen"])
     assert "choose from 'cia402', 'rig'" in capsys.readouterr().err
+
+
+def test_hil_rig_takes_the_scenarios_hil_sim_takes() -> None:
+    from virtual_rig.runner import build_parser
+
+    for k in (0, 1, 2):
+        args = build_parser().parse_args(["--interface", "virtual", "--channel", "x",
+                                          "--scenario", str(k)])
+        assert args.scenario == k
