@@ -220,3 +220,10 @@ def test_bench_check_exits_1_on_a_missed_target_and_0_without_it(
     assert "missed their targets" in capsys.readouterr().out
     monkeypatch.setitem(bench.BENCHES, "fake", lambda quick: [met])
     assert bench.main(only=["fake"], check=True) == 0
+
+
+def test_replay_of_a_short_file_says_it_is_not_an_mcap(tmp_path: Path) -> None:
+    path = tmp_path / "short.mcap"
+    path.write_bytes(bytes(range(100)))
+    p = _hil("replay", str(path))
+    assert p.returncode == 2 and "not an MCAP file" in p.stderr and "older bridge" not in p.stderr
