@@ -7,9 +7,6 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-#: ``--controller`` choices: :func:`controller.registry.names` written out, so that the
-#: parser needs no controller module (a test holds the two equal).
-CONTROLLERS: tuple[str, ...] = ("hsm", "hftsm", "doshftsm", "lqr")
 #: ``--observer`` choices: :data:`controller.registry.OBSERVERS` written out (tested).
 OBSERVERS: tuple[str, ...] = ("tanh", "off", "eso")
 
@@ -30,8 +27,12 @@ def add_common(p: argparse.ArgumentParser, default_profile: str) -> None:
     p.add_argument("--duration", type=float,
                    help="run length in s of the run's clock: wall time in real time (however"
                         " many cycles ran), simulated time in lockstep (0: until stopped)")
-    p.add_argument("--controller", choices=CONTROLLERS,
-                   help="controller (default: the profile's)")
+    # no choices here: the registry is the one list (controller/registry.py), and loading
+    # it would import the controllers for --help; the config checks the name against it
+    # and a wrong one is refused naming this flag and listing the registry's names
+    p.add_argument("--controller", metavar="NAME",
+                   help="a controller of the registry: hsm, hftsm, doshftsm, lqr, or one"
+                        " added there (default: the profile's)")
     p.add_argument("--observer", choices=OBSERVERS,
                    help="how the law estimates its disturbance (default: the profile's;"
                         " tanh: the paper's (5); off: n̂ held at 0)")

@@ -19,11 +19,9 @@ from hil.paper import PAPER_TABLE2
 P = CartPoleParams.paper()
 
 
-def _controller_choices(command: str) -> tuple[str, ...]:
+def _controller_flag(command: str) -> argparse.Action:
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    flag = next(a for a in sub.choices[command]._actions if a.dest == "controller")
-    assert flag.choices is not None
-    return tuple(flag.choices)
+    return next(a for a in sub.choices[command]._actions if a.dest == "controller")
 
 
 def test_names_are_the_registry_keys_in_table_2_order_then_lqr() -> None:
@@ -50,15 +48,23 @@ def test_the_config_default_is_a_registry_name() -> None:
 
 
 @pytest.mark.parametrize("command", ["sim", "run", "check"])
-def test_the_cli_controller_choices_are_the_registry(command: str) -> None:
-    assert _controller_choices(command) == registry.names()
+def test_the_cli_takes_its_controller_names_from_the_registry_through_the_config(
+        command: str) -> None:
+    # the flag has no list of its own (--help imports no controller); the config checks
+    # the name against the registry, and its error names the flag and the registry's names
+    assert _controller_flag(command).choices is None
+    from hil.commands import FLAGS
+
+    with pytest.raises(ConfigError) as exc:
+        load_config("sim", {"controller": {"name": "pid"}}, flags=FLAGS)
+    assert "--controller" in str(exc.value) and ", ".join(registry.names()) in str(exc.value)
 
 
 def test_one_registry_entry_reaches_config_cli_and_bench(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(registry.PARAMS, "hsm-copy", HSMParams)
     assert ControllerSection(name="hsm-copy").name == "hsm-copy"
-    assert "hsm-copy" in _controller_choices("sim")
     assert build_parser().parse_args(["sim", "--controller", "hsm-copy"]).controller == "hsm-copy"
+    assert load_config("sim", {"controller": {"name": "hsm-copy"}}).controller.name == "hsm-copy"
     timed = [r.name for r in bench_controllers(quick=True)]
     assert "controller.update hsm-copy" in timed
     assert len(timed) == len(set(timed)) == 6  # the five cases with targets, and the new one

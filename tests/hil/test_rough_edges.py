@@ -171,9 +171,9 @@ def test_the_version_is_the_packages() -> None:
 
 def test_the_parsers_choices_are_the_registrys() -> None:
     from controller import registry
-    from hil.cli_args import CONTROLLERS, OBSERVERS
+    from hil.cli_args import OBSERVERS
 
-    assert registry.names() == CONTROLLERS and OBSERVERS == registry.OBSERVERS
+    assert registry.OBSERVERS == OBSERVERS
 
 
 def test_a_log_path_that_is_a_folder_is_refused_and_an_existing_file_is_kept(
