@@ -85,8 +85,9 @@ class HierarchicalSMC(ControllerBase):
         #: in place of the TANH DOB (5)
         self._eso_n = observer is not None and self._eso is not None
         use_dob = observer is not None and not self._eso_n
-        self._dob1 = TanhDOB(observer, self.dt) if use_dob and observer else None
-        self._dob2 = TanhDOB(observer, self.dt) if use_dob and observer else None
+        dob_gains = observer if use_dob else None
+        self._dob1 = TanhDOB(dob_gains, self.dt) if dob_gains is not None else None
+        self._dob2 = TanhDOB(dob_gains, self.dt) if dob_gains is not None else None
         self._I1 = 0.0
         self._I3 = 0.0
         self._n1 = 0.0

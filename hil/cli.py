@@ -8,6 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hil import cli_args  # light: argparse only (hil --help imports nothing heavy)
+
 
 def _positive_int(text: str) -> int:
     try:
@@ -130,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--velocity", choices=("measured", "td"),
                     help="rates from the true state, or from TANH tracking differentiators"
                          " on the positions (default: measured; with --over-bus: td)")
-    pp.add_argument("--observer", choices=("tanh", "off", "eso"), default="tanh",
+    pp.add_argument("--observer", choices=cli_args.OBSERVERS, default="tanh",
                     help="DOSHFTSM's disturbance estimate: the paper's TANH DOB (5), off"
                          " (n̂ held at 0), or the extended state observer on the positions,"
                          " which also supplies every controller's rates (not the paper's)"
@@ -150,8 +152,6 @@ def build_parser() -> argparse.ArgumentParser:
                          " offline study (--mode/--velocity, default sampled/td), the run logs"
                          " and Figure 6 of each profile's bus run in --out")
     pp.set_defaults(func=_cmd_paper)
-
-    from hil import cli_args
 
     ps = sub.add_parser("sim", help="the main job: the controller on the in-process virtual rig,"
                         " real time at 1 kHz, live status, summary and MCAP log")
@@ -250,8 +250,6 @@ def entry() -> None:
     (:data:`hil.cli_args.AFTER_RUN`); ``main`` called as a function keeps the caller's
     handlers, and the other commands keep Python's Ctrl-C."""
     import signal
-
-    from hil import cli_args
 
     cli_args.AFTER_RUN = signal.SIG_IGN
     sys.exit(main())

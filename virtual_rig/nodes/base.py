@@ -20,6 +20,8 @@ from typing import Protocol
 
 import can
 
+from drivers.protocol import DriveFault
+
 #: Tolerance of time comparisons, s. Lockstep times are sums of float periods, so a
 #: timer due at 0.01 s must fire at SYNC 10 whose time may be 0.01 - 1 ulp.
 TIME_EPS = 1e-9
@@ -135,3 +137,27 @@ class Node:
     def next_due(self) -> float:
         """Rig time of the next timed work, s; ``inf`` if none is scheduled."""
         return math.inf
+
+
+class ForcedFaults(Node):
+    """Fault injection shared by the drives (the rig protocol's and the CiA 402 one): a
+    forced cause is present from the rig's next step until it is cleared; the fault it
+    trips stays latched until the drive's own fault reset. A drive keeps the present
+    causes in ``_forced`` (bits of :class:`drivers.protocol.DriveFault`) and trips in its
+    own way in :meth:`_force`."""
+
+    _forced: int
+
+    def force_fault(self, fault: DriveFault) -> None:
+        """Make ``fault``'s cause present (and trip on it) until :meth:`clear_forced`."""
+        self.link.post(lambda: self._force(fault))
+
+    def clear_forced(self, fault: DriveFault) -> None:
+        """Remove a forced cause; the latched fault stays until a fault reset."""
+        self.link.post(lambda: self._unforce(fault))
+
+    def _force(self, fault: DriveFault) -> None:
+        raise NotImplementedError
+
+    def _unforce(self, fault: DriveFault) -> None:
+        self._forced &= ~int(fault)

@@ -96,7 +96,7 @@ from drivers.cia402_map import (
     statusword_for,
 )
 from drivers.protocol import DriveFault
-from virtual_rig.nodes.base import TIME_EPS, PlantPort
+from virtual_rig.nodes.base import TIME_EPS, ForcedFaults, PlantPort
 from virtual_rig.nodes.canopen_node import CanopenNode, bundled_eds, pdo_maps, transmit_sync
 from virtual_rig.nodes.quick_stop import QuickStopBrake
 from virtual_rig.profiles.schema import NodeParams
@@ -118,7 +118,7 @@ FORCED_EMCY: dict[DriveFault, EmcyCode] = {
 }
 
 
-class Cia402DriveNode(CanopenNode):
+class Cia402DriveNode(CanopenNode, ForcedFaults):
     """The CiA 402 drive (module docstring).
 
     Args:
@@ -177,22 +177,11 @@ class Cia402DriveNode(CanopenNode):
 
     # -- public controls (fault injection, tests) -----------------------------------------
 
-    def force_fault(self, fault: DriveFault) -> None:
-        """Make ``fault``'s cause present (and trip on it) until :meth:`clear_forced`."""
-        self.link.post(lambda: self._force(fault))
-
-    def clear_forced(self, fault: DriveFault) -> None:
-        """Remove a forced cause; the fault stays latched until a fault reset."""
-        self.link.post(lambda: self._unforce(fault))
-
     def _force(self, fault: DriveFault) -> None:
         self._forced |= int(fault)
         for bit, code in FORCED_EMCY.items():
             if fault & bit:
                 self._trip(code, self.link.now)
-
-    def _unforce(self, fault: DriveFault) -> None:
-        self._forced &= ~int(fault)
 
     @property
     def demand(self) -> float:

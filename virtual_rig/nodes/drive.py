@@ -118,7 +118,7 @@ from drivers.protocol import (
     DriveState,
     EstopReason,
 )
-from virtual_rig.nodes.base import TIME_EPS, Node, PlantPort
+from virtual_rig.nodes.base import TIME_EPS, ForcedFaults, PlantPort
 from virtual_rig.nodes.quick_stop import QuickStopBrake
 from virtual_rig.nodes.session import DriveSession, Verdict
 from virtual_rig.profiles.schema import NodeParams
@@ -149,7 +149,7 @@ _ACCEPT = Verdict.ACCEPT
 _AUTH_FAULT = Verdict.FAULT
 
 
-class DriveNode(Node):
+class DriveNode(ForcedFaults):
     """The linear-motor drive on the bus (see the module docstring for the rules).
 
     Args:
@@ -227,20 +227,9 @@ class DriveNode(Node):
 
     # -- public controls (fault injection, tests) -----------------------------------------
 
-    def force_fault(self, fault: DriveFault) -> None:
-        """Make ``fault``'s cause present (and trip on it) until :meth:`clear_forced`."""
-        self.link.post(lambda: self._force(fault))
-
-    def clear_forced(self, fault: DriveFault) -> None:
-        """Remove a forced cause; the latched bit stays until a fault reset."""
-        self.link.post(lambda: self._unforce(fault))
-
     def _force(self, fault: DriveFault) -> None:
         self._forced |= int(fault)
         self._trip(int(fault), self.link.now)
-
-    def _unforce(self, fault: DriveFault) -> None:
-        self._forced &= ~int(fault)
 
     @property
     def faults(self) -> DriveFault:
